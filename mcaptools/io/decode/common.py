@@ -1,0 +1,222 @@
+"""Helpers shared by the foxglove and ROS 2 decoders: pixels, packed points, error wrapping."""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import TypeVar
+
+import cv2
+import numpy as np
+
+from mcaptools.errors import DecodeError
+from mcaptools.types import Float32Array, FloatArray, UInt8Array
+
+T = TypeVar("T")
+Buffer = bytes | bytearray | memoryview
+
+CHANNELS_BY_ENCODING: dict[str, int] = {"rgb8": 3, "bgr8": 3, "mono8": 1, "bgra8": 4, "rgba8": 4}
+"""8-bit colour encodings this package turns into RGB, and their channels per pixel."""
+INTENSITY_FIELD = "intensity"
+XYZ_FIELDS = ("x", "y", "z")
+
+
+def guarded(what: str, fn: Callable[[bytes, str, int], T]) -> Callable[[bytes, str, int], T]:
+    """Wrap decoder `fn` so that every failure is a DecodeError naming topic, time and `what`.
+
+    Malformed bytes make parsers fail in many ways (protobuf, struct, numpy, cv2); at this
+    boundary each becomes one DecodeError, chained to the original, that the reader counts.
+    """
+
+    @functools.wraps(fn)
+    def decode(data: bytes, topic: str, log_time_ns: int) -> T:
+        try:
+            return fn(data, topic, log_time_ns)
+        except DecodeError as err:
+            raise DecodeError(f"{topic} at log time {log_time_ns} ns: {what}: {err}") from err
+        except MemoryError:
+            raise
+        except Exception as err:
+            raise DecodeError(
+                f"{topic} at log time {log_time_ns} ns: {what}: malformed message "
+                f"({type(err).__name__}: {err})"
+            ) from err
+
+    return decode
+
+
+def pixels_to_rgb(data: Buffer, width: int, height: int, step: int, encoding: str) -> UInt8Array:
+    """(H, W, 3) RGB uint8 from raw rows of `step` bytes (padding after each row is dropped)."""
+    channels = CHANNELS_BY_ENCODING.get(encoding)
+    if channels is None:
+        known = ", ".join(CHANNELS_BY_ENCODING)
+        raise DecodeError(f"unsupported encoding {encoding!r} (images must be one of {known})")
+    if width <= 0 or height <= 0:
+        raise DecodeError(f"empty image ({width}x{height})")
+    row_bytes = width * channels
+    if step == 0:
+        step = row_bytes
+    if step < row_bytes:
+        raise DecodeError(f"step {step} is less than width {width} x {channels} bytes")
+    if len(data) != height * step:
+        raise DecodeError(
+            f"{encoding} image {width}x{height} with step {step} needs {height * step} bytes, "
+            f"got {len(data)}"
+        )
+    rows = np.frombuffer(data, dtype=np.uint8).reshape(height, step)
+    pixels = rows[:, :row_bytes].reshape(height, width, channels)
+    return _to_rgb(pixels, encoding)
+
+
+def _to_rgb(pixels: UInt8Array, encoding: str) -> UInt8Array:
+    if encoding == "mono8":
+        rgb = np.repeat(pixels, 3, axis=2)
+    elif encoding in ("bgr8", "bgra8"):
+        rgb = pixels[:, :, 2::-1]
+    else:
+        rgb = pixels[:, :, :3]
+    return np.array(rgb, dtype=np.uint8, order="C", copy=True)
+
+
+def decode_compressed(data: Buffer, fmt: str) -> UInt8Array:
+    """(H, W, 3) RGB uint8 from JPEG or PNG bytes."""
+    if len(data) == 0:
+        raise DecodeError(f"compressed image ({fmt!r}) has no data")
+    bgr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None or bgr.ndim != 3 or bgr.shape[2] != 3:
+        raise DecodeError(f"{len(data)} bytes of format {fmt!r} are not a decodable JPEG/PNG image")
+    return np.ascontiguousarray(bgr[:, :, ::-1], dtype=np.uint8)
+
+
+@dataclass(frozen=True)
+class FieldSpec:
+    """One packed field of a point: byte `offset` within the point and numpy type code ('f4')."""
+
+    name: str
+    offset: int
+    type_code: str
+
+
+@dataclass(frozen=True)
+class PointLayout:
+    """How points sit in a buffer: `height` rows of `width` points, `row_step` bytes a row."""
+
+    fields: Sequence[FieldSpec]
+    point_step: int
+    width: int
+    height: int
+    row_step: int
+    big_endian: bool = False
+
+
+def extract_points(data: Buffer, layout: PointLayout) -> tuple[Float32Array, Float32Array | None]:
+    """x, y, z (N, 3) float32 and intensity (N,) or None; rows with non-finite xyz dropped."""
+    by_name: dict[str, FieldSpec] = {}
+    for f in layout.fields:
+        by_name.setdefault(f.name, f)
+    missing = [name for name in XYZ_FIELDS if name not in by_name]
+    if missing:
+        raise DecodeError(
+            f"point cloud has no {', '.join(missing)} field (fields: {list(by_name)})"
+        )
+    wanted = [by_name[n] for n in (*XYZ_FIELDS, INTENSITY_FIELD) if n in by_name]
+    records = _records(data, layout, wanted)
+    with np.errstate(over="ignore", invalid="ignore"):  # float64 beyond float32 -> inf, dropped
+        xyz = np.stack([records[n].astype(np.float32) for n in XYZ_FIELDS], axis=1)
+        intensity = None
+        if INTENSITY_FIELD in by_name:
+            intensity = records[INTENSITY_FIELD].astype(np.float32)
+    return finite_rows(xyz, intensity)
+
+
+def finite_rows(
+    xyz: Float32Array, intensity: Float32Array | None
+) -> tuple[Float32Array, Float32Array | None]:
+    """The rows of `xyz` (and `intensity`) whose x, y and z are all finite, contiguous."""
+    keep = np.isfinite(xyz).all(axis=1)
+    points = np.ascontiguousarray(xyz[keep], dtype=np.float32)
+    if intensity is None:
+        return points, None
+    return points, np.ascontiguousarray(intensity[keep], dtype=np.float32)
+
+
+def _records(data: Buffer, layout: PointLayout, wanted: Sequence[FieldSpec]) -> np.ndarray:
+    """The points as a flat structured array holding only the `wanted` fields."""
+    step, width, height = layout.point_step, layout.width, layout.height
+    if step <= 0:
+        raise DecodeError(f"point step {step} must be positive")
+    if width < 0 or height < 0:
+        raise DecodeError(f"negative cloud size {width}x{height}")
+    prefix = ">" if layout.big_endian else "<"
+    dtypes = [np.dtype(prefix + f.type_code) for f in wanted]
+    for f, dt in zip(wanted, dtypes, strict=True):
+        if f.offset < 0 or f.offset + dt.itemsize > step:
+            raise DecodeError(
+                f"field {f.name!r} at offset {f.offset} ({dt.itemsize} bytes) overruns the "
+                f"{step}-byte point"
+            )
+    record = np.dtype(
+        {
+            "names": [f.name for f in wanted],
+            "formats": dtypes,
+            "offsets": [f.offset for f in wanted],
+            "itemsize": step,
+        }
+    )
+    row_bytes = width * step
+    if layout.row_step < row_bytes:
+        raise DecodeError(f"row step {layout.row_step} is less than {width} points x {step} bytes")
+    if len(data) != height * layout.row_step:
+        raise DecodeError(
+            f"cloud {width}x{height} with row step {layout.row_step} needs "
+            f"{height * layout.row_step} bytes, got {len(data)}"
+        )
+    if height == 0 or width == 0:
+        return np.zeros(0, dtype=record)
+    rows = np.frombuffer(data, dtype=np.uint8).reshape(height, layout.row_step)
+    packed = np.ascontiguousarray(rows[:, :row_bytes]).reshape(-1)
+    return packed.view(record)
+
+
+def apply_pose(
+    points: Float32Array, position: FloatArray, rotation_xyzw: FloatArray
+) -> Float32Array:
+    """Points moved by the pose (rotation then translation), unless the pose is the identity.
+
+    An all-zero quaternion (an unset protobuf field) counts as no rotation.
+    """
+    if not (np.isfinite(position).all() and np.isfinite(rotation_xyzw).all()):
+        raise DecodeError(f"pose is not finite: {position}, {rotation_xyzw}")
+    norm = float(np.linalg.norm(rotation_xyzw))
+    rotated = norm > 0 and not np.allclose(rotation_xyzw / norm, (0.0, 0.0, 0.0, 1.0))
+    if not rotated and not position.any():
+        return points
+    out = points.astype(np.float64)
+    if rotated:
+        out = out @ quaternion_matrix(rotation_xyzw / norm).T
+    out = out + position
+    with np.errstate(over="ignore", invalid="ignore"):
+        result: Float32Array = out.astype(np.float32)
+    return result
+
+
+def quaternion_matrix(q: FloatArray) -> FloatArray:
+    """(3, 3) rotation of the unit quaternion q = (x, y, z, w)."""
+    x, y, z, w = (float(v) for v in q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def unit_quaternion(q: FloatArray) -> FloatArray:
+    """`q` normalised; DecodeError for a zero or non-finite quaternion."""
+    norm = float(np.linalg.norm(q))
+    if not np.isfinite(norm) or norm == 0.0:
+        raise DecodeError(f"rotation quaternion {q.tolist()} is zero or not finite")
+    result: FloatArray = q / norm
+    return result

@@ -1,0 +1,209 @@
+"""Decoders for ROS 2 CDR messages.
+
+Image, CompressedImage, PointCloud2, CameraInfo and TFMessage have fixed layouts and are read
+field by field with `CdrReader`, bulk data through `numpy.frombuffer` (no per-point Python).
+mcaptools/msg/PedestrianBoxes is read with mcap_ros2's dynamic decoder from the file's own
+schema text, so older or newer versions of the message still decode.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from mcap_ros2._dynamic import generate_dynamic
+
+from mcaptools.errors import DecodeError
+from mcaptools.io import ros2msg
+from mcaptools.io.cdr import NS_PER_S, CdrReader
+from mcaptools.io.decode import Decoded, Decoder, DecoderKind
+from mcaptools.io.decode.common import (
+    FieldSpec,
+    PointLayout,
+    decode_compressed,
+    extract_points,
+    guarded,
+    pixels_to_rgb,
+    unit_quaternion,
+)
+from mcaptools.types import (
+    Boxes,
+    BoxesMessage,
+    CameraCalibration,
+    CameraFrame,
+    LidarScan,
+    Transform,
+)
+
+DATATYPE_CODES: dict[int, str] = {
+    1: "i1",
+    2: "u1",
+    3: "i2",
+    4: "u2",
+    5: "i4",
+    6: "u4",
+    7: "f4",
+    8: "f8",
+}
+"""sensor_msgs/PointField datatype -> numpy type code (INT8 = 1 ... FLOAT64 = 8)."""
+MIN_POINT_FIELD_BYTES = 13
+"""A PointField is at least a 4-byte name length, offset, datatype and count."""
+MIN_TRANSFORM_BYTES = 8 + 4 + 4 + 7 * 8
+"""A TransformStamped is at least a stamp, two string lengths and seven float64."""
+K_SIZE, R_SIZE, P_SIZE = 9, 9, 12
+ROI_UINT32_FIELDS = 4
+
+
+def _header(r: CdrReader) -> tuple[int, str]:
+    """std_msgs/Header -> (stamp_ns, frame_id)."""
+    stamp_ns = r.stamp_ns()
+    return stamp_ns, r.string()
+
+
+def decode_image(data: bytes, topic: str, log_time_ns: int) -> CameraFrame:
+    """sensor_msgs/msg/Image (rgb8, bgr8, mono8, bgra8, rgba8; rows of `step` bytes)."""
+    r = CdrReader(data)
+    stamp_ns, frame_id = _header(r)
+    height, width = r.uint32(), r.uint32()
+    encoding = r.string()
+    r.uint8()  # is_bigendian: irrelevant for 8-bit channels
+    step = r.uint32()
+    pixels = r.byte_sequence()
+    rgb = pixels_to_rgb(pixels, width, height, step, encoding)
+    return CameraFrame(topic, frame_id, stamp_ns, log_time_ns, rgb)
+
+
+def decode_compressed_image(data: bytes, topic: str, log_time_ns: int) -> CameraFrame:
+    """sensor_msgs/msg/CompressedImage (jpeg, png)."""
+    r = CdrReader(data)
+    stamp_ns, frame_id = _header(r)
+    fmt = r.string()
+    rgb = decode_compressed(r.byte_sequence(), fmt)
+    return CameraFrame(topic, frame_id, stamp_ns, log_time_ns, rgb)
+
+
+def _point_fields(r: CdrReader) -> list[FieldSpec]:
+    count = r.uint32()
+    if count * MIN_POINT_FIELD_BYTES > r.remaining:
+        raise DecodeError(f"{count} point fields cannot fit in the {r.remaining} bytes left")
+    fields = []
+    for _ in range(count):
+        name, offset, datatype = r.string(), r.uint32(), r.uint8()
+        r.uint32()  # count: only the first element of a field is used
+        code = DATATYPE_CODES.get(datatype)
+        if code is None:
+            raise DecodeError(f"point field {name!r} has unknown datatype {datatype}")
+        fields.append(FieldSpec(name, offset, code))
+    return fields
+
+
+def decode_point_cloud2(data: bytes, topic: str, log_time_ns: int) -> LidarScan:
+    """sensor_msgs/msg/PointCloud2 (any layout, organised or not, either byte order)."""
+    r = CdrReader(data)
+    stamp_ns, frame_id = _header(r)
+    height, width = r.uint32(), r.uint32()
+    fields = _point_fields(r)
+    big_endian = bool(r.uint8())
+    point_step, row_step = r.uint32(), r.uint32()
+    packed = r.byte_sequence()
+    r.uint8()  # is_dense: non-finite points are dropped either way
+    layout = PointLayout(fields, point_step, width, height, row_step, big_endian)
+    points, intensity = extract_points(packed, layout)
+    return LidarScan(topic, frame_id, stamp_ns, log_time_ns, points, intensity)
+
+
+def decode_camera_info(data: bytes, topic: str, log_time_ns: int) -> CameraCalibration:
+    """sensor_msgs/msg/CameraInfo -> CameraCalibration (binning and ROI are ignored)."""
+    r = CdrReader(data)
+    _, frame_id = _header(r)
+    height, width = r.uint32(), r.uint32()
+    distortion_model = r.string()
+    D = r.float64_sequence()
+    K = r.float64_array(K_SIZE).reshape(3, 3)
+    R = r.float64_array(R_SIZE).reshape(3, 3)
+    P = r.float64_array(P_SIZE).reshape(3, 4)
+    r.uint32()  # binning_x
+    r.uint32()  # binning_y
+    for _ in range(ROI_UINT32_FIELDS):
+        r.uint32()
+    r.uint8()  # roi.do_rectify
+    return CameraCalibration(frame_id, width, height, K, P, R, D, distortion_model)
+
+
+def decode_tf_message(data: bytes, topic: str, log_time_ns: int) -> list[Transform]:
+    """tf2_msgs/msg/TFMessage -> list[Transform] (static is decided by the reader)."""
+    r = CdrReader(data)
+    count = r.uint32()
+    if count * MIN_TRANSFORM_BYTES > r.remaining:
+        raise DecodeError(f"{count} transforms cannot fit in the {r.remaining} bytes left")
+    transforms = []
+    for _ in range(count):
+        stamp_ns, parent = _header(r)
+        child = r.string()
+        translation = r.float64_array(3)
+        rotation = r.float64_array(4)
+        if not np.isfinite(translation).all():
+            raise DecodeError(f"translation {translation.tolist()} of {child!r} is not finite")
+        transforms.append(
+            Transform(parent, child, stamp_ns, translation, unit_quaternion(rotation))
+        )
+    return transforms
+
+
+def _field(obj: Any, name: str, default: float = 0.0) -> Any:
+    value = getattr(obj, name, None)
+    return default if value is None else value
+
+
+def _boxes_decoder(schema_name: str, schema_data: bytes) -> Callable[[bytes, str, int], Decoded]:
+    """A PedestrianBoxes decoder built from the channel's own ros2msg text."""
+    try:
+        parse = generate_dynamic(schema_name, schema_data.decode("utf-8"))[schema_name]
+    except Exception as err:  # the schema text, not a message, is broken: every message fails
+        reason = f"schema {schema_name!r} cannot be parsed ({type(err).__name__}: {err})"
+
+        def broken(data: bytes, topic: str, log_time_ns: int) -> BoxesMessage:
+            raise DecodeError(reason)
+
+        return broken
+
+    def decode(data: bytes, topic: str, log_time_ns: int) -> BoxesMessage:
+        msg = parse(bytes(data))
+        stamp = msg.header.stamp
+        items = list(msg.boxes)
+        boxes = Boxes.create(
+            [
+                [_field(b, "x_min"), _field(b, "y_min"), _field(b, "x_max"), _field(b, "y_max")]
+                for b in items
+            ],
+            score=[_field(b, "score") for b in items],
+            track_id=[_field(b, "track_id", 0) for b in items],
+            source=[_field(b, "source", 0) for b in items],
+            range_m=[_field(b, "range_m") for b in items],
+            visibility=[_field(b, "visibility") for b in items],
+        )
+        stamp_ns = int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
+        return BoxesMessage(topic, str(msg.header.frame_id), stamp_ns, log_time_ns, boxes)
+
+    return decode
+
+
+_FIXED: dict[str, tuple[DecoderKind, Callable[[bytes, str, int], Decoded]]] = {
+    ros2msg.short_name(ros2msg.IMAGE): ("image", decode_image),
+    ros2msg.short_name(ros2msg.COMPRESSED_IMAGE): ("image", decode_compressed_image),
+    ros2msg.short_name(ros2msg.POINT_CLOUD2): ("scan", decode_point_cloud2),
+    ros2msg.short_name(ros2msg.CAMERA_INFO): ("calibration", decode_camera_info),
+    ros2msg.short_name(ros2msg.TF_MESSAGE): ("transforms", decode_tf_message),
+}
+
+
+def decoder_for(schema_name: str, schema_data: bytes) -> Decoder | None:
+    """The decoder of a CDR channel with ros2msg schema `schema_name`, or None if not ours."""
+    key = ros2msg.short_name(schema_name)
+    if key in _FIXED:
+        kind, fn = _FIXED[key]
+        return Decoder(kind, guarded(schema_name, fn))
+    if key == ros2msg.short_name(ros2msg.PEDESTRIAN_BOXES):
+        return Decoder("boxes", guarded(schema_name, _boxes_decoder(schema_name, schema_data)))
+    return None

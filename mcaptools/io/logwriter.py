@@ -1,0 +1,354 @@
+"""Writes input-style drive logs (what a robot records) in foxglove protobuf or ROS 2 CDR.
+
+Used by `mcaptools simulate`, `mcaptools convert kitti` and by tests that need input logs.
+Each schema is registered once and each topic gets one channel; sequence numbers count per
+channel from 0 and publish_time equals log_time. The output depends only on the calls made
+(no wall-clock time, a fixed library string), so the same calls give the same bytes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any, Literal
+
+import cv2
+import numpy as np
+from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration as PbCalibration
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage as PbCompressedImage
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms as PbFrameTransforms
+from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
+from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud as PbPointCloud
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage as PbRawImage
+from mcap.writer import CompressionType, IndexType
+from mcap.writer import Writer as McapWriter
+from mcap_protobuf.schema import build_file_descriptor_set
+
+from mcaptools import __version__
+from mcaptools.errors import OutputError, UsageError
+from mcaptools.io import ros2msg
+from mcaptools.schemas.mcaptools.pedestrian_boxes_pb2 import PedestrianBoxes as PbBoxes
+from mcaptools.types import BoxesMessage, CameraCalibration, CameraFrame, LidarScan, Transform
+
+LIBRARY = f"mcaptools {__version__}"
+NS_PER_S = 1_000_000_000
+ROS2_PROFILE = "ros2"
+ROS2_SCHEMA_ENCODING = "ros2msg"
+CDR = "cdr"
+PROTOBUF = "protobuf"
+FLOAT32_BYTES = 4
+XYZ = ("x", "y", "z")
+INTENSITY = "intensity"
+TF_STATIC_TOPIC = "/tf_static"
+TF_STATIC_QOS = (
+    "- history: 3\n  depth: 0\n  reliability: 1\n  durability: 1\n"
+    "  deadline:\n    sec: 2147483647\n    nsec: 4294967295\n"
+    "  lifespan:\n    sec: 2147483647\n    nsec: 4294967295\n"
+    "  liveliness: 1\n  liveliness_lease_duration:\n    sec: 2147483647\n    nsec: 4294967295\n"
+    "  avoid_ros_namespace_conventions: false\n"
+)
+"""offered_qos_profiles of a latched (transient local) /tf_static publisher, as rosbag2 records."""
+
+_COMPRESSION = {
+    "zstd": CompressionType.ZSTD,
+    "lz4": CompressionType.LZ4,
+    "none": CompressionType.NONE,
+}
+_IMAGE_FORMATS = ("raw", "png", "jpeg")
+
+
+@dataclass(frozen=True)
+class _Channel:
+    channel_id: int
+    schema_name: str
+
+
+def _timestamp(msg_field: Any, stamp_ns: int) -> None:
+    sec, nanos = divmod(int(stamp_ns), NS_PER_S)
+    msg_field.seconds = sec
+    msg_field.nanos = nanos
+
+
+def _check_rgb(frame: CameraFrame) -> None:
+    rgb = frame.rgb
+    if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise UsageError(
+            f"{frame.topic} at {frame.stamp_ns} ns: image must be (H, W, 3) uint8 RGB, "
+            f"got {rgb.shape} {rgb.dtype}"
+        )
+
+
+def _compress(frame: CameraFrame, fmt: str) -> bytes:
+    ext = ".jpg" if fmt == "jpeg" else ".png"
+    ok, encoded = cv2.imencode(ext, np.ascontiguousarray(frame.rgb[:, :, ::-1]))
+    if not ok:
+        raise UsageError(f"{frame.topic} at {frame.stamp_ns} ns: OpenCV could not encode {fmt}")
+    return bytes(encoded.tobytes())
+
+
+def _packed_points(scan: LidarScan) -> tuple[list[str], bytes]:
+    """Field names and the little-endian float32 point records of a scan."""
+    points = np.asarray(scan.points, dtype=np.float32).reshape(-1, 3)
+    names = list(XYZ)
+    columns = [points]
+    if scan.intensity is not None:
+        intensity = np.asarray(scan.intensity, dtype=np.float32).reshape(-1, 1)
+        if len(intensity) != len(points):
+            raise UsageError(
+                f"{scan.topic} at {scan.stamp_ns} ns: {len(intensity)} intensities for "
+                f"{len(points)} points"
+            )
+        names.append(INTENSITY)
+        columns.append(intensity)
+    packed = np.ascontiguousarray(np.hstack(columns), dtype="<f4")
+    return names, packed.tobytes()
+
+
+class SensorLogWriter:
+    """Writes a drive log in foxglove (protobuf) or ros2 (CDR) encoding; a context manager."""
+
+    def __init__(
+        self,
+        path: Path | str,
+        encoding: Literal["foxglove", "ros2"],
+        *,
+        compression: Literal["zstd", "lz4", "none"] = "zstd",
+        chunk_size: int = 1 << 20,
+        use_chunking: bool = True,
+        use_summary: bool = True,
+    ) -> None:
+        if encoding not in ("foxglove", "ros2"):
+            raise UsageError(f"unknown log encoding {encoding!r}: use 'foxglove' or 'ros2'")
+        if compression not in _COMPRESSION:
+            raise UsageError(f"unknown compression {compression!r}: use zstd, lz4 or none")
+        self.path = Path(path)
+        self.encoding = encoding
+        try:
+            self._stream: IO[bytes] = self.path.open("wb")
+        except OSError as err:
+            raise OutputError(f"cannot write log {self.path}: {err}") from err
+        self._writer = McapWriter(
+            self._stream,
+            chunk_size=chunk_size,
+            compression=_COMPRESSION[compression],
+            use_chunking=use_chunking,
+            repeat_channels=use_summary,
+            repeat_schemas=use_summary,
+            use_statistics=use_summary,
+            use_summary_offsets=use_summary,
+            index_types=IndexType.ALL if use_summary else IndexType.NONE,
+        )
+        self._writer.start(profile=ROS2_PROFILE if encoding == "ros2" else "", library=LIBRARY)
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, _Channel] = {}
+        self._sequences: dict[int, int] = {}
+        self._finished = False
+
+    def __enter__(self) -> SensorLogWriter:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.finish()
+
+    def finish(self) -> None:
+        """Write the summary and close the file (idempotent)."""
+        if self._finished:
+            return
+        self._finished = True
+        try:
+            self._writer.finish()  # type: ignore[no-untyped-call]
+        finally:
+            self._stream.close()
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        self._writer.add_metadata(name, dict(data))
+
+    def add_attachment(self, name: str, media_type: str, data: bytes, log_time_ns: int) -> None:
+        self._writer.add_attachment(
+            create_time=0, log_time=log_time_ns, name=name, media_type=media_type, data=data
+        )
+
+    # -- channels ---------------------------------------------------------------------------
+
+    def _schema_id(self, name: str) -> int:
+        schema_id = self._schemas.get(name)
+        if schema_id is None:
+            if self.encoding == "ros2":
+                data = ros2msg.full_definition(name).encode("utf-8")
+                schema_id = self._writer.register_schema(name, ROS2_SCHEMA_ENCODING, data)
+            else:
+                fds = build_file_descriptor_set(_PROTOBUF_CLASSES[name])
+                schema_id = self._writer.register_schema(name, PROTOBUF, fds.SerializeToString())
+            self._schemas[name] = schema_id
+        return schema_id
+
+    def _channel_id(self, topic: str, schema_name: str) -> int:
+        channel = self._channels.get(topic)
+        if channel is None:
+            schema_id = self._schema_id(schema_name)
+            metadata = {}
+            if self.encoding == "ros2" and topic == TF_STATIC_TOPIC:
+                metadata["offered_qos_profiles"] = TF_STATIC_QOS
+            message_encoding = CDR if self.encoding == "ros2" else PROTOBUF
+            channel_id = self._writer.register_channel(topic, message_encoding, schema_id, metadata)
+            channel = _Channel(channel_id, schema_name)
+            self._channels[topic] = channel
+            self._sequences[channel_id] = 0
+        elif channel.schema_name != schema_name:
+            raise UsageError(
+                f"topic {topic} already carries {channel.schema_name}; cannot also write "
+                f"{schema_name} on it: use another topic"
+            )
+        return channel.channel_id
+
+    def _write(self, topic: str, schema_name: str, data: bytes, log_time_ns: int) -> None:
+        if self._finished:
+            raise UsageError(f"{self.path}: log already finished; cannot write {topic}")
+        channel_id = self._channel_id(topic, schema_name)
+        sequence = self._sequences[channel_id]
+        self._sequences[channel_id] = sequence + 1
+        self._writer.add_message(
+            channel_id=channel_id,
+            log_time=log_time_ns,
+            data=data,
+            publish_time=log_time_ns,
+            sequence=sequence,
+        )
+
+    def _ros2(self) -> bool:
+        return self.encoding == "ros2"
+
+    # -- messages ---------------------------------------------------------------------------
+
+    def write_calibration(
+        self, topic: str, calib: CameraCalibration, stamp_ns: int, log_time_ns: int
+    ) -> None:
+        if self._ros2():
+            data = ros2msg.encode_camera_info(stamp_ns, calib)
+            self._write(topic, ros2msg.CAMERA_INFO, data, log_time_ns)
+            return
+        msg = PbCalibration(
+            frame_id=calib.frame_id,
+            width=calib.width,
+            height=calib.height,
+            distortion_model=calib.distortion_model,
+            D=np.asarray(calib.D, dtype=np.float64).ravel().tolist(),
+            K=np.asarray(calib.K, dtype=np.float64).ravel().tolist(),
+            R=np.asarray(calib.R, dtype=np.float64).ravel().tolist(),
+            P=np.asarray(calib.P, dtype=np.float64).ravel().tolist(),
+        )
+        _timestamp(msg.timestamp, stamp_ns)
+        self._write(topic, "foxglove.CameraCalibration", msg.SerializeToString(), log_time_ns)
+
+    def write_image(self, frame: CameraFrame, fmt: Literal["raw", "png", "jpeg"] = "raw") -> None:
+        """One camera image; raw is rgb8, png/jpeg are compressed with OpenCV."""
+        _check_rgb(frame)
+        if fmt not in _IMAGE_FORMATS:
+            raise UsageError(f"unknown image format {fmt!r}: use raw, png or jpeg")
+        if fmt == "raw":
+            self._write_raw(frame)
+        else:
+            self._write_compressed(frame, fmt, _compress(frame, fmt))
+
+    def _write_raw(self, frame: CameraFrame) -> None:
+        height, width = frame.rgb.shape[:2]
+        pixels = np.ascontiguousarray(frame.rgb).tobytes()
+        if self._ros2():
+            data = ros2msg.encode_image(
+                frame.stamp_ns, frame.frame_id, height=height, width=width,
+                encoding="rgb8", step=3 * width, data=pixels,
+            )  # fmt: skip
+            self._write(frame.topic, ros2msg.IMAGE, data, frame.log_time_ns)
+            return
+        msg = PbRawImage(
+            frame_id=frame.frame_id, width=width, height=height, encoding="rgb8",
+            step=3 * width, data=pixels,
+        )  # fmt: skip
+        _timestamp(msg.timestamp, frame.stamp_ns)
+        self._write(frame.topic, "foxglove.RawImage", msg.SerializeToString(), frame.log_time_ns)
+
+    def _write_compressed(self, frame: CameraFrame, fmt: str, encoded: bytes) -> None:
+        if self._ros2():
+            data = ros2msg.encode_compressed_image(frame.stamp_ns, frame.frame_id, fmt, encoded)
+            self._write(frame.topic, ros2msg.COMPRESSED_IMAGE, data, frame.log_time_ns)
+            return
+        msg = PbCompressedImage(frame_id=frame.frame_id, format=fmt, data=encoded)
+        _timestamp(msg.timestamp, frame.stamp_ns)
+        self._write(
+            frame.topic, "foxglove.CompressedImage", msg.SerializeToString(), frame.log_time_ns
+        )
+
+    def write_scan(self, scan: LidarScan) -> None:
+        """One LiDAR scan: fields x, y, z (+ intensity) float32, unorganised."""
+        names, packed = _packed_points(scan)
+        stride = FLOAT32_BYTES * len(names)
+        if self._ros2():
+            fields = [
+                ros2msg.PointField(n, i * FLOAT32_BYTES, ros2msg.PointFieldType.FLOAT32)
+                for i, n in enumerate(names)
+            ]
+            n_points = len(packed) // stride
+            data = ros2msg.encode_point_cloud2(
+                scan.stamp_ns, scan.frame_id, height=1, width=n_points, fields=fields,
+                point_step=stride, row_step=n_points * stride, data=packed,
+            )  # fmt: skip
+            self._write(scan.topic, ros2msg.POINT_CLOUD2, data, scan.log_time_ns)
+            return
+        msg = PbPointCloud(frame_id=scan.frame_id, point_stride=stride, data=packed)
+        _timestamp(msg.timestamp, scan.stamp_ns)
+        msg.pose.orientation.w = 1.0
+        for i, n in enumerate(names):
+            msg.fields.add(name=n, offset=i * FLOAT32_BYTES, type=PackedElementField.FLOAT32)
+        self._write(scan.topic, "foxglove.PointCloud", msg.SerializeToString(), scan.log_time_ns)
+
+    def write_transforms(
+        self, topic: str, transforms: Sequence[Transform], log_time_ns: int
+    ) -> None:
+        """foxglove: one foxglove.FrameTransforms; ros2: one tf2_msgs/msg/TFMessage."""
+        if self._ros2():
+            data = ros2msg.encode_tf_message(transforms)
+            self._write(topic, ros2msg.TF_MESSAGE, data, log_time_ns)
+            return
+        msg = PbFrameTransforms()
+        for t in transforms:
+            ft = msg.transforms.add(parent_frame_id=t.parent_frame, child_frame_id=t.child_frame)
+            _timestamp(ft.timestamp, t.stamp_ns)
+            ft.translation.x, ft.translation.y, ft.translation.z = (float(v) for v in t.translation)
+            q = ft.rotation
+            q.x, q.y, q.z, q.w = (float(v) for v in t.rotation)
+        self._write(topic, "foxglove.FrameTransforms", msg.SerializeToString(), log_time_ns)
+
+    def write_truth(self, msg: BoxesMessage) -> None:
+        """Pedestrian boxes (mcaptools.PedestrianBoxes) on `msg.topic`."""
+        if self._ros2():
+            data = ros2msg.encode_pedestrian_boxes(msg.stamp_ns, msg.frame_id, msg.boxes)
+            self._write(msg.topic, ros2msg.PEDESTRIAN_BOXES, data, msg.log_time_ns)
+            return
+        pb = PbBoxes(frame_id=msg.frame_id)
+        _timestamp(pb.timestamp, msg.stamp_ns)
+        b = msg.boxes
+        for i in range(len(b)):
+            x_min, y_min, x_max, y_max = (float(v) for v in b.xyxy[i])
+            pb.boxes.add(
+                track_id=int(b.track_id[i]), x_min=x_min, y_min=y_min, x_max=x_max, y_max=y_max,
+                score=float(b.score[i]), source=int(b.source[i]), range_m=float(b.range_m[i]),
+                visibility=float(b.visibility[i]),
+            )  # fmt: skip
+        self._write(msg.topic, "mcaptools.PedestrianBoxes", pb.SerializeToString(), msg.log_time_ns)
+
+
+_PROTOBUF_CLASSES: dict[str, Callable[..., Any]] = {
+    "foxglove.RawImage": PbRawImage,
+    "foxglove.CompressedImage": PbCompressedImage,
+    "foxglove.PointCloud": PbPointCloud,
+    "foxglove.CameraCalibration": PbCalibration,
+    "foxglove.FrameTransforms": PbFrameTransforms,
+    "mcaptools.PedestrianBoxes": PbBoxes,
+}

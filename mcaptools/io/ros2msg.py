@@ -1,0 +1,216 @@
+"""ROS 2 message definitions (ros2msg text, as rosbag2 stores them) and fast CDR encoders.
+
+`full_definition(name)` gives the text an MCAP schema record carries: the message's own
+definition followed by each dependency once, separated as rosbag2 separates them. The
+encoders write little-endian CDR with fixed layouts; bulk data is copied in one piece.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from mcaptools.io.cdr import CdrBuilder
+from mcaptools.types import Boxes, CameraCalibration, Transform
+
+DEFINITION_SEPARATOR = "=" * 80
+"""The line rosbag2 puts between concatenated message definitions."""
+
+IMAGE = "sensor_msgs/msg/Image"
+COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
+POINT_CLOUD2 = "sensor_msgs/msg/PointCloud2"
+CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+PEDESTRIAN_BOXES = "mcaptools/msg/PedestrianBoxes"
+
+_DEFINITIONS: dict[str, str] = {
+    "builtin_interfaces/Time": "int32 sec\nuint32 nanosec\n",
+    "std_msgs/Header": "builtin_interfaces/Time stamp\nstring frame_id\n",
+    "sensor_msgs/Image": (
+        "std_msgs/Header header\nuint32 height\nuint32 width\nstring encoding\n"
+        "uint8 is_bigendian\nuint32 step\nuint8[] data\n"
+    ),
+    "sensor_msgs/CompressedImage": "std_msgs/Header header\nstring format\nuint8[] data\n",
+    "sensor_msgs/PointField": (
+        "uint8 INT8    = 1\nuint8 UINT8   = 2\nuint8 INT16   = 3\nuint8 UINT16  = 4\n"
+        "uint8 INT32   = 5\nuint8 UINT32  = 6\nuint8 FLOAT32 = 7\nuint8 FLOAT64 = 8\n"
+        "string name\nuint32 offset\nuint8  datatype\nuint32 count\n"
+    ),
+    "sensor_msgs/PointCloud2": (
+        "std_msgs/Header header\nuint32 height\nuint32 width\nPointField[] fields\n"
+        "bool    is_bigendian\nuint32  point_step\nuint32  row_step\nuint8[] data\n"
+        "bool is_dense\n"
+    ),
+    "sensor_msgs/RegionOfInterest": (
+        "uint32 x_offset\nuint32 y_offset\nuint32 height\nuint32 width\nbool do_rectify\n"
+    ),
+    "sensor_msgs/CameraInfo": (
+        "std_msgs/Header header\nuint32 height\nuint32 width\nstring distortion_model\n"
+        "float64[] d\nfloat64[9]  k\nfloat64[9]  r\nfloat64[12] p\nuint32 binning_x\n"
+        "uint32 binning_y\nRegionOfInterest roi\n"
+    ),
+    "geometry_msgs/Vector3": "float64 x\nfloat64 y\nfloat64 z\n",
+    "geometry_msgs/Quaternion": "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n",
+    "geometry_msgs/Transform": "Vector3 translation\nQuaternion rotation\n",
+    "geometry_msgs/TransformStamped": (
+        "std_msgs/Header header\nstring child_frame_id\nTransform transform\n"
+    ),
+    "tf2_msgs/TFMessage": "geometry_msgs/TransformStamped[] transforms\n",
+    "mcaptools/PedestrianBox": (
+        "uint8 UNKNOWN = 0\nuint8 RGB = 1\nuint8 DEPTH = 2\nuint8 FUSED = 3\n"
+        "uint8 PREDICTED = 4\nuint8 TRUTH = 5\n"
+        "uint32 track_id\nfloat64 x_min\nfloat64 y_min\nfloat64 x_max\nfloat64 y_max\n"
+        "float64 score\nuint8 source\nfloat64 range_m\nfloat64 visibility\n"
+    ),
+    "mcaptools/PedestrianBoxes": "std_msgs/Header header\nPedestrianBox[] boxes\n",
+}
+
+_DEPENDENCIES: dict[str, tuple[str, ...]] = {
+    "std_msgs/Header": ("builtin_interfaces/Time",),
+    "sensor_msgs/Image": ("std_msgs/Header",),
+    "sensor_msgs/CompressedImage": ("std_msgs/Header",),
+    "sensor_msgs/PointCloud2": ("std_msgs/Header", "sensor_msgs/PointField"),
+    "sensor_msgs/CameraInfo": ("std_msgs/Header", "sensor_msgs/RegionOfInterest"),
+    "geometry_msgs/Transform": ("geometry_msgs/Vector3", "geometry_msgs/Quaternion"),
+    "geometry_msgs/TransformStamped": ("std_msgs/Header", "geometry_msgs/Transform"),
+    "tf2_msgs/TFMessage": ("geometry_msgs/TransformStamped",),
+    "mcaptools/PedestrianBoxes": ("std_msgs/Header", "mcaptools/PedestrianBox"),
+}
+
+
+def short_name(name: str) -> str:
+    """'pkg/msg/Type' -> 'pkg/Type' (names without the 'msg' part are returned unchanged)."""
+    parts = name.split("/")
+    if len(parts) == 3 and parts[1] == "msg":
+        return f"{parts[0]}/{parts[2]}"
+    return name
+
+
+def _dependency_order(name: str) -> list[str]:
+    """Every type `name` depends on, depth first, each once."""
+    order: list[str] = []
+
+    def visit(dep: str) -> None:
+        for child in _DEPENDENCIES.get(dep, ()):
+            if child not in order:
+                order.append(child)
+                visit(child)
+
+    visit(name)
+    return order
+
+
+def full_definition(name: str) -> str:
+    """The concatenated ros2msg text of message `name` ('pkg/msg/Type') and its dependencies."""
+    key = short_name(name)
+    parts = [_DEFINITIONS[key]]
+    for dep in _dependency_order(key):
+        parts.append(f"{DEFINITION_SEPARATOR}\nMSG: {dep}\n{_DEFINITIONS[dep]}")
+    return "".join(parts)
+
+
+class PointFieldType:
+    """sensor_msgs/PointField datatypes (signed first: swapped relative to foxglove)."""
+
+    INT8 = 1
+    UINT8 = 2
+    INT16 = 3
+    UINT16 = 4
+    INT32 = 5
+    UINT32 = 6
+    FLOAT32 = 7
+    FLOAT64 = 8
+
+
+@dataclass(frozen=True)
+class PointField:
+    """One sensor_msgs/PointField."""
+
+    name: str
+    offset: int
+    datatype: int
+    count: int = 1
+
+
+def _header(b: CdrBuilder, stamp_ns: int, frame_id: str) -> CdrBuilder:
+    return b.stamp_ns(stamp_ns).string(frame_id)
+
+
+def encode_image(
+    stamp_ns: int,
+    frame_id: str,
+    *,
+    height: int,
+    width: int,
+    encoding: str,
+    step: int,
+    data: bytes | memoryview,
+    is_bigendian: bool = False,
+) -> bytes:
+    """A sensor_msgs/msg/Image."""
+    b = _header(CdrBuilder(), stamp_ns, frame_id)
+    b.uint32(height).uint32(width).string(encoding).uint8(int(is_bigendian)).uint32(step)
+    return b.byte_sequence(data).getvalue()
+
+
+def encode_compressed_image(stamp_ns: int, frame_id: str, fmt: str, data: bytes) -> bytes:
+    """A sensor_msgs/msg/CompressedImage (`fmt` e.g. 'jpeg' or 'png')."""
+    return _header(CdrBuilder(), stamp_ns, frame_id).string(fmt).byte_sequence(data).getvalue()
+
+
+def encode_point_cloud2(
+    stamp_ns: int,
+    frame_id: str,
+    *,
+    height: int,
+    width: int,
+    fields: Sequence[PointField],
+    point_step: int,
+    row_step: int,
+    data: bytes | memoryview,
+    is_bigendian: bool = False,
+    is_dense: bool = True,
+) -> bytes:
+    """A sensor_msgs/msg/PointCloud2 with the given layout and raw `data`."""
+    b = _header(CdrBuilder(), stamp_ns, frame_id).uint32(height).uint32(width)
+    b.uint32(len(fields))
+    for f in fields:
+        b.string(f.name).uint32(f.offset).uint8(f.datatype).uint32(f.count)
+    b.uint8(int(is_bigendian)).uint32(point_step).uint32(row_step).byte_sequence(data)
+    return b.uint8(int(is_dense)).getvalue()
+
+
+def encode_camera_info(stamp_ns: int, calib: CameraCalibration) -> bytes:
+    """A sensor_msgs/msg/CameraInfo (binning 0, empty ROI)."""
+    b = _header(CdrBuilder(), stamp_ns, calib.frame_id).uint32(calib.height).uint32(calib.width)
+    b.string(calib.distortion_model).float64_sequence(np.asarray(calib.D, dtype=np.float64).ravel())
+    b.float64_array(np.asarray(calib.K, dtype=np.float64).reshape(9))
+    b.float64_array(np.asarray(calib.R, dtype=np.float64).reshape(9))
+    b.float64_array(np.asarray(calib.P, dtype=np.float64).reshape(12))
+    b.uint32(0).uint32(0)  # binning_x, binning_y
+    b.uint32(0).uint32(0).uint32(0).uint32(0).uint8(0)  # roi: offsets, size, do_rectify
+    return b.getvalue()
+
+
+def encode_tf_message(transforms: Sequence[Transform]) -> bytes:
+    """A tf2_msgs/msg/TFMessage (header.frame_id = parent, child_frame_id = child)."""
+    b = CdrBuilder().uint32(len(transforms))
+    for t in transforms:
+        _header(b, t.stamp_ns, t.parent_frame).string(t.child_frame)
+        b.float64_array(np.asarray(t.translation, dtype=np.float64).reshape(3))
+        b.float64_array(np.asarray(t.rotation, dtype=np.float64).reshape(4))
+    return b.getvalue()
+
+
+def encode_pedestrian_boxes(stamp_ns: int, frame_id: str, boxes: Boxes) -> bytes:
+    """A mcaptools/msg/PedestrianBoxes."""
+    b = _header(CdrBuilder(), stamp_ns, frame_id).uint32(len(boxes))
+    for i in range(len(boxes)):
+        b.uint32(int(boxes.track_id[i]))
+        for v in boxes.xyxy[i]:
+            b.float64(float(v))
+        b.float64(float(boxes.score[i])).uint8(int(boxes.source[i]))
+        b.float64(float(boxes.range_m[i])).float64(float(boxes.visibility[i]))
+    return b.getvalue()
