@@ -1,0 +1,405 @@
+"""MCAP in: a survey pass (what the log holds), then a stream of every record in log-time order.
+
+The survey reads the summary when the file has one and otherwise makes one linear pass; either
+way it decodes only calibrations and transforms, so static transforms and calibrations are known
+for the whole log before the first frame is processed. The streaming pass reads the file
+linearly (chunk by chunk, never the whole file) and puts messages back into log-time order
+within a bounded window.
+"""
+
+from __future__ import annotations
+
+import heapq
+import os
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import BinaryIO
+
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader
+from mcap.records import (
+    Attachment,
+    Channel,
+    DataEnd,
+    Footer,
+    Header,
+    Message,
+    Metadata,
+    Schema,
+    Statistics,
+)
+from mcap.stream_reader import StreamReader
+
+from mcaptools.errors import DecodeError, InputError
+from mcaptools.io.decode import Decoder, decoder_for
+from mcaptools.types import BoxesMessage, CameraCalibration, CameraFrame, LidarScan, Transform
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+STATIC_TRANSFORM_TOPICS = frozenset({"/tf_static"})
+
+# What a broken file can raise from inside the mcap library (truncation, bad lengths, bad CRCs).
+READ_ERRORS: tuple[type[BaseException], ...] = (McapError, EOFError, ValueError, OSError)
+try:  # zstandard raises its own error on a corrupt chunk
+    import zstandard
+
+    READ_ERRORS = (*READ_ERRORS, zstandard.ZstdError)
+except ImportError:  # pragma: no cover - zstandard is a dependency
+    pass
+
+
+@dataclass(frozen=True)
+class ReorderConfig:
+    """Bounds of the window that puts an unordered input back into log-time order.
+
+    A message is released once a message `window_ns` newer has been read, or once
+    `max_messages` are held; inputs disordered by more than that stay disordered.
+    """
+
+    window_ns: int = 2_000_000_000
+    max_messages: int = 4096
+
+
+@dataclass(frozen=True)
+class RawMessage:
+    """One input message, as it is in the file."""
+
+    channel_id: int
+    log_time_ns: int
+    publish_time_ns: int
+    sequence: int
+    data: bytes
+
+
+@dataclass(frozen=True)
+class RawAttachment:
+    log_time_ns: int
+    create_time_ns: int
+    name: str
+    media_type: str
+    data: bytes
+
+
+@dataclass(frozen=True)
+class RawMetadata:
+    name: str
+    metadata: dict[str, str]
+
+
+StreamItem = RawMessage | RawAttachment | RawMetadata
+Decoded = CameraFrame | LidarScan | CameraCalibration | list[Transform] | BoxesMessage
+
+
+@dataclass(frozen=True)
+class SchemaInfo:
+    id: int
+    name: str
+    encoding: str
+    data: bytes
+
+
+@dataclass(frozen=True)
+class ChannelInfo:
+    id: int
+    topic: str
+    message_encoding: str
+    schema_id: int
+    metadata: dict[str, str]
+    kind: str | None
+    """What the decoders make of it: image, scan, calibration, transforms, boxes, or None."""
+
+
+@dataclass
+class LogSurvey:
+    """What a log holds, known before its messages are processed."""
+
+    path: Path
+    size_bytes: int
+    profile: str
+    indexed: bool
+    schemas: list[SchemaInfo] = field(default_factory=list)
+    channels: list[ChannelInfo] = field(default_factory=list)
+    message_counts: dict[int, int] = field(default_factory=dict)
+    calibrations: dict[str, CameraCalibration] = field(default_factory=dict)
+    """First calibration of each calibration topic."""
+    transforms: list[Transform] = field(default_factory=list)
+    """Static transforms of the whole log, and the first sighting of every dynamic one."""
+    decode_errors: dict[str, int] = field(default_factory=dict)
+
+    def topics_of_kind(self, kind: str) -> list[str]:
+        return sorted({c.topic for c in self.channels if c.kind == kind})
+
+    def count(self, topic: str) -> int:
+        return sum(self.message_counts.get(c.id, 0) for c in self.channels if c.topic == topic)
+
+
+def check_mcap(path: Path) -> int:
+    """Size of `path`; InputError when it is missing, empty, a folder or not an MCAP."""
+    if not path.exists():
+        raise InputError(f"{path}: no such file")
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder; give an .mcap file")
+    size = path.stat().st_size
+    with path.open("rb") as f:
+        magic = f.read(len(MCAP_MAGIC))
+    if magic != MCAP_MAGIC:
+        what = "empty" if size == 0 else "not an MCAP file (no MCAP magic at its start)"
+        raise InputError(f"{path}: {what}; give a drive log recorded as MCAP")
+    return size
+
+
+class LogReader:
+    """Reads one MCAP file: `survey()` once, then `stream()` and `decode()`."""
+
+    def __init__(self, path: Path, reorder: ReorderConfig | None = None) -> None:
+        self.path = path
+        self.reorder = reorder or ReorderConfig()
+        self.size_bytes = check_mcap(path)
+        self._decoders: dict[int, Decoder | None] = {}
+        self._channels: dict[int, ChannelInfo] = {}
+        self._schemas: dict[int, SchemaInfo] = {}
+        self.truncated: str | None = None
+        """Why the streaming pass stopped early (a broken file), or None."""
+        self.decode_errors: dict[str, int] = {}
+
+    # --- survey ---------------------------------------------------------------------------
+
+    def survey(self) -> LogSurvey:
+        """Schemas, channels, counts, calibrations and transforms of the whole log."""
+        with self.path.open("rb") as f:
+            summary = _read_summary(f)
+        if summary is not None:
+            return self._survey_indexed(summary)
+        return self._survey_linear()
+
+    def _survey_indexed(self, summary: _Summary) -> LogSurvey:
+        survey = LogSurvey(self.path, self.size_bytes, summary.profile, indexed=True)
+        for schema in sorted(summary.schemas.values(), key=lambda s: s.id):
+            self._add_schema(schema)
+        for channel in sorted(summary.channels.values(), key=lambda c: c.id):
+            self._add_channel(channel)
+        survey.schemas = list(self._schemas.values())
+        survey.channels = list(self._channels.values())
+        survey.message_counts = dict(summary.message_counts)
+        wanted = [c.topic for c in survey.channels if c.kind in ("calibration", "transforms")]
+        if wanted:
+            with self.path.open("rb") as f:
+                reader = SeekingReader(f)
+                try:
+                    for _, channel, message in reader.iter_messages(topics=wanted):
+                        self._survey_message(survey, channel.id, message)
+                except READ_ERRORS:
+                    pass  # the streaming pass reports the damage
+        survey.decode_errors = dict(self.decode_errors)
+        self.decode_errors.clear()
+        return survey
+
+    def _survey_linear(self) -> LogSurvey:
+        survey = LogSurvey(self.path, self.size_bytes, "", indexed=False)
+        counts: dict[int, int] = {}
+        with self.path.open("rb") as f:
+            try:
+                for record in StreamReader(f).records:
+                    if isinstance(record, Header):
+                        survey.profile = record.profile
+                    elif isinstance(record, Schema):
+                        self._add_schema(record)
+                    elif isinstance(record, Channel):
+                        self._add_channel(record)
+                    elif isinstance(record, Message):
+                        counts[record.channel_id] = counts.get(record.channel_id, 0) + 1
+                        info = self._channels.get(record.channel_id)
+                        if info is not None and info.kind in ("calibration", "transforms"):
+                            self._survey_message(survey, record.channel_id, record)
+                    elif isinstance(record, DataEnd):
+                        break
+            except READ_ERRORS:
+                pass  # the streaming pass reports the damage
+        survey.schemas = list(self._schemas.values())
+        survey.channels = list(self._channels.values())
+        survey.message_counts = counts
+        survey.decode_errors = dict(self.decode_errors)
+        self.decode_errors.clear()
+        return survey
+
+    def _survey_message(self, survey: LogSurvey, channel_id: int, message: Message) -> None:
+        info = self._channels[channel_id]
+        raw = RawMessage(
+            channel_id,
+            message.log_time,
+            message.publish_time,
+            message.sequence,
+            bytes(message.data),
+        )
+        decoded = self.decode(raw)
+        if isinstance(decoded, CameraCalibration):
+            survey.calibrations.setdefault(info.topic, decoded)
+        elif isinstance(decoded, list):
+            static = info.topic in STATIC_TRANSFORM_TOPICS
+            known = {(t.parent_frame, t.child_frame) for t in survey.transforms}
+            for t in decoded:
+                edge = (t.parent_frame, t.child_frame)
+                if static or edge not in known:
+                    survey.transforms.append(_with_static(t, static))
+                    known.add(edge)
+
+    def _add_schema(self, schema: Schema) -> None:
+        if schema.id not in self._schemas:
+            self._schemas[schema.id] = SchemaInfo(
+                schema.id, schema.name, schema.encoding, bytes(schema.data)
+            )
+
+    def _add_channel(self, channel: Channel) -> None:
+        if channel.id in self._channels:
+            return
+        schema = self._schemas.get(channel.schema_id)
+        decoder = None
+        if schema is not None:
+            decoder = decoder_for(
+                channel.message_encoding, schema.name, schema.encoding, schema.data
+            )
+        self._decoders[channel.id] = decoder
+        self._channels[channel.id] = ChannelInfo(
+            channel.id,
+            channel.topic,
+            channel.message_encoding,
+            channel.schema_id,
+            dict(channel.metadata),
+            decoder.kind if decoder else None,
+        )
+
+    # --- streaming --------------------------------------------------------------------------
+
+    def stream(self) -> Iterator[StreamItem]:
+        """Every message, attachment and metadata record of the data section.
+
+        Messages come in log-time order (within the reorder window); ties keep file order.
+        A broken file ends the stream early and sets `truncated` to the reason.
+        """
+        held: list[tuple[int, int, RawMessage]] = []
+        counter = 0
+        newest = 0
+        for item in self._linear():
+            if not isinstance(item, RawMessage):
+                yield item
+                continue
+            heapq.heappush(held, (item.log_time_ns, counter, item))
+            counter += 1
+            newest = max(newest, item.log_time_ns)
+            while held and (
+                held[0][0] <= newest - self.reorder.window_ns
+                or len(held) > self.reorder.max_messages
+            ):
+                yield heapq.heappop(held)[2]
+        while held:
+            yield heapq.heappop(held)[2]
+
+    def _linear(self) -> Iterator[StreamItem]:
+        with self.path.open("rb") as f:
+            records = StreamReader(f).records
+            while True:
+                try:
+                    record = next(records)
+                except StopIteration:
+                    return
+                except READ_ERRORS as err:
+                    self.truncated = (
+                        f"unreadable after byte {f.tell()} of {self.size_bytes} ({_why(err)})"
+                    )
+                    return
+                item = self._item(record)
+                if item is not None:
+                    yield item
+                if isinstance(record, (DataEnd, Footer)):
+                    return
+
+    def _item(self, record: object) -> StreamItem | None:
+        if isinstance(record, Message):
+            return RawMessage(
+                record.channel_id,
+                record.log_time,
+                record.publish_time,
+                record.sequence,
+                bytes(record.data),
+            )
+        if isinstance(record, Schema):
+            self._add_schema(record)
+        elif isinstance(record, Channel):
+            self._add_channel(record)
+        elif isinstance(record, Attachment):
+            return RawAttachment(
+                record.log_time,
+                record.create_time,
+                record.name,
+                record.media_type,
+                bytes(record.data),
+            )
+        elif isinstance(record, Metadata):
+            return RawMetadata(record.name, dict(record.metadata))
+        return None
+
+    # --- decoding ---------------------------------------------------------------------------
+
+    def channel(self, channel_id: int) -> ChannelInfo | None:
+        return self._channels.get(channel_id)
+
+    def decode(self, message: RawMessage) -> Decoded | None:
+        """The decoded message, or None (not a kind we read, or undecodable: counted per topic)."""
+        decoder = self._decoders.get(message.channel_id)
+        if decoder is None:
+            return None
+        topic = self._channels[message.channel_id].topic
+        try:
+            return decoder.decode(message.data, topic, message.log_time_ns)
+        except DecodeError:
+            self.decode_errors[topic] = self.decode_errors.get(topic, 0) + 1
+            return None
+
+
+def _with_static(t: Transform, static: bool) -> Transform:
+    if t.static == static:
+        return t
+    return Transform(t.parent_frame, t.child_frame, t.stamp_ns, t.translation, t.rotation, static)
+
+
+def _why(err: BaseException) -> str:
+    text = str(err).strip() or type(err).__name__
+    return text.splitlines()[0][:120]
+
+
+@dataclass
+class _Summary:
+    profile: str
+    schemas: dict[int, Schema]
+    channels: dict[int, Channel]
+    message_counts: dict[int, int]
+
+
+def _read_summary(f: BinaryIO) -> _Summary | None:
+    """The summary of an indexed file with statistics, or None (then a linear survey runs)."""
+    try:
+        reader = SeekingReader(f)
+        header = reader.get_header()
+        summary = reader.get_summary()
+    except READ_ERRORS:
+        return None
+    if summary is None or summary.statistics is None:
+        return None
+    stats: Statistics = summary.statistics
+    if stats.channel_count != len(summary.channels) or stats.schema_count != len(summary.schemas):
+        return None
+    return _Summary(
+        header.profile,
+        dict(summary.schemas),
+        dict(summary.channels),
+        dict(stats.channel_message_counts),
+    )
+
+
+def file_size(path: Path) -> int:
+    return os.stat(path).st_size
+
+
+def iter_topics(survey: LogSurvey, kinds: Iterable[str]) -> list[ChannelInfo]:
+    wanted = set(kinds)
+    return [c for c in survey.channels if c.kind in wanted]

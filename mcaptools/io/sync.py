@@ -1,0 +1,147 @@
+"""Camera <-> LiDAR matching by header stamp, and the transform tree.
+
+`ScanMatcher` pairs each camera frame with the LiDAR scan nearest in stamp, within
+`max_skew_ns`, while the log streams by: a frame waits until a scan stamped at or after it has
+arrived (later scans can only be further away), or until the stream has moved `max_wait_ns`
+past it, and is then resolved, paired or not. Memory is bounded by those two windows.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from mcaptools.errors import InputError
+from mcaptools.types import CameraFrame, FloatArray, LidarScan, Transform
+
+
+@dataclass(frozen=True)
+class SyncConfig:
+    """`max_skew_ns`: farthest apart a camera and a scan stamp may be and still pair.
+    `max_wait_ns`: how far the stream (in log time) runs past a frame before it is resolved
+    with what has arrived. `keep_scans`: scans held for frames still to come."""
+
+    max_skew_ns: int = 50_000_000
+    max_wait_ns: int = 1_000_000_000
+    keep_scans: int = 8
+
+
+@dataclass(frozen=True)
+class SyncedPair:
+    """A camera frame and its nearest scan (None when no scan was within the skew)."""
+
+    camera: CameraFrame
+    scan: LidarScan | None
+    skew_ns: int | None
+    """scan stamp - camera stamp."""
+
+
+class ScanMatcher:
+    """Streams camera frames and scans in; yields resolved `SyncedPair`s in arrival order."""
+
+    def __init__(self, config: SyncConfig) -> None:
+        self.config = config
+        self._scans: deque[LidarScan] = deque(maxlen=config.keep_scans)
+        self._pending: deque[CameraFrame] = deque()
+
+    @property
+    def pending_log_time_ns(self) -> int | None:
+        """Log time of the oldest frame still waiting for its scan (None when none waits)."""
+        return min((f.log_time_ns for f in self._pending), default=None)
+
+    def add_camera(self, frame: CameraFrame) -> list[SyncedPair]:
+        self._pending.append(frame)
+        return self._resolve(frame.log_time_ns, final=False)
+
+    def add_scan(self, scan: LidarScan) -> list[SyncedPair]:
+        self._scans.append(scan)
+        return self._resolve(scan.log_time_ns, final=False)
+
+    def advance(self, log_time_ns: int) -> list[SyncedPair]:
+        """The stream has reached `log_time_ns`; resolve frames that waited long enough."""
+        return self._resolve(log_time_ns, final=False)
+
+    def finish(self) -> list[SyncedPair]:
+        return self._resolve(0, final=True)
+
+    def _resolve(self, now_ns: int, final: bool) -> list[SyncedPair]:
+        done: list[SyncedPair] = []
+        still: deque[CameraFrame] = deque()
+        for frame in self._pending:
+            ready = (
+                final
+                or any(s.stamp_ns >= frame.stamp_ns for s in self._scans)
+                or now_ns - frame.log_time_ns > self.config.max_wait_ns
+            )
+            if ready:
+                done.append(self._pair(frame))
+            else:
+                still.append(frame)
+        self._pending = still
+        return done
+
+    def _pair(self, frame: CameraFrame) -> SyncedPair:
+        best: LidarScan | None = None
+        for scan in self._scans:
+            if best is None or abs(scan.stamp_ns - frame.stamp_ns) < abs(
+                best.stamp_ns - frame.stamp_ns
+            ):
+                best = scan
+        if best is None or abs(best.stamp_ns - frame.stamp_ns) > self.config.max_skew_ns:
+            return SyncedPair(frame, None, None)
+        return SyncedPair(frame, best, best.stamp_ns - frame.stamp_ns)
+
+
+class TransformTree:
+    """Static transforms of the whole log plus the latest of each dynamic one.
+
+    `lookup(target, source)` gives the (4, 4) matrix that maps points in `source` into
+    `target`, composed along the tree (e.g. lidar -> base_link -> camera).
+    """
+
+    def __init__(self, transforms: list[Transform] | None = None) -> None:
+        self._edges: dict[str, Transform] = {}  # child frame -> transform to its parent
+        for t in transforms or []:
+            self.add(t)
+
+    def add(self, t: Transform) -> None:
+        known = self._edges.get(t.child_frame)
+        if known is not None and known.static and not t.static:
+            return  # a static edge is not overridden by a dynamic one of the same child
+        self._edges[t.child_frame] = t
+
+    def frames(self) -> set[str]:
+        return set(self._edges) | {t.parent_frame for t in self._edges.values()}
+
+    def _to_root(self, frame: str) -> list[str]:
+        chain = [frame]
+        while chain[-1] in self._edges:
+            parent = self._edges[chain[-1]].parent_frame
+            if parent in chain:
+                break  # a loop in the tree; stop at the repeat
+            chain.append(parent)
+        return chain
+
+    def lookup(self, target: str, source: str) -> FloatArray:
+        if target == source:
+            return np.eye(4)
+        up_source = self._to_root(source)
+        up_target = self._to_root(target)
+        common = next((f for f in up_source if f in up_target), None)
+        if common is None:
+            known = ", ".join(sorted(self.frames())) or "none"
+            raise InputError(
+                f"no transform from frame '{source}' to frame '{target}' (frames with "
+                f"transforms: {known}); the log needs /tf_static or /tf linking them"
+            )
+        source_to_common = self._chain_matrix(up_source[: up_source.index(common)])
+        target_to_common = self._chain_matrix(up_target[: up_target.index(common)])
+        return np.linalg.inv(target_to_common) @ source_to_common
+
+    def _chain_matrix(self, frames: list[str]) -> FloatArray:
+        m = np.eye(4)
+        for frame in frames:
+            m = self._edges[frame].matrix() @ m
+        return m

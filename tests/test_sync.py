@@ -1,0 +1,137 @@
+"""Camera <-> LiDAR pairing by stamp, and the transform tree."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mcaptools.errors import InputError
+from mcaptools.io.sync import ScanMatcher, SyncConfig, SyncedPair, TransformTree
+from mcaptools.types import CameraFrame, LidarScan, Transform
+
+MS = 1_000_000
+
+
+def cam(stamp_ns: int, log_ns: int | None = None) -> CameraFrame:
+    return CameraFrame(
+        "/cam",
+        "cam",
+        stamp_ns,
+        stamp_ns if log_ns is None else log_ns,
+        np.zeros((2, 2, 3), np.uint8),
+    )
+
+
+def scan(stamp_ns: int, log_ns: int | None = None) -> LidarScan:
+    return LidarScan(
+        "/lidar",
+        "lidar",
+        stamp_ns,
+        stamp_ns if log_ns is None else log_ns,
+        np.zeros((0, 3), np.float32),
+    )
+
+
+def run(events: list[CameraFrame | LidarScan], config: SyncConfig) -> list[SyncedPair]:
+    """Feeds events in log-time order, as the reader does."""
+    m = ScanMatcher(config)
+    out: list[SyncedPair] = []
+    for e in sorted(events, key=lambda e: e.log_time_ns):
+        out += m.add_camera(e) if isinstance(e, CameraFrame) else m.add_scan(e)
+    return out + m.finish()
+
+
+def test_pairs_with_the_nearest_scan() -> None:
+    pairs = run([scan(0), cam(40 * MS), scan(100 * MS), cam(90 * MS)], SyncConfig())
+    by_cam = {p.camera.stamp_ns: p for p in pairs}
+    assert by_cam[40 * MS].scan is not None and by_cam[40 * MS].scan.stamp_ns == 0
+    assert by_cam[90 * MS].skew_ns == 10 * MS
+
+
+def test_frame_without_close_scan_is_unpaired_not_dropped() -> None:
+    pairs = run([scan(0), cam(200 * MS), scan(400 * MS)], SyncConfig(max_skew_ns=50 * MS))
+    assert len(pairs) == 1 and pairs[0].scan is None and pairs[0].skew_ns is None
+
+
+def test_late_camera_messages_still_pair() -> None:
+    # the camera's log time lags its stamp by 300 ms (a slow driver)
+    events: list[CameraFrame | LidarScan] = [scan(t * 100 * MS) for t in range(10)]
+    events += [cam(t * 100 * MS + 5 * MS, t * 100 * MS + 300 * MS) for t in range(8)]
+    pairs = run(events, SyncConfig())
+    assert len(pairs) == 8
+    assert all(p.skew_ns == -5 * MS for p in pairs)
+
+
+def test_frame_resolves_once_the_stream_moves_on() -> None:
+    m = ScanMatcher(SyncConfig(max_wait_ns=500 * MS))
+    assert m.add_camera(cam(0)) == []
+    assert m.pending_log_time_ns == 0
+    assert m.advance(400 * MS) == []
+    (pair,) = m.advance(600 * MS)
+    assert pair.scan is None and m.pending_log_time_ns is None
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    cams=st.lists(st.integers(0, 2_000), max_size=30),
+    scans=st.lists(st.integers(0, 2_000), max_size=30, unique=True),
+    skew=st.integers(0, 200),
+    latency=st.integers(0, 150),
+)
+def test_sync_properties(cams: list[int], scans: list[int], skew: int, latency: int) -> None:
+    """Never pairs further apart than the tolerance; always the nearest scan; each frame once."""
+    config = SyncConfig(max_skew_ns=skew * MS, keep_scans=64)
+    events: list[CameraFrame | LidarScan] = [cam(c * MS, (c + latency) * MS) for c in cams]
+    events += [scan(s * MS) for s in sorted(scans)]
+    pairs = run(events, config)
+    assert sorted(p.camera.stamp_ns for p in pairs) == sorted(c * MS for c in cams)
+    for p in pairs:
+        nearest = min((abs(s * MS - p.camera.stamp_ns) for s in scans), default=None)
+        if p.scan is None:
+            assert nearest is None or nearest > config.max_skew_ns
+        else:
+            assert abs(p.scan.stamp_ns - p.camera.stamp_ns) <= config.max_skew_ns
+            assert abs(p.scan.stamp_ns - p.camera.stamp_ns) == nearest
+
+
+def tf(
+    parent: str,
+    child: str,
+    xyz: tuple[float, float, float],
+    quat: tuple[float, float, float, float] = (0, 0, 0, 1),
+    static: bool = True,
+) -> Transform:
+    return Transform(parent, child, 0, np.array(xyz, float), np.array(quat, float), static)
+
+
+def test_transform_chain_composes() -> None:
+    tree = TransformTree(
+        [
+            tf("base_link", "lidar", (1.0, 0.0, 2.0)),
+            # camera optical frame: z forward (= base x), x right (= base -y), y down (= base -z)
+            tf("base_link", "camera", (1.5, 0.0, 1.5), (-0.5, 0.5, -0.5, 0.5)),
+        ]
+    )
+    lidar_to_cam = tree.lookup("camera", "lidar")
+    point_in_lidar = np.array([10.0, 1.0, -0.5, 1.0])  # 10 m ahead, 1 m left, 0.5 m down
+    p = lidar_to_cam @ point_in_lidar
+    # in base: (11, 1, 1.5); relative to the camera: 9.5 ahead, 1 left, 0 up
+    np.testing.assert_allclose(p[:3], [-1.0, 0.0, 9.5], atol=1e-9)
+    np.testing.assert_allclose(tree.lookup("lidar", "camera") @ lidar_to_cam, np.eye(4), atol=1e-12)
+
+
+def test_missing_transform_lists_frames() -> None:
+    tree = TransformTree([tf("base_link", "lidar", (0, 0, 0))])
+    with pytest.raises(InputError, match="no transform from frame 'lidar' to frame 'cam'"):
+        tree.lookup("cam", "lidar")
+
+
+def test_dynamic_transform_does_not_override_static() -> None:
+    tree = TransformTree([tf("base_link", "lidar", (1, 0, 0))])
+    tree.add(tf("base_link", "lidar", (5, 0, 0), static=False))
+    assert tree.lookup("base_link", "lidar")[0, 3] == 1.0
+    tree.add(tf("base_link", "cam", (2, 0, 0), static=False))
+    tree.add(tf("base_link", "cam", (3, 0, 0), static=False))
+    assert tree.lookup("base_link", "cam")[0, 3] == 3.0
