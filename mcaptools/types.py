@@ -123,7 +123,9 @@ class Boxes:
             raise ValueError(f"Boxes.xyxy must have shape (N, 4), got {self.xyxy.shape}")
         for name in ("score", "track_id", "source", "range_m", "visibility"):
             if getattr(self, name).shape != (n,):
-                raise ValueError(f"Boxes.{name} must have shape ({n},), got {getattr(self, name).shape}")
+                raise ValueError(
+                    f"Boxes.{name} must have shape ({n},), got {getattr(self, name).shape}"
+                )
 
     def __len__(self) -> int:
         return len(self.xyxy)
@@ -145,18 +147,19 @@ class Boxes:
         b = np.asarray(xyxy, dtype=np.float64).reshape(-1, 4)
         n = len(b)
 
-        def col(v: npt.ArrayLike | None, fill: float, dtype: type) -> npt.NDArray[np.generic]:
-            if v is None:
-                return np.full(n, fill, dtype=dtype)
-            return np.asarray(v, dtype=dtype).reshape(n)
+        def floats(v: npt.ArrayLike | None, fill: float) -> FloatArray:
+            return np.full(n, fill) if v is None else np.asarray(v, np.float64).reshape(n)
+
+        def ints(v: npt.ArrayLike | None, fill: int) -> IntArray:
+            return np.full(n, fill, np.int64) if v is None else np.asarray(v, np.int64).reshape(n)
 
         return Boxes(
             xyxy=b,
-            score=col(score, 1.0, np.float64),
-            track_id=col(track_id, 0, np.int64),
-            source=col(source, BoxSource.UNKNOWN, np.int64),
-            range_m=col(range_m, 0.0, np.float64),
-            visibility=col(visibility, 0.0, np.float64),
+            score=floats(score, 1.0),
+            track_id=ints(track_id, 0),
+            source=ints(source, BoxSource.UNKNOWN),
+            range_m=floats(range_m, 0.0),
+            visibility=floats(visibility, 0.0),
         )
 
 

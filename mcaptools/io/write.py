@@ -200,7 +200,7 @@ class AnnotatedWriter:
 
     def finish(self) -> None:
         self.flush_before(None)
-        self._writer.finish()
+        self._writer.finish()  # type: ignore[no-untyped-call]
 
 
 @contextmanager

@@ -9,6 +9,8 @@ from google.protobuf.timestamp_pb2 import Timestamp
 from mcaptools.schemas.mcaptools.pedestrian_boxes_pb2 import PedestrianBox, PedestrianBoxes
 from mcaptools.types import Boxes, Float32Array, UInt8Array
 
+__all__ = ["PedestrianBoxes", "RawImage", "depth_image", "pedestrian_boxes", "rgb_image"]
+
 NS_PER_S = 1_000_000_000
 
 

@@ -1,0 +1,361 @@
+"""Command line: `ped-annotate` and `mcaptools`. The only module that prints or picks exit codes.
+
+Exit codes (DESIGN.md): 0 done; 2 bad usage or unusable input (one line, no traceback);
+3 done, but part of the input was unreadable; 1 anything else.
+"""
+
+from __future__ import annotations
+
+import os
+import traceback
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from enum import Enum
+from pathlib import Path
+from statistics import median
+from typing import Annotated, NoReturn, TypeVar
+
+import typer
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table
+
+from mcaptools import __version__
+from mcaptools.errors import InputError, McapToolsError, OutputError, UsageError
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_PARTIAL = 0, 1, 2, 3
+T = TypeVar("T")
+
+
+def _err() -> Console:
+    return Console(stderr=True, highlight=False)
+
+
+def _out() -> Console:
+    return Console(highlight=False)
+
+
+def _fail(message: str, code: int) -> NoReturn:
+    _err().print(f"error: {message}", markup=False, soft_wrap=True)
+    raise typer.Exit(code)
+
+
+def _guarded(work: Callable[[], T]) -> T:
+    """Runs `work`, turning our errors into one line and an exit code, never a traceback."""
+    try:
+        return work()
+    except (UsageError, InputError, OutputError) as err:
+        _fail(str(err), EXIT_BAD_INPUT)
+    except McapToolsError as err:
+        _fail(str(err), EXIT_FAILED)
+    except KeyboardInterrupt:
+        _fail("interrupted; no output was written", EXIT_FAILED)
+    except typer.Exit:
+        raise
+    except Exception as err:  # a bug: still one line, the traceback only on request
+        if os.environ.get("MCAPTOOLS_DEBUG"):
+            traceback.print_exc()
+        _fail(
+            f"internal error: {type(err).__name__}: {err} "
+            "(set MCAPTOOLS_DEBUG=1 for the traceback and report it)",
+            EXIT_FAILED,
+        )
+
+
+@contextmanager
+def _progress(quiet: bool, what: str) -> Iterator[Callable[[int, int], None]]:
+    """A rich progress bar on a terminal (frames, frames/s, ETA); nothing otherwise."""
+    if quiet or not _err().is_terminal:
+        yield lambda done, total: None
+        return
+    columns = (
+        TextColumn(f"[bold]{what}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[rate]}"),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, console=_err(), transient=True) as bar:
+        task = bar.add_task(what, total=None, rate="")
+
+        def update(done: int, total: int) -> None:
+            elapsed = bar.tasks[0].elapsed or 0.0
+            rate = f"{done / elapsed:.1f} frames/s" if elapsed > 0 else ""
+            bar.update(task, completed=done, total=max(total, done), rate=rate)
+
+        yield update
+
+
+# --- ped-annotate -----------------------------------------------------------------------------
+
+annotate_app = typer.Typer(
+    add_completion=False, pretty_exceptions_enable=False, rich_markup_mode=None
+)
+
+
+@annotate_app.command(
+    help=(
+        "Annotate a drive log with pedestrians. Reads IN (MCAP with camera images, their "
+        "calibration, LiDAR scans and transforms), writes OUT: every record of IN unchanged plus "
+        "LiDAR depth images projected into each camera (C/depth, C/depth_color) and the spherical "
+        "range image of each scan (L/range_image). OUT is written atomically."
+    )
+)
+def ped_annotate(
+    input_path: Annotated[Path, typer.Argument(metavar="IN", help="Input MCAP drive log.")],
+    output_path: Annotated[Path, typer.Argument(metavar="OUT", help="Output MCAP (not IN).")],
+    camera: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--camera",
+            help="Camera image topic to process (repeatable). Default: every image "
+            "topic that has a calibration topic in its namespace.",
+        ),
+    ] = None,
+    lidar: Annotated[
+        str | None,
+        typer.Option(help="LiDAR point-cloud topic. Default: the log's only point-cloud topic."),
+    ] = None,
+    max_skew_ms: Annotated[
+        float,
+        typer.Option(
+            help="Pair a camera frame with the LiDAR scan nearest in header stamp only if they "
+            "are at most this far apart; frames with no scan that close are counted as unpaired.",
+            min=0.0,
+        ),
+    ] = 50.0,
+    max_range: Annotated[
+        float,
+        typer.Option(
+            "--max-range",
+            help="Range in metres at the end of the grey and jet depth scales.",
+            min=0.1,
+        ),
+    ] = 80.0,
+    range_rows: Annotated[
+        int | None,
+        typer.Option(
+            help="Rows (elevation bins) of the range image. Default: fitted to the scanner.", min=1
+        ),
+    ] = None,
+    range_cols: Annotated[
+        int | None,
+        typer.Option(
+            help="Columns (azimuth bins) of the range image. Default: fitted to the scanner.", min=1
+        ),
+    ] = None,
+    only_annotations: Annotated[
+        bool,
+        typer.Option(
+            help="Write only the new channels (a sidecar to open beside IN in Foxglove); use it "
+            "for ROS 2 bags, which must not mix encodings."
+        ),
+    ] = False,
+    quiet: Annotated[
+        bool, typer.Option("--quiet", "-q", help="No progress bar and no summary table.")
+    ] = False,
+) -> None:
+    from mcaptools.io.sync import SyncConfig
+    from mcaptools.pipeline import PipelineConfig, annotate_log
+
+    config = PipelineConfig(
+        cameras=tuple(camera or ()),
+        lidar=lidar,
+        sync=SyncConfig(max_skew_ns=round(max_skew_ms * 1e6)),
+        depth_max_range_m=max_range,
+        range_rows=range_rows,
+        range_cols=range_cols,
+        only_annotations=only_annotations,
+    )
+    with _progress(quiet, "ped-annotate") as progress:
+        report = _guarded(lambda: annotate_log(input_path, output_path, config, progress))
+    if not quiet:
+        _print_report(report)
+    if report.partial:
+        lost = []
+        if report.truncated:
+            lost.append(f"the file is {report.truncated}; frames before the break were processed")
+        if report.decode_errors:
+            lost.append(
+                "undecodable messages skipped: "
+                + ", ".join(f"{n} on {t}" for t, n in sorted(report.decode_errors.items()))
+            )
+        _err().print(f"warning: {input_path}: " + "; ".join(lost), markup=False)
+        raise typer.Exit(EXIT_PARTIAL)
+
+
+def _print_report(report: object) -> None:
+    from mcaptools.pipeline import RunReport
+
+    assert isinstance(report, RunReport)
+    table = Table(title=f"ped-annotate {report.input_path.name} -> {report.output_path.name}")
+    for col in ("camera", "frames", "paired", "unpaired", "median skew ms", "worst skew ms"):
+        table.add_column(col, justify="right" if col != "camera" else "left")
+    for topic, stats in report.cameras.items():
+        skews = [abs(s) / 1e6 for s in stats.skews_ns]
+        table.add_row(
+            topic,
+            str(stats.frames),
+            str(stats.paired),
+            str(stats.unpaired),
+            f"{median(skews):.1f}" if skews else "-",
+            f"{max(skews):.1f}" if skews else "-",
+        )
+    _out().print(table)
+    stages = Table(title="time per stage")
+    for col in ("stage", "seconds", "share"):
+        stages.add_column(col, justify="left" if col == "stage" else "right")
+    total = sum(report.stage_s.values()) or 1.0
+    for name, seconds in sorted(report.stage_s.items(), key=lambda kv: -kv[1]):
+        stages.add_row(name, f"{seconds:.2f}", f"{100 * seconds / total:.0f}%")
+    _out().print(stages)
+    rate = report.frames / report.wall_s if report.wall_s > 0 else 0.0
+    _out().print(
+        f"{report.frames} frames, {report.scans} scans of {report.sensors.lidar} in "
+        f"{report.wall_s:.2f} s ({rate:.1f} frames/s); {report.input_bytes / 1e6:.1f} MB in, "
+        f"{report.output_bytes / 1e6:.1f} MB out",
+        markup=False,
+        soft_wrap=True,
+    )
+
+
+# --- mcaptools ----------------------------------------------------------------------------------
+
+app = typer.Typer(
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+    no_args_is_help=True,
+    help="mcaptools: the toolkit around ped-annotate.",
+)
+convert_app = typer.Typer(no_args_is_help=True, help="Convert datasets into MCAP drive logs.")
+app.add_typer(convert_app, name="convert")
+
+
+class Lighting(str, Enum):
+    day = "day"
+    dusk = "dusk"
+    night = "night"
+
+
+class Encoding(str, Enum):
+    foxglove = "foxglove"
+    ros2 = "ros2"
+
+
+@app.command(help="Write a synthetic drive log with ground truth (deterministic by --seed).")
+def simulate(
+    output_path: Annotated[Path, typer.Argument(metavar="OUT", help="Output MCAP.")],
+    seed: Annotated[int, typer.Option(help="Random seed: same seed, same bytes.")] = 0,
+    frames: Annotated[int, typer.Option(help="Camera frames (and LiDAR scans).", min=1)] = 40,
+    lighting: Annotated[
+        Lighting, typer.Option(help="day, dusk, or night (dark, noisy, lit by the headlights).")
+    ] = Lighting.day,
+    encoding: Annotated[
+        Encoding, typer.Option(help="foxglove (protobuf) or ros2 (CDR) messages.")
+    ] = Encoding.foxglove,
+    pedestrians: Annotated[int, typer.Option(help="Pedestrians in the street.", min=0)] = 6,
+    width: Annotated[int, typer.Option(help="Image width in pixels.", min=16)] = 640,
+    height: Annotated[int, typer.Option(help="Image height in pixels.", min=16)] = 360,
+) -> None:
+    from mcaptools.sim import SimConfig, write_simulated_log
+
+    config = SimConfig(
+        seed=seed,
+        frames=frames,
+        lighting=lighting.value,
+        encoding=encoding.value,
+        pedestrians=pedestrians,
+        width=width,
+        height=height,
+    )
+    summary = _guarded(lambda: _atomic(output_path, lambda p: write_simulated_log(p, config)))
+    _out().print(f"wrote {output_path}: {summary}", markup=False)
+
+
+@convert_app.command(
+    "kitti",
+    help=(
+        "Convert a KITTI raw drive (image_02 + velodyne_points + calib files) or KITTI object "
+        "folder (image_2, velodyne, calib, label_2: pedestrian labels become ground truth)."
+    ),
+)
+def convert_kitti(
+    source: Annotated[Path, typer.Argument(metavar="DIR", help="KITTI folder.")],
+    output_path: Annotated[Path, typer.Argument(metavar="OUT", help="Output MCAP.")],
+    encoding: Annotated[Encoding, typer.Option(help="foxglove or ros2.")] = Encoding.foxglove,
+) -> None:
+    from mcaptools.convert.kitti import convert_kitti as convert
+
+    summary = _guarded(lambda: _atomic(output_path, lambda p: convert(source, p, encoding.value)))
+    _out().print(f"wrote {output_path}: {summary}", markup=False)
+
+
+def _atomic(out: Path, write: Callable[[Path], T]) -> T:
+    """Runs a writer of a whole file on a temporary path, renamed onto `out` when done."""
+    from mcaptools.io.write import atomic_path
+
+    with atomic_path(out) as tmp:
+        return write(tmp)
+
+
+@app.command(help="Topics, counts, the sensors and calibrations found, and sync statistics.")
+def info(
+    input_path: Annotated[Path, typer.Argument(metavar="IN", help="MCAP drive log.")],
+    max_skew_ms: Annotated[
+        float, typer.Option(help="Sync tolerance, as in ped-annotate.", min=0.0)
+    ] = 50.0,
+) -> None:
+    from mcaptools.io.sync import SyncConfig
+    from mcaptools.pipeline import inspect_log
+
+    log = _guarded(
+        lambda: inspect_log(input_path, SyncConfig(max_skew_ns=round(max_skew_ms * 1e6)))
+    )
+    survey = log.survey
+    table = Table(
+        title=f"{input_path} ({survey.size_bytes / 1e6:.1f} MB, "
+        f"{'indexed' if survey.indexed else 'not indexed'}"
+        f"{', profile ' + survey.profile if survey.profile else ''})"
+    )
+    for col in ("topic", "schema", "encoding", "messages", "kind"):
+        table.add_column(col, justify="right" if col == "messages" else "left")
+    names = {s.id: s.name for s in survey.schemas}
+    for ch in survey.channels:
+        table.add_row(
+            ch.topic,
+            names.get(ch.schema_id, "-"),
+            ch.message_encoding,
+            str(survey.message_counts.get(ch.id, 0)),
+            ch.kind or "-",
+        )
+    _out().print(table)
+    for line in log.lines():
+        _out().print(line, markup=False)
+
+
+@app.callback(invoke_without_command=True)
+def _main(
+    version: Annotated[bool, typer.Option("--version", help="Print the version.")] = False,
+) -> None:
+    if version:
+        _out().print(f"mcaptools {__version__}")
+        raise typer.Exit(0)
+
+
+def ped_annotate_main() -> None:
+    annotate_app(prog_name="ped-annotate")
+
+
+def mcaptools_main() -> None:
+    app(prog_name="mcaptools")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    mcaptools_main()

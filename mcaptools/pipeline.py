@@ -1,0 +1,401 @@
+"""Wires the stages of ped-annotate; the only module that knows all of them.
+
+read (survey, then stream) -> sync (camera <-> LiDAR by stamp) -> depth (range image,
+projection into each camera) -> [detect -> fuse -> track: later stages] -> write
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from mcaptools import depth
+from mcaptools.errors import InputError, UsageError
+from mcaptools.io import protos
+from mcaptools.io.read import LogReader, LogSurvey, RawMessage, ReorderConfig
+from mcaptools.io.sync import ScanMatcher, SyncConfig, SyncedPair, TransformTree
+from mcaptools.io.write import AnnotatedWriter, RunInfo, atomic_output
+from mcaptools.types import CameraCalibration, CameraFrame, LidarScan
+
+ProgressFn = Callable[[int, int], None]
+"""progress(camera frames done, camera frames in the log)."""
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Every option of a ped-annotate run; recorded in the output's metadata."""
+
+    cameras: tuple[str, ...] = ()
+    """Camera image topics to process; empty = every image topic with a calibration."""
+    lidar: str | None = None
+    """LiDAR topic; None = the only point-cloud topic of the log."""
+    sync: SyncConfig = field(default_factory=SyncConfig)
+    reorder: ReorderConfig = field(default_factory=ReorderConfig)
+    depth_max_range_m: float = 80.0
+    """Range that maps to the end of the grey and jet scales."""
+    range_rows: int | None = None
+    """Rows (elevation bins) of the range image; None = fitted to the first scan."""
+    range_cols: int | None = None
+    """Columns (azimuth bins) of the range image; None = fitted to the first scan."""
+    only_annotations: bool = False
+    """Write the new channels alone (a sidecar), not the copy of the input."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Sensors:
+    """The topics a run processes: each camera with its calibration topic, and the LiDAR."""
+
+    cameras: dict[str, str]
+    lidar: str
+
+
+@dataclass
+class CameraStats:
+    frames: int = 0
+    paired: int = 0
+    unpaired: int = 0
+    skews_ns: list[int] = field(default_factory=list)
+
+
+@dataclass
+class RunReport:
+    """What a run did, for the summary table and the exit code."""
+
+    input_path: Path
+    output_path: Path
+    sensors: Sensors
+    scans: int = 0
+    cameras: dict[str, CameraStats] = field(default_factory=dict)
+    stage_s: dict[str, float] = field(default_factory=dict)
+    decode_errors: dict[str, int] = field(default_factory=dict)
+    truncated: str | None = None
+    input_bytes: int = 0
+    output_bytes: int = 0
+    wall_s: float = 0.0
+
+    @property
+    def frames(self) -> int:
+        return sum(c.frames for c in self.cameras.values())
+
+    @property
+    def partial(self) -> bool:
+        """Part of the input was unreadable (exit 3)."""
+        return self.truncated is not None or bool(self.decode_errors)
+
+
+def select_sensors(survey: LogSurvey, cameras: tuple[str, ...], lidar: str | None) -> Sensors:
+    """The camera and LiDAR topics to process; InputError listing what was found otherwise."""
+    images = survey.topics_of_kind("image")
+    calibrations = survey.topics_of_kind("calibration")
+    scans = survey.topics_of_kind("scan")
+    found = (
+        f"image topics: {_names(images)}; calibration topics: {_names(calibrations)}; "
+        f"point-cloud topics: {_names(scans)}"
+    )
+    for topic in cameras:
+        if topic not in images:
+            raise UsageError(f"{survey.path}: --camera {topic} is not an image topic ({found})")
+    chosen: dict[str, str] = {}
+    for topic in cameras or tuple(images):
+        calib = _calibration_topic(topic, images, calibrations)
+        if calib is not None:
+            chosen[topic] = calib
+        elif cameras:
+            raise InputError(f"{survey.path}: camera {topic} has no calibration topic ({found})")
+    if not chosen:
+        raise InputError(
+            f"{survey.path}: no camera with a calibration ({found}); "
+            "a camera needs CameraInfo or CameraCalibration beside its images"
+        )
+    if lidar is not None and lidar not in scans:
+        raise UsageError(f"{survey.path}: --lidar {lidar} is not a point-cloud topic ({found})")
+    if lidar is None:
+        if len(scans) != 1:
+            what = "no LiDAR" if not scans else "several LiDARs; choose one with --lidar"
+            raise InputError(f"{survey.path}: {what} ({found})")
+        lidar = scans[0]
+    return Sensors(chosen, lidar)
+
+
+def _names(topics: list[str]) -> str:
+    return ", ".join(topics) if topics else "none"
+
+
+def _calibration_topic(image: str, images: list[str], calibrations: list[str]) -> str | None:
+    """The calibration topic in the image topic's namespace (the longest shared prefix)."""
+    if len(images) == 1 and len(calibrations) == 1:
+        return calibrations[0]
+    best, best_len = None, 0
+    for calib in calibrations:
+        namespace = calib.rsplit("/", 1)[0]
+        if image.startswith(namespace + "/") and len(namespace) > best_len:
+            best, best_len = calib, len(namespace)
+    return best
+
+
+class _Stages:
+    """Wall time per stage, accumulated."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+
+    @contextmanager
+    def __call__(self, name: str) -> Iterator[None]:
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
+
+    def timed(self, name: str, items: Iterator[Any]) -> Iterator[Any]:
+        while True:
+            with self(name):
+                item = next(items, None)
+            if item is None:
+                return
+            yield item
+
+
+class _Run:
+    """State of one run: the writer, the transform tree, the matcher, current calibrations."""
+
+    def __init__(
+        self,
+        reader: LogReader,
+        survey: LogSurvey,
+        sensors: Sensors,
+        config: PipelineConfig,
+        writer: AnnotatedWriter,
+        report: RunReport,
+        stages: _Stages,
+    ) -> None:
+        self.reader, self.survey, self.sensors, self.config = reader, survey, sensors, config
+        self.writer, self.report, self.stages = writer, report, stages
+        self.tree = TransformTree(survey.transforms)
+        self.matcher = ScanMatcher(config.sync)
+        self.calibrations: dict[str, CameraCalibration] = dict(survey.calibrations)
+        self.range_config: depth.RangeImageConfig | None = None
+        self.calib_to_camera = {calib: cam for cam, calib in sensors.cameras.items()}
+        for camera in sensors.cameras:
+            writer.add_channel(f"{camera}/depth", protos.RawImage)
+            writer.add_channel(f"{camera}/depth_color", protos.RawImage)
+            report.cameras[camera] = CameraStats()
+        writer.add_channel(f"{sensors.lidar}/range_image", protos.RawImage)
+
+    def route(self, message: RawMessage) -> list[SyncedPair]:
+        """Decodes a message the run needs and feeds it to its stage."""
+        channel = self.reader.channel(message.channel_id)
+        if channel is None:
+            return []
+        topic = channel.topic
+        wanted = (
+            topic in self.sensors.cameras
+            or topic == self.sensors.lidar
+            or topic in self.calib_to_camera
+            or channel.kind == "transforms"
+        )
+        if not wanted:
+            return self.matcher.advance(message.log_time_ns)
+        with self.stages("decode"):
+            decoded = self.reader.decode(message)
+        with self.stages("sync"):
+            if isinstance(decoded, CameraFrame):
+                self.report.cameras[topic].frames += 1
+                return self.matcher.add_camera(decoded)
+            if isinstance(decoded, LidarScan):
+                self.report.scans += 1
+                self.write_range_image(decoded)
+                return self.matcher.add_scan(decoded)
+            if isinstance(decoded, CameraCalibration):
+                self.calibrations[topic] = decoded
+            elif isinstance(decoded, list):
+                for t in decoded:
+                    self.tree.add(t)
+            return self.matcher.advance(message.log_time_ns)
+
+    def write_range_image(self, scan: LidarScan) -> None:
+        with self.stages("depth"):
+            if self.range_config is None:
+                self.range_config = self.fit_range_image(scan)
+            image = depth.range_image(scan.points, self.range_config)
+        with self.stages("write"):
+            self.writer.annotate(
+                f"{scan.topic}/range_image",
+                scan.log_time_ns,
+                protos.depth_image(image, scan.frame_id, scan.stamp_ns),
+            )
+
+    def fit_range_image(self, scan: LidarScan) -> depth.RangeImageConfig:
+        """The range image size: fitted to the first scan, with the rows/cols asked for."""
+        fitted = depth.RangeImageConfig.for_points(
+            scan.points, max_range_m=self.config.depth_max_range_m
+        )
+        return replace(
+            fitted,
+            rows=self.config.range_rows or fitted.rows,
+            cols=self.config.range_cols or fitted.cols,
+        )
+
+    def process(self, pair: SyncedPair) -> None:
+        """The per-frame work on a resolved camera frame."""
+        frame = pair.camera
+        stats = self.report.cameras[frame.topic]
+        if pair.scan is None or pair.skew_ns is None:
+            stats.unpaired += 1
+            return
+        stats.paired += 1
+        stats.skews_ns.append(pair.skew_ns)
+        calib = self.calibrations.get(self.sensors.cameras[frame.topic])
+        if calib is None:
+            raise InputError(
+                f"{self.survey.path}: camera {frame.topic} has no calibration "
+                f"message before t={frame.log_time_ns} ns"
+            )
+        with self.stages("depth"):
+            camera_frame = calib.frame_id or frame.frame_id
+            transform = self.tree.lookup(camera_frame, pair.scan.frame_id)
+            x_s = depth.project_to_camera(pair.scan.points, transform, calib)
+            color = depth.depth_to_jet(x_s, self.config.depth_max_range_m)
+        with self.stages("write"):
+            self.writer.annotate(
+                f"{frame.topic}/depth",
+                frame.log_time_ns,
+                protos.depth_image(x_s, frame.frame_id, frame.stamp_ns),
+            )
+            self.writer.annotate(
+                f"{frame.topic}/depth_color",
+                frame.log_time_ns,
+                protos.rgb_image(color, frame.frame_id, frame.stamp_ns),
+            )
+
+
+def annotate_log(
+    in_path: Path, out_path: Path, config: PipelineConfig, progress: ProgressFn | None = None
+) -> RunReport:
+    """ped-annotate: reads IN, writes OUT (atomically) with the annotation channels."""
+    start = time.perf_counter()
+    stages = _Stages()
+    reader = LogReader(in_path, config.reorder)
+    with stages("read"):
+        survey = reader.survey()
+    sensors = select_sensors(survey, config.cameras, config.lidar)
+    report = RunReport(in_path, out_path, sensors, input_bytes=survey.size_bytes)
+    total = sum(survey.count(c) for c in sensors.cameras)
+    run_info = RunInfo(in_path, survey.size_bytes, config.to_dict())
+    with atomic_output(out_path, (in_path,)) as stream:
+        writer = AnnotatedWriter(stream, survey, run_info, only_annotations=config.only_annotations)
+        run = _Run(reader, survey, sensors, config, writer, report, stages)
+        done = 0
+        for item in stages.timed("read", reader.stream()):
+            with stages("write"):
+                writer.copy(item)
+            pairs = run.route(item) if isinstance(item, RawMessage) else []
+            for pair in pairs:
+                run.process(pair)
+            done += len(pairs)
+            if pairs and progress is not None:
+                progress(done, total)
+            with stages("write"):
+                writer.flush_before(run.matcher.pending_log_time_ns)
+        for pair in run.matcher.finish():
+            run.process(pair)
+        with stages("write"):
+            writer.finish()
+    report.decode_errors = _merge_counts(survey.decode_errors, reader.decode_errors)
+    report.truncated = reader.truncated
+    report.stage_s = stages.seconds
+    report.output_bytes = out_path.stat().st_size
+    report.wall_s = time.perf_counter() - start
+    return report
+
+
+def _merge_counts(a: dict[str, int], b: dict[str, int]) -> dict[str, int]:
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = max(out.get(k, 0), v)
+    return out
+
+
+@dataclass
+class LogInfo:
+    """What `mcaptools info` shows: the survey, the sensors found, and sync statistics."""
+
+    survey: LogSurvey
+    sensors: Sensors | None
+    problem: str | None
+    cameras: dict[str, CameraStats] = field(default_factory=dict)
+    scans: int = 0
+
+    def lines(self) -> list[str]:
+        out = []
+        for topic, calib in sorted(self.survey.calibrations.items()):
+            fx, fy, cx, cy = calib.K[0, 0], calib.K[1, 1], calib.K[0, 2], calib.K[1, 2]
+            out.append(
+                f"calibration {topic}: frame {calib.frame_id}, {calib.width}x"
+                f"{calib.height}, fx {fx:.1f} fy {fy:.1f} cx {cx:.1f} cy {cy:.1f}"
+            )
+        for t in self.survey.transforms:
+            kind = "static" if t.static else "dynamic"
+            xyz = ", ".join(f"{v:.3f}" for v in t.translation)
+            out.append(f"transform {t.parent_frame} -> {t.child_frame} ({kind}): t = [{xyz}] m")
+        if self.sensors is None:
+            out.append(f"sensors: {self.problem}")
+            return out
+        out.append(f"LiDAR {self.sensors.lidar}: {self.scans} scans")
+        for topic, stats in self.cameras.items():
+            skews = sorted(abs(s) / 1e6 for s in stats.skews_ns)
+            skew = (
+                f"median skew {skews[len(skews) // 2]:.1f} ms, worst {skews[-1]:.1f} ms"
+                if skews
+                else "no pairs"
+            )
+            out.append(
+                f"camera {topic} (calibration {self.sensors.cameras[topic]}): "
+                f"{stats.frames} frames, {stats.paired} paired, {stats.unpaired} "
+                f"unpaired; {skew}"
+            )
+        return out
+
+
+def inspect_log(in_path: Path, sync: SyncConfig) -> LogInfo:
+    """Survey a log and match its camera frames to scans, without writing anything."""
+    reader = LogReader(in_path)
+    survey = reader.survey()
+    try:
+        sensors = select_sensors(survey, (), None)
+    except (InputError, UsageError) as err:
+        return LogInfo(survey, None, str(err).split(": ", 1)[-1])
+    log = LogInfo(survey, sensors, None)
+    log.cameras = {c: CameraStats() for c in sensors.cameras}
+    matcher = ScanMatcher(sync)
+    pairs: list[SyncedPair] = []
+    for item in reader.stream():
+        if not isinstance(item, RawMessage):
+            continue
+        channel = reader.channel(item.channel_id)
+        if channel is None or not (
+            channel.topic in sensors.cameras or channel.topic == sensors.lidar
+        ):
+            continue
+        decoded = reader.decode(item)
+        if isinstance(decoded, CameraFrame):
+            log.cameras[channel.topic].frames += 1
+            pairs += matcher.add_camera(decoded)
+        elif isinstance(decoded, LidarScan):
+            log.scans += 1
+            pairs += matcher.add_scan(decoded)
+    for pair in pairs + matcher.finish():
+        stats = log.cameras[pair.camera.topic]
+        if pair.skew_ns is None:
+            stats.unpaired += 1
+        else:
+            stats.paired += 1
+            stats.skews_ns.append(pair.skew_ns)
+    return log

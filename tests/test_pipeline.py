@@ -1,0 +1,157 @@
+"""ped-annotate end to end on logs made in the tests: channels, depth values, sync, selection."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from mcap.reader import make_reader
+
+from mcaptools.errors import InputError, UsageError
+from mcaptools.io.sync import SyncConfig
+from mcaptools.pipeline import PipelineConfig, annotate_log, inspect_log
+from tests.logs import MS, WALL_M, H, W, write_log
+
+
+def messages(path: Path, topic: str) -> list[tuple[int, bytes]]:
+    with path.open("rb") as f:
+        return [
+            (m.log_time, bytes(m.data)) for _, _, m in make_reader(f).iter_messages(topics=[topic])
+        ]
+
+
+@pytest.mark.parametrize("encoding", ["foxglove", "ros2"])
+def test_depth_channels_are_written(tmp_path: Path, encoding: str) -> None:
+    src = write_log(tmp_path / "in.mcap", encoding)  # type: ignore[arg-type]
+    out = tmp_path / "out.mcap"
+    report = annotate_log(src, out, PipelineConfig())
+    assert report.frames == 5 and report.scans == 5
+    stats = report.cameras["/camera/front/image"]
+    assert (stats.paired, stats.unpaired) == (5, 0)
+    assert all(s == -3 * MS for s in stats.skews_ns)
+    depth = messages(out, "/camera/front/image/depth")
+    images = messages(out, "/camera/front/image")
+    assert [t for t, _ in depth] == [t for t, _ in images], "depth has the image's log time"
+    msg = RawImage.FromString(depth[0][1])
+    assert (msg.width, msg.height, msg.encoding) == (W, H, "32FC1")
+    d = np.frombuffer(msg.data, "<f4").reshape(H, W)
+    # The wall (8 m x 3 m, 10 m ahead, f = 50 px) covers columns 12..52 and rows 16.5..31.5.
+    rows, cols = np.nonzero(d)
+    assert (cols.min(), cols.max(), rows.min(), rows.max()) == (12, 52, 17, 31)
+    assert np.count_nonzero(d) > 0.8 * 40 * 15
+    np.testing.assert_allclose(d[d > 0], WALL_M, atol=1e-3)
+    color = RawImage.FromString(messages(out, "/camera/front/image/depth_color")[0][1])
+    assert color.encoding == "rgb8" and len(color.data) == W * H * 3
+    ranges = messages(out, "/lidar/top/points/range_image")
+    assert len(ranges) == 5
+    r = RawImage.FromString(ranges[0][1])
+    assert r.encoding == "32FC1" and r.frame_id == "lidar_top"
+
+
+def test_output_is_deterministic_and_input_unchanged(tmp_path: Path) -> None:
+    src = write_log(tmp_path / "in.mcap")
+    before = src.read_bytes()
+    annotate_log(src, tmp_path / "a.mcap", PipelineConfig())
+    annotate_log(src, tmp_path / "b.mcap", PipelineConfig())
+    assert src.read_bytes() == before
+    a, b = ((tmp_path / n).read_bytes() for n in ("a.mcap", "b.mcap"))
+    assert hashlib.sha256(a).digest() == hashlib.sha256(b).digest()
+
+
+def test_only_annotations_writes_a_sidecar(tmp_path: Path) -> None:
+    src = write_log(tmp_path / "in.mcap", "ros2")
+    out = tmp_path / "side.mcap"
+    annotate_log(src, out, PipelineConfig(only_annotations=True))
+    with out.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        topics = {c.topic for c in summary.channels.values()}
+        assert reader.get_header().profile == ""
+    assert topics == {
+        "/camera/front/image/depth",
+        "/camera/front/image/depth_color",
+        "/lidar/top/points/range_image",
+    }
+
+
+def test_unpaired_frames_are_counted(tmp_path: Path) -> None:
+    src = write_log(tmp_path / "in.mcap", camera_offset_ns=60 * MS)
+    report = annotate_log(
+        src, tmp_path / "out.mcap", PipelineConfig(sync=SyncConfig(max_skew_ns=30 * MS))
+    )
+    stats = report.cameras["/camera/front/image"]
+    assert (stats.frames, stats.paired, stats.unpaired) == (5, 0, 5)
+    assert messages(tmp_path / "out.mcap", "/camera/front/image/depth") == []
+
+
+def test_every_camera_against_the_same_lidar(tmp_path: Path) -> None:
+    src = write_log(tmp_path / "in.mcap", cameras=("front", "left"))
+    report = annotate_log(src, tmp_path / "out.mcap", PipelineConfig())
+    assert sorted(report.cameras) == ["/camera/front/image", "/camera/left/image"]
+    assert all(s.paired == 5 for s in report.cameras.values())
+    only = annotate_log(src, tmp_path / "one.mcap", PipelineConfig(cameras=("/camera/left/image",)))
+    assert list(only.cameras) == ["/camera/left/image"]
+
+
+def test_unindexed_input_gives_the_same_output(tmp_path: Path) -> None:
+    a = write_log(tmp_path / "a.mcap")
+    b = write_log(tmp_path / "b.mcap", use_summary=False)
+    annotate_log(a, tmp_path / "oa.mcap", PipelineConfig())
+    annotate_log(b, tmp_path / "ob.mcap", PipelineConfig())
+    topic = "/camera/front/image/depth"
+    assert messages(tmp_path / "oa.mcap", topic) == messages(tmp_path / "ob.mcap", topic)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "config", "error", "match"),
+    [
+        (
+            {"with_calibration": False},
+            PipelineConfig(),
+            InputError,
+            "no camera with a calibration.*image topics: /camera/front/image",
+        ),
+        ({"lidars": ()}, PipelineConfig(), InputError, "no LiDAR"),
+        (
+            {"lidars": ("a", "b")},
+            PipelineConfig(),
+            InputError,
+            "several LiDARs; choose one with --lidar.*/lidar/a/points, /lidar/b/points",
+        ),
+        ({}, PipelineConfig(lidar="/nope"), UsageError, "--lidar /nope is not a point-cloud"),
+        ({}, PipelineConfig(cameras=("/nope",)), UsageError, "--camera /nope is not an image"),
+        (
+            {"with_transforms": False},
+            PipelineConfig(),
+            InputError,
+            "no transform from frame 'lidar_top' to frame 'camera_front'",
+        ),
+    ],
+)
+def test_unusable_input_is_refused_with_what_was_found(
+    tmp_path: Path,
+    kwargs: dict[str, object],
+    config: PipelineConfig,
+    error: type[Exception],
+    match: str,
+) -> None:
+    src = write_log(tmp_path / "in.mcap", **kwargs)  # type: ignore[arg-type]
+    with pytest.raises(error, match=match):
+        annotate_log(src, tmp_path / "out.mcap", config)
+    assert not (tmp_path / "out.mcap").exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["in.mcap"], "no partial output left"
+
+
+def test_info_reports_sync(tmp_path: Path) -> None:
+    src = write_log(tmp_path / "in.mcap")
+    log = inspect_log(src, SyncConfig())
+    text = "\n".join(log.lines())
+    assert (
+        "camera /camera/front/image (calibration /camera/front/camera_info): 5 frames, "
+        "5 paired, 0 unpaired; median skew 3.0 ms, worst 3.0 ms" in text
+    )
+    assert "LiDAR /lidar/top/points: 5 scans" in text
