@@ -942,3 +942,38 @@ def test_corrupted_valid_messages_raise_only_decode_error(
         data[pos % len(data)] = value
     decoder = fox(name) if name in FOXGLOVE_SCHEMAS else ros(name)
     _decode_or_decode_error(decoder, bytes(data))
+
+
+def _big_endian_cdr(name: str, msg: dict[str, Any]) -> bytes:
+    """`msg` serialised by mcap_ros2 in big-endian CDR (encapsulation kind CDR_BE)."""
+    from mcap_ros2._cdr import CdrWriter, EncapsulationKind
+    from mcap_ros2._dynamic import _for_each_msgdef, _write_complex_type
+
+    msgdefs: dict[str, Any] = {}
+    _for_each_msgdef(
+        name,
+        ros2msg.full_definition(name),
+        lambda full, short, d: msgdefs.update({full: d, short: d}),
+    )
+    out = io.BytesIO()
+    _write_complex_type(
+        name, msgdefs[name].fields, msgdefs, msg, CdrWriter(out, EncapsulationKind.CDR_BE)
+    )
+    return out.getvalue()
+
+
+@pytest.mark.parametrize("index", range(len(ROS2_SCHEMAS)))
+def test_big_endian_cdr_messages_decode_like_little_endian_ones(index: int) -> None:
+    name, msg = _ros_messages()[index]
+    little = serialize_dynamic(name, ros2msg.full_definition(name))[name](msg)
+    big = _big_endian_cdr(name, msg)
+    assert big[1] == 0 and big != little
+    a, b = ros(name).decode(little, TOPIC, 0), ros(name).decode(big, TOPIC, 0)
+    for x, y in zip(
+        a if isinstance(a, list) else [a], b if isinstance(b, list) else [b], strict=True
+    ):
+        for field in vars(x):
+            got, want = getattr(y, field), getattr(x, field)
+            if isinstance(want, Boxes):
+                got, want = vars(got), vars(want)
+            np.testing.assert_equal(got, want)

@@ -148,6 +148,14 @@ def _records(data: Buffer, layout: PointLayout, wanted: Sequence[FieldSpec]) -> 
         raise DecodeError(f"point step {step} must be positive")
     if width < 0 or height < 0:
         raise DecodeError(f"negative cloud size {width}x{height}")
+    row_bytes = width * step
+    if layout.row_step < row_bytes:
+        raise DecodeError(f"row step {layout.row_step} is less than {width} points x {step} bytes")
+    if len(data) != height * layout.row_step:
+        raise DecodeError(
+            f"cloud {width}x{height} with row step {layout.row_step} needs "
+            f"{height * layout.row_step} bytes, got {len(data)}"
+        )
     prefix = ">" if layout.big_endian else "<"
     dtypes = [np.dtype(prefix + f.type_code) for f in wanted]
     for f, dt in zip(wanted, dtypes, strict=True):
@@ -164,16 +172,10 @@ def _records(data: Buffer, layout: PointLayout, wanted: Sequence[FieldSpec]) -> 
             "itemsize": step,
         }
     )
-    row_bytes = width * step
-    if layout.row_step < row_bytes:
-        raise DecodeError(f"row step {layout.row_step} is less than {width} points x {step} bytes")
-    if len(data) != height * layout.row_step:
-        raise DecodeError(
-            f"cloud {width}x{height} with row step {layout.row_step} needs "
-            f"{height * layout.row_step} bytes, got {len(data)}"
-        )
     if height == 0 or width == 0:
         return np.zeros(0, dtype=record)
+    if layout.row_step == row_bytes:  # no row padding: view the buffer as it is
+        return np.frombuffer(data, dtype=record, count=height * width)
     rows = np.frombuffer(data, dtype=np.uint8).reshape(height, layout.row_step)
     packed = np.ascontiguousarray(rows[:, :row_bytes]).reshape(-1)
     return packed.view(record)
