@@ -1,0 +1,347 @@
+"""Depth images from LiDAR scans: the spherical range image and the projection into a camera.
+
+Step 1 of the method (DESIGN.md): a scan becomes a range image (rows = elevation bins,
+columns = azimuth bins, value = range r) and, for fusion, a camera-sized depth image x_s
+(z-depth in metres, nearest point wins, 0 where no point falls). Both stay float32 metres;
+`depth_to_grey` and `depth_to_jet` render them for viewing.
+
+Conventions
+-----------
+* LiDAR frame: x forward, y left, z up (REP 103; Velodyne, KITTI, nuScenes).
+* Azimuth theta = atan2(y, x). Range-image column 0 is at theta = +180 deg (straight
+  behind) and columns run clockwise seen from above: +90 deg (left) at cols/4, forward
+  (0 deg) in the centre at cols/2, -90 deg (right) at 3 cols/4. Read like a panorama
+  from the driver's seat: left of the car on the left.
+* Elevation phi = atan2(z, hypot(x, y)); row 0 is the top (phi = elevation_max_deg).
+* Camera projection (common.md): X_cam = T_cam_lidar @ X_lidar, X_rect = R @ X_cam,
+  (u, v, w) = P @ [X_rect, 1], depth = w, column = floor(u / w + 0.5), row =
+  floor(v / w + 0.5). Points with w <= min_depth_m never land in the image. An all-zero
+  P means [K | 0].
+* Nearest wins is `np.minimum.at` into an inf-filled image: measured 0.3 ms for 120k
+  points on NumPy 2.4 (sorting by depth and assigning, or a lexsort, took 3-22 ms).
+
+Range-image presets and how they were fitted (measured on ../shared/data)
+-------------------------------------------------------------------------
+Where the beams are evenly spaced (`hdl32e`, `for_points`) the rows are centred on them:
+the span is the beam span widened by half a beam spacing at each end, so the extreme
+beams sit mid-row instead of on an edge (where half their points would be dropped).
+
+* `hdl64e()` (KITTI, Velodyne HDL-64E): 64 rows, 2048 columns, -23.25..+4.75 deg. The 64
+  beams are not evenly spaced (about 0.35 deg above -8.5 deg, 0.5 deg below), so no span
+  gives one beam per row; this one was picked by a 0.25 deg grid search to maximise the
+  share of points that keep a cell of their own (nearest-wins drops the rest) over the 23
+  KITTI raw/object scans: 80.5% on average (worst scan 79.2%), against 77.1% for the
+  datasheet's -24.9..+2.0 and 78.9% for -25..+3. Far points (r > 10 m) reach only
+  +2.2..+3.1 deg, but the top beams see nearby vehicles (2.7-4 m) at up to +6.4 deg, as
+  the lasers sit above the sensor origin. The scans hold 1750-2070 points per beam, so
+  2048 columns (0.176 deg).
+* `hdl32e()` (nuScenes LIDAR_TOP, Velodyne HDL-32E): 32 rows, 1024 columns,
+  -31.33..+11.33 deg. The nuScenes ring field puts the 32 beams at median elevations
+  -30.6..+10.6 deg, 1.333 deg apart (the datasheet's -30.67..+10.67); widened by half a
+  spacing each end, every point beyond 10 m lands in the row of its ring (checked by the
+  tests; with -30.67..+10.67 the bottom and top rings straddle the edges). Nearer points
+  are skewed by the lasers' offsets (at 3-5 m only 61% land in their ring's row). 1084
+  points per beam -> 1024 columns.
+* `for_points(points)` fits a cloud: the number of beams from the scan order when it
+  can be read (see `detect_beams`), the span from the 0.1/99.9th percentiles of the
+  elevation of points beyond `FIT_MIN_RANGE_M` (nearer points are skewed by the
+  lasers' offsets from the sensor origin), columns the power of two nearest to the
+  points per beam.
+* All presets drop points nearer than 1 m: nuScenes has 8029 self-hits (23% of its
+  points) at 0.45-0.6 m, on the sensor's own mount.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from functools import lru_cache
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from mcaptools.types import CameraCalibration, Float32Array, FloatArray, IntArray, UInt8Array
+
+DEFAULT_MAX_RANGE_M = 120.0
+"""Rated range of the Velodyne HDL-64E/HDL-32E; beyond it returns are noise."""
+DEFAULT_MIN_RANGE_M = 1.0
+"""Returns nearer than this hit the vehicle or the sensor mount (nuScenes: 0.45-0.6 m)."""
+DEFAULT_MIN_DEPTH_M = 0.1
+DEFAULT_MAX_DEPTH_M = DEFAULT_MAX_RANGE_M
+
+FIT_MIN_RANGE_M = 3.0
+"""`for_points` fits the elevation span on points at least this far away."""
+FIT_PERCENTILES = (0.1, 99.9)
+"""Robust ends of the elevation distribution used by `for_points`."""
+MIN_FITTED_SPAN_DEG = 1.0
+"""A cloud flatter than this (one beam, a wall) gets this span, centred on its elevations."""
+FALLBACK_ROWS = 64
+"""Rows `for_points` uses when the scan order does not tell the beam count."""
+MIN_BEAMS, MAX_BEAMS = 4, 256
+STEADY_STEP_DEG = 2.0
+STEADY_FRACTION = 0.9
+"""A scan is in scan order when this share of consecutive points is < STEADY_STEP_DEG apart."""
+SAWTOOTH_MIN_JUMP_FRACTION = 0.5
+"""A column-major scan's elevation jumps back by at least this share of its span per firing."""
+SAWTOOTH_MIN_AGREEMENT = 0.5
+"""The most common firing length must account for this share of firings to be trusted."""
+
+_TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class RangeImageConfig:
+    """Size and extent of a spherical range image (rows = elevation bins, cols = azimuth bins).
+
+    Points outside [elevation_min_deg, elevation_max_deg), nearer than `min_range_m` or
+    beyond `max_range_m` are dropped. The defaults are the HDL-64E (KITTI) preset.
+    """
+
+    rows: int = 64
+    cols: int = 2048
+    elevation_min_deg: float = -23.25
+    elevation_max_deg: float = 4.75
+    max_range_m: float = DEFAULT_MAX_RANGE_M
+    min_range_m: float = DEFAULT_MIN_RANGE_M
+
+    def __post_init__(self) -> None:
+        if self.rows < 1 or self.cols < 1:
+            raise ValueError(
+                f"RangeImageConfig rows and cols must be >= 1, got {self.rows}x{self.cols}"
+            )
+        if not self.elevation_min_deg < self.elevation_max_deg:
+            raise ValueError(
+                "RangeImageConfig elevation_min_deg must be below elevation_max_deg, got "
+                f"{self.elevation_min_deg}..{self.elevation_max_deg}"
+            )
+        if not 0.0 <= self.min_range_m < self.max_range_m:
+            raise ValueError(
+                f"RangeImageConfig needs 0 <= min_range_m < max_range_m, got "
+                f"{self.min_range_m}..{self.max_range_m}"
+            )
+
+    @staticmethod
+    def hdl64e() -> RangeImageConfig:
+        """Velodyne HDL-64E as mounted in KITTI (fitted; see the module docstring)."""
+        return RangeImageConfig(
+            rows=64, cols=2048, elevation_min_deg=-23.25, elevation_max_deg=4.75
+        )
+
+    @staticmethod
+    def hdl32e() -> RangeImageConfig:
+        """Velodyne HDL-32E as in nuScenes LIDAR_TOP: one row per beam."""
+        return RangeImageConfig(
+            rows=32,
+            cols=1024,
+            elevation_min_deg=-31.0 - 1.0 / 3.0,
+            elevation_max_deg=11.0 + 1.0 / 3.0,
+        )
+
+    @staticmethod
+    def for_points(
+        points: Float32Array, *, max_range_m: float = DEFAULT_MAX_RANGE_M
+    ) -> RangeImageConfig:
+        """A configuration fitted to one scan (N, 3): beam count from the scan order, span from
+        robust elevation percentiles widened by half a row, columns ~ points per beam."""
+        rows = detect_beams(points) or FALLBACK_ROWS
+        elevation = _elevation_deg(points)
+        far = np.linalg.norm(points, axis=1) >= FIT_MIN_RANGE_M
+        sample = elevation[far] if np.count_nonzero(far) >= rows else elevation
+        if sample.size < 2:
+            return replace(RangeImageConfig(), rows=rows, max_range_m=max_range_m)
+        low, high = (float(v) for v in np.percentile(sample, FIT_PERCENTILES))
+        if high - low < MIN_FITTED_SPAN_DEG:
+            low, high = low - MIN_FITTED_SPAN_DEG / 2, high + MIN_FITTED_SPAN_DEG / 2
+        half_row = (high - low) / max(rows - 1, 1) / 2.0
+        cols = 1 << max(round(math.log2(max(len(points) / rows, 1.0))), 0)
+        return RangeImageConfig(
+            rows=rows,
+            cols=cols,
+            elevation_min_deg=low - half_row,
+            elevation_max_deg=high + half_row,
+            max_range_m=max_range_m,
+        )
+
+
+def detect_beams(points: Float32Array) -> int | None:
+    """The number of beams of a scan from its point order, or None when it cannot be told.
+
+    Row-major clouds (KITTI: each beam's full sweep, beam after beam) turn once around per
+    beam, so the beams are the turns of the unwrapped azimuth. Column-major clouds
+    (nuScenes: all beams of a firing, firing after firing) turn once in all; their
+    elevation runs along the beams and jumps back at each firing, so the beam count is the
+    most common distance between big elevation jumps. A shuffled cloud gives None.
+    """
+    if len(points) < 2 * MIN_BEAMS:
+        return None
+    p = np.asarray(points, dtype=np.float64)
+    azimuth = np.unwrap(np.arctan2(p[:, 1], p[:, 0]))
+    steps = np.abs(np.diff(azimuth))
+    steady = np.count_nonzero(steps < math.radians(STEADY_STEP_DEG)) >= STEADY_FRACTION * len(steps)
+    turns = round(abs(float(azimuth[-1] - azimuth[0])) / _TWO_PI)
+    if steady and MIN_BEAMS <= turns <= MAX_BEAMS:
+        return turns
+    return _beams_from_sawtooth(_elevation_deg(p))
+
+
+def _beams_from_sawtooth(elevation: FloatArray) -> int | None:
+    span = float(elevation.max() - elevation.min())
+    jumps = np.flatnonzero(np.abs(np.diff(elevation)) > SAWTOOTH_MIN_JUMP_FRACTION * span)
+    if len(jumps) < 2:
+        return None
+    lengths, counts = np.unique(np.diff(jumps), return_counts=True)
+    best = int(np.argmax(counts))
+    beams = int(lengths[best])
+    trusted = counts[best] >= SAWTOOTH_MIN_AGREEMENT * (len(jumps) - 1)
+    return beams if trusted and MIN_BEAMS <= beams <= MAX_BEAMS else None
+
+
+def _elevation_deg(points: npt.NDArray[np.floating[Any]]) -> FloatArray:
+    p = np.asarray(points, dtype=np.float64)
+    return np.degrees(np.arctan2(p[:, 2], np.hypot(p[:, 0], p[:, 1])))
+
+
+def range_image(points: Float32Array, cfg: RangeImageConfig | None = None) -> Float32Array:
+    """Spherical range image (cfg.rows, cfg.cols) float32 metres of points (N, 3); 0 = empty.
+
+    See the module docstring for the row/column convention; the nearest point wins a cell.
+    """
+    cfg = cfg or RangeImageConfig()
+    rows, cols, r = range_image_cells(points, cfg)
+    return _nearest_wins(rows * cfg.cols + cols, r, (cfg.rows, cfg.cols))
+
+
+def range_image_cells(
+    points: Float32Array, cfg: RangeImageConfig
+) -> tuple[IntArray, IntArray, Float32Array]:
+    """Row, column and range of each point kept by `cfg` (points dropped are left out)."""
+    p = np.asarray(points, dtype=np.float32).reshape(-1, 3)
+    r = np.sqrt(np.einsum("ij,ij->i", p, p))
+    with np.errstate(invalid="ignore", divide="ignore"):  # r = 0 is dropped below
+        phi = np.arcsin(np.clip(p[:, 2] / r, -1.0, 1.0))
+    top = math.radians(cfg.elevation_max_deg)
+    row_f = (top - phi) * (cfg.rows / (top - math.radians(cfg.elevation_min_deg)))
+    keep = np.flatnonzero(
+        (r >= cfg.min_range_m) & (r <= cfg.max_range_m) & (row_f >= 0.0) & (row_f < cfg.rows)
+    )
+    theta = np.arctan2(p[keep, 1], p[keep, 0])
+    col = ((math.pi - theta) * (cfg.cols / _TWO_PI)).astype(np.int64) % cfg.cols
+    return row_f[keep].astype(np.int64), col, r[keep]
+
+
+def _nearest_wins(
+    flat_index: IntArray, value: Float32Array, shape: tuple[int, int]
+) -> Float32Array:
+    image = np.full(shape[0] * shape[1], np.inf, dtype=np.float32)
+    np.minimum.at(image, flat_index, value.astype(np.float32, copy=False))
+    image[np.isinf(image)] = 0.0
+    return image.reshape(shape)
+
+
+@dataclass(frozen=True)
+class ProjectedPoints:
+    """Points that land in a camera image: `col` (M,) and `row` (M,) pixel indices, `depth`
+    (M,) float32 z-depth in metres and `index` (M,) the points' positions in the input cloud
+    (to look up their 3D coordinates, e.g. for a track's range)."""
+
+    col: IntArray
+    row: IntArray
+    depth: Float32Array
+    index: IntArray
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+
+def projection_matrix(T_cam_lidar: FloatArray, calib: CameraCalibration) -> FloatArray:
+    """(3, 4) P @ [R 0; 0 1] @ T_cam_lidar: homogeneous LiDAR points -> (u, v, w)."""
+    P = np.asarray(calib.P, dtype=np.float64).reshape(3, 4)
+    if not P.any():
+        P = np.hstack([np.asarray(calib.K, dtype=np.float64).reshape(3, 3), np.zeros((3, 1))])
+    rect = np.eye(4)
+    rect[:3, :3] = np.asarray(calib.R, dtype=np.float64).reshape(3, 3)
+    return P @ rect @ np.asarray(T_cam_lidar, dtype=np.float64).reshape(4, 4)
+
+
+def project_points(
+    points: Float32Array,
+    T_cam_lidar: FloatArray,
+    calib: CameraCalibration,
+    min_depth_m: float = DEFAULT_MIN_DEPTH_M,
+    max_depth_m: float = DEFAULT_MAX_DEPTH_M,
+) -> ProjectedPoints:
+    """Pixels and depths of the points (N, 3) that land inside the image of `calib`."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    M = projection_matrix(T_cam_lidar, calib)
+    w = p @ M[2, :3] + M[2, 3]  # depth first: u and v only for the points in front
+    front = np.flatnonzero((w > min_depth_m) & (w <= max_depth_m))
+    q, w = np.take(p, front, axis=0), w[front]  # np.take: 5x faster than p[front] here
+    col = np.floor((q @ M[0, :3] + M[0, 3]) / w + 0.5)
+    row = np.floor((q @ M[1, :3] + M[1, 3]) / w + 0.5)
+    inside = np.flatnonzero((col >= 0) & (col < calib.width) & (row >= 0) & (row < calib.height))
+    return ProjectedPoints(
+        col=col[inside].astype(np.int64),
+        row=row[inside].astype(np.int64),
+        depth=w[inside].astype(np.float32),
+        index=front[inside],
+    )
+
+
+def project_to_camera(
+    points: Float32Array,
+    T_cam_lidar: FloatArray,
+    calib: CameraCalibration,
+    min_depth_m: float = DEFAULT_MIN_DEPTH_M,
+    max_depth_m: float = DEFAULT_MAX_DEPTH_M,
+) -> Float32Array:
+    """Camera-sized depth image (H, W) float32 z-depth in metres (x_s); nearest wins, 0 = empty."""
+    hit = project_points(points, T_cam_lidar, calib, min_depth_m, max_depth_m)
+    return _nearest_wins(hit.row * calib.width + hit.col, hit.depth, (calib.height, calib.width))
+
+
+def dilate_nearest(depth: Float32Array, radius_px: int) -> Float32Array:
+    """Spread each depth pixel over a (2r+1)^2 square, the nearest winning; for viewing only."""
+    if radius_px <= 0:
+        return depth
+    filled = np.where(depth > 0, depth, np.inf).astype(np.float32)
+    kernel = np.ones((2 * radius_px + 1, 2 * radius_px + 1), dtype=np.uint8)
+    # replicate the border: the default constant border is FLT_MAX, not inf
+    eroded = np.asarray(cv2.erode(filled, kernel, borderType=cv2.BORDER_REPLICATE), np.float32)
+    eroded[np.isinf(eroded)] = 0.0
+    return eroded
+
+
+def depth_to_grey(depth: Float32Array, max_range_m: float, *, dilate_px: int = 0) -> UInt8Array:
+    """(H, W) uint8: 0..255 over 0..max_range_m (rounded; beyond -> 255). Empty pixels
+    (0 or NaN) are 0 and any point is at least 1, so a point very near the sensor stays
+    visible. `dilate_px` > 0 thickens points for viewing (never for the data image)."""
+    if max_range_m <= 0:
+        raise ValueError(f"depth_to_grey needs max_range_m > 0, got {max_range_m}")
+    d = dilate_nearest(np.asarray(depth, dtype=np.float32), dilate_px)
+    valid = d > 0  # False for 0 and NaN
+    clamped = np.minimum(d, np.float32(max_range_m))  # also turns inf into max range
+    grey = np.asarray(cv2.convertScaleAbs(clamped, alpha=255.0 / max_range_m), dtype=np.uint8)
+    np.maximum(grey, valid.view(np.uint8), out=grey)
+    grey *= valid
+    return grey
+
+
+def depth_to_jet(depth: Float32Array, max_range_m: float, *, dilate_px: int = 0) -> UInt8Array:
+    """(H, W, 3) uint8 RGB, OpenCV's COLORMAP_JET with near = red and far = blue (as in the
+    KITTI visualisations); empty pixels black. `dilate_px` > 0 thickens points for viewing."""
+    grey = depth_to_grey(depth, max_range_m, dilate_px=dilate_px)
+    lut = _jet_palette().reshape(1, 256, 3)
+    return np.asarray(cv2.LUT(cv2.merge([grey, grey, grey]), lut), dtype=np.uint8)
+
+
+@lru_cache(maxsize=1)
+def _jet_palette() -> UInt8Array:
+    """(256, 3) RGB colour of each grey level: 0 (empty) black, 1 (near) red .. 255 (far) blue."""
+    near_high = (256 - np.arange(256)).clip(0, 255).astype(np.uint8).reshape(1, 256)
+    bgr = np.asarray(cv2.applyColorMap(near_high, cv2.COLORMAP_JET), dtype=np.uint8)
+    palette = np.ascontiguousarray(bgr[0, :, ::-1])
+    palette[0] = 0
+    palette.setflags(write=False)
+    return palette
