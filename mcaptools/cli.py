@@ -195,8 +195,9 @@ def _print_report(report: object) -> None:
 
     assert isinstance(report, RunReport)
     table = Table(title=f"ped-annotate {report.input_path.name} -> {report.output_path.name}")
-    for col in ("camera", "frames", "paired", "unpaired", "median skew ms", "worst skew ms"):
-        table.add_column(col, justify="right" if col != "camera" else "left")
+    table.add_column("camera", no_wrap=True)
+    for col in ("frames", "paired", "unpaired", "median skew ms", "worst skew ms"):
+        table.add_column(col, justify="right")
     for topic, stats in report.cameras.items():
         skews = [abs(s) / 1e6 for s in stats.skews_ns]
         table.add_row(

@@ -205,13 +205,14 @@ class _Run:
             return self.matcher.advance(message.log_time_ns)
         with self.stages("decode"):
             decoded = self.reader.decode(message)
+        if isinstance(decoded, LidarScan):
+            self.report.scans += 1
+            self.write_range_image(decoded)
         with self.stages("sync"):
             if isinstance(decoded, CameraFrame):
                 self.report.cameras[topic].frames += 1
                 return self.matcher.add_camera(decoded)
             if isinstance(decoded, LidarScan):
-                self.report.scans += 1
-                self.write_range_image(decoded)
                 return self.matcher.add_scan(decoded)
             if isinstance(decoded, CameraCalibration):
                 self.calibrations[topic] = decoded
