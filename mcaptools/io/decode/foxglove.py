@@ -96,7 +96,8 @@ def decode_point_cloud(data: bytes, topic: str, log_time_ns: int) -> LidarScan:
     if msg.HasField("pose"):
         p, q = msg.pose.position, msg.pose.orientation
         moved = apply_pose(points, np.array([p.x, p.y, p.z]), np.array([q.x, q.y, q.z, q.w]))
-        points, intensity = finite_rows(moved, intensity)
+        if moved is not points:  # an identity pose leaves the (finite) points as they are
+            points, intensity = finite_rows(moved, intensity)
     return LidarScan(topic, msg.frame_id, _stamp_ns(msg.timestamp), log_time_ns, points, intensity)
 
 
