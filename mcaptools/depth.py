@@ -54,6 +54,7 @@ beams sit mid-row instead of on an edge (where half their points would be droppe
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Any
@@ -69,6 +70,8 @@ DEFAULT_MAX_RANGE_M = 120.0
 DEFAULT_MIN_RANGE_M = 1.0
 """Returns nearer than this hit the vehicle or the sensor mount (nuScenes: 0.45-0.6 m)."""
 DEFAULT_MIN_DEPTH_M = 0.1
+BOX_INNER_FRACTION = 0.5
+"""Share of a box's width and height, around its centre, that `median_depth_in_box` reads."""
 DEFAULT_MAX_DEPTH_M = DEFAULT_MAX_RANGE_M
 
 FIT_MIN_RANGE_M = 3.0
@@ -299,6 +302,37 @@ def project_to_camera(
     """Camera-sized depth image (H, W) float32 z-depth in metres (x_s); nearest wins, 0 = empty."""
     hit = project_points(points, T_cam_lidar, calib, min_depth_m, max_depth_m)
     return _nearest_wins(hit.row * calib.width + hit.col, hit.depth, (calib.height, calib.width))
+
+
+def depth_in_box(
+    depth: Float32Array, xyxy: Sequence[float], inner_fraction: float = BOX_INNER_FRACTION
+) -> Float32Array:
+    """The depth pixels (> 0) in the central part of a box [x_min, y_min, x_max, y_max]
+    (pixels, corner convention of types.py): `inner_fraction` of its width and height around
+    its centre; the pixels whose centres lie inside count. (M,) float32, maybe empty."""
+    x_min, y_min, x_max, y_max = (float(v) for v in xyxy)
+    cx, cy = (x_min + x_max) / 2, (y_min + y_max) / 2
+    half_w, half_h = (x_max - x_min) * inner_fraction / 2, (y_max - y_min) * inner_fraction / 2
+    height, width = depth.shape
+    c0, c1 = max(math.ceil(cx - half_w - 0.5), 0), min(math.floor(cx + half_w - 0.5), width - 1)
+    r0, r1 = max(math.ceil(cy - half_h - 0.5), 0), min(math.floor(cy + half_h - 0.5), height - 1)
+    if c1 < c0 or r1 < r0:
+        return np.zeros(0, dtype=np.float32)
+    window = depth[r0 : r1 + 1, c0 : c1 + 1]
+    return np.asarray(window[window > 0], dtype=np.float32)
+
+
+def median_depth_in_box(
+    depth: Float32Array, xyxy: Sequence[float], inner_fraction: float = BOX_INNER_FRACTION
+) -> float:
+    """Median of `depth_in_box` (metres), 0.0 when no depth pixel falls there.
+
+    The central part, because a person fills little of their box: in KITTI object frame
+    000000 the whole box's median is 12.2 m (2/3 of its points are the bushes behind, seen
+    around and between the legs) while its central half gives 8.48 m, the label 8.41 m.
+    """
+    values = depth_in_box(depth, xyxy, inner_fraction)
+    return float(np.median(values)) if values.size else 0.0
 
 
 def dilate_nearest(depth: Float32Array, radius_px: int) -> Float32Array:

@@ -6,8 +6,10 @@ row/column conventions (common.md, mcaptools/depth.py), never by calling the cod
 
 from __future__ import annotations
 
+import json
 import math
 
+import cv2
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -15,10 +17,12 @@ from hypothesis import strategies as st
 
 from mcaptools.depth import (
     RangeImageConfig,
+    depth_in_box,
     depth_to_grey,
     depth_to_jet,
     detect_beams,
     dilate_nearest,
+    median_depth_in_box,
     project_points,
     project_to_camera,
     range_image,
@@ -354,6 +358,17 @@ def test_dilation_spreads_points_nearest_first_and_only_within_the_radius() -> N
     assert np.count_nonzero(depth_to_grey(d, 80.0, dilate_px=1)) == np.count_nonzero(out)
 
 
+def test_depth_in_box_reads_the_pixels_whose_centres_lie_in_the_central_part() -> None:
+    depth = np.zeros((60, 40), np.float32)
+    depth[30, [14, 15, 24, 25]] = [1.0, 2.0, 3.0, 4.0]  # box x 10..30 -> centre half 15..25
+    depth[[24, 25, 34, 35], 20] = [5.0, 6.0, 7.0, 8.0]  # box y 20..40 -> centre half 25..35
+    box = [10.0, 20.0, 30.0, 40.0]
+    assert sorted(depth_in_box(depth, box).tolist()) == [2.0, 3.0, 6.0, 7.0]
+    assert median_depth_in_box(depth, box) == pytest.approx(4.5)
+    assert sorted(depth_in_box(depth, box, 1.0).tolist()) == [1, 2, 3, 4, 5, 6, 7, 8]
+    assert median_depth_in_box(depth, [-50.0, -50.0, -10.0, -10.0]) == 0.0  # off the image
+
+
 # -- real scanners (../shared/data) --------------------------------------------------------
 
 
@@ -388,3 +403,34 @@ def test_kitti_hdl64e_preset_keeps_more_points_than_the_datasheet_span() -> None
         kept = np.count_nonzero(range_image(points, RangeImageConfig.hdl64e())) / len(points)
         assert kept > 0.78
         assert kept > np.count_nonzero(range_image(points, datasheet)) / len(points)
+
+
+NUSCENES_PEDESTRIAN = 7
+MIN_BOX_PIXELS = 5
+
+
+def test_nuscenes_six_cameras_projected_from_their_calibration() -> None:
+    folder = shared_data("nuscenes-demo")
+    info = json.loads(next(folder.glob("*.info.json")).read_text())["data_list"][0]
+    raw = np.fromfile(folder / info["lidar_points"]["lidar_path"], np.float32).reshape(-1, 5)
+    errors = []
+    for name, camera in info["images"].items():
+        height, width = cv2.imread(str(folder / camera["img_path"])).shape[:2]
+        K = np.array(camera["cam2img"])
+        calib = CameraCalibration(name, width, height, K, np.zeros((3, 4)))  # P = [K | 0]
+        depth = project_to_camera(raw[:, :3], np.array(camera["lidar2cam"]), calib)
+        hits = depth[depth > 0]
+        assert hits.size > 2500, name  # 3.1k-4.8k of the 34.7k points land in each camera
+        assert 5.0 < float(np.median(hits)) < 30.0, name
+        assert hits.max() < 105.0, name  # LIDAR_TOP's farthest return is 102.9 m
+        for box in info["cam_instances"][name]:
+            if box["bbox_label"] != NUSCENES_PEDESTRIAN:
+                continue
+            if depth_in_box(depth, box["bbox"]).size >= MIN_BOX_PIXELS:
+                errors.append(abs(median_depth_in_box(depth, box["bbox"]) - box["depth"]))
+    # 9 pedestrians have >= 5 depth pixels in their central half: 6 of them within 1 m of
+    # their 3D centre's depth; the others are behind a truck or seen past (nuScenes keeps
+    # occluded boxes), so most, not all.
+    assert len(errors) >= 8
+    assert np.mean(np.array(errors) < 1.0) >= 2 / 3
+    assert np.median(errors) < 0.5
