@@ -16,13 +16,15 @@ from typing import Any
 from mcaptools import depth
 from mcaptools.errors import InputError, UsageError
 from mcaptools.io import protos
-from mcaptools.io.read import LogReader, LogSurvey, RawMessage, ReorderConfig
+from mcaptools.io.read import Decoded, LogReader, LogSurvey, RawMessage, ReorderConfig
 from mcaptools.io.sync import ScanMatcher, SyncConfig, SyncedPair, TransformTree
 from mcaptools.io.write import AnnotatedWriter, RunInfo, atomic_output
-from mcaptools.types import CameraCalibration, CameraFrame, LidarScan
+from mcaptools.types import CameraCalibration, CameraFrame, ImageHeader, LidarScan
 
 ProgressFn = Callable[[int, int], None]
 """progress(camera frames done, camera frames in the log)."""
+Frame = CameraFrame | ImageHeader
+"""A camera message as a run sees it: with its pixels when a stage needs them, else its header."""
 
 
 @dataclass(frozen=True)
@@ -43,6 +45,13 @@ class PipelineConfig:
     """Columns (azimuth bins) of the range image; None = fitted to the first scan."""
     only_annotations: bool = False
     """Write the new channels alone (a sidecar), not the copy of the input."""
+
+    @property
+    def needs_pixels(self) -> bool:
+        """Whether a stage of the run reads camera pixels. None does yet (the depth stage needs
+        only the image's stamp and frame), so images are decoded to their `ImageHeader`s:
+        decoding a 1242x375 PNG costs ~10 ms a frame. A pixel-reading stage says so here."""
+        return False
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -179,7 +188,8 @@ class _Run:
         self.reader, self.survey, self.sensors, self.config = reader, survey, sensors, config
         self.writer, self.report, self.stages = writer, report, stages
         self.tree = TransformTree(survey.transforms)
-        self.matcher = ScanMatcher(config.sync)
+        self.matcher: ScanMatcher[Frame] = ScanMatcher(config.sync)
+        self.pixels = config.needs_pixels
         self.calibrations: dict[str, CameraCalibration] = dict(survey.calibrations)
         self.range_config: depth.RangeImageConfig | None = None
         self.calib_to_camera = {calib: cam for cam, calib in sensors.cameras.items()}
@@ -189,7 +199,7 @@ class _Run:
             report.cameras[camera] = CameraStats()
         writer.add_channel(f"{sensors.lidar}/range_image", protos.RawImage)
 
-    def route(self, message: RawMessage) -> list[SyncedPair]:
+    def route(self, message: RawMessage) -> list[SyncedPair[Frame]]:
         """Decodes a message the run needs and feeds it to its stage."""
         channel = self.reader.channel(message.channel_id)
         if channel is None:
@@ -204,12 +214,12 @@ class _Run:
         if not wanted:
             return self.matcher.advance(message.log_time_ns)
         with self.stages("decode"):
-            decoded = self.reader.decode(message)
+            decoded = _decode(self.reader, message, channel.kind, self.pixels)
         if isinstance(decoded, LidarScan):
             self.report.scans += 1
             self.write_range_image(decoded)
         with self.stages("sync"):
-            if isinstance(decoded, CameraFrame):
+            if isinstance(decoded, (CameraFrame, ImageHeader)):
                 self.report.cameras[topic].frames += 1
                 return self.matcher.add_camera(decoded)
             if isinstance(decoded, LidarScan):
@@ -244,7 +254,7 @@ class _Run:
             cols=self.config.range_cols or fitted.cols,
         )
 
-    def process(self, pair: SyncedPair) -> None:
+    def process(self, pair: SyncedPair[Frame]) -> None:
         """The per-frame work on a resolved camera frame."""
         frame = pair.camera
         stats = self.report.cameras[frame.topic]
@@ -275,6 +285,15 @@ class _Run:
                 frame.log_time_ns,
                 protos.rgb_image(color, frame.frame_id, frame.stamp_ns),
             )
+
+
+def _decode(
+    reader: LogReader, message: RawMessage, kind: str | None, pixels: bool
+) -> Decoded | ImageHeader | None:
+    """The decoded message; images as their header alone unless `pixels`."""
+    if kind == "image" and not pixels:
+        return reader.decode_header(message)
+    return reader.decode(message)
 
 
 def annotate_log(
@@ -375,8 +394,8 @@ def inspect_log(in_path: Path, sync: SyncConfig) -> LogInfo:
         return LogInfo(survey, None, str(err).split(": ", 1)[-1])
     log = LogInfo(survey, sensors, None)
     log.cameras = {c: CameraStats() for c in sensors.cameras}
-    matcher = ScanMatcher(sync)
-    pairs: list[SyncedPair] = []
+    matcher: ScanMatcher[Frame] = ScanMatcher(sync)
+    pairs: list[SyncedPair[Frame]] = []
     for item in reader.stream():
         if not isinstance(item, RawMessage):
             continue
@@ -385,8 +404,8 @@ def inspect_log(in_path: Path, sync: SyncConfig) -> LogInfo:
             channel.topic in sensors.cameras or channel.topic == sensors.lidar
         ):
             continue
-        decoded = reader.decode(item)
-        if isinstance(decoded, CameraFrame):
+        decoded = _decode(reader, item, channel.kind, pixels=False)
+        if isinstance(decoded, (CameraFrame, ImageHeader)):
             log.cameras[channel.topic].frames += 1
             pairs += matcher.add_camera(decoded)
         elif isinstance(decoded, LidarScan):

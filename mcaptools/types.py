@@ -62,6 +62,19 @@ class CameraFrame:
 
 
 @dataclass(frozen=True)
+class ImageHeader:
+    """A camera message without its pixels: what runs that never look at the image need
+    (decoding a 1242x375 PNG costs ~10 ms; its header a few microseconds)."""
+
+    topic: str
+    frame_id: str
+    stamp_ns: int
+    log_time_ns: int
+    width: int
+    height: int
+
+
+@dataclass(frozen=True)
 class LidarScan:
     """One decoded LiDAR scan: `points` (N, 3) float32 x, y, z in `frame_id`, finite only."""
 

@@ -155,3 +155,25 @@ def test_info_reports_sync(tmp_path: Path) -> None:
         "5 paired, 0 unpaired; median skew 3.0 ms, worst 3.0 ms" in text
     )
     assert "LiDAR /lidar/top/points: 5 scans" in text
+
+
+@pytest.mark.parametrize("encoding", ["foxglove", "ros2"])
+def test_depth_only_runs_skip_pixels_and_write_what_pixel_runs_write(
+    tmp_path: Path, encoding: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    src = write_log(tmp_path / "in.mcap", encoding)  # type: ignore[arg-type]
+    assert not PipelineConfig().needs_pixels
+    with monkeypatch.context() as m:
+        module = "foxglove" if encoding == "foxglove" else "ros2"
+
+        def no_pixels(*args: object) -> None:
+            raise AssertionError("a depth-only run decoded pixels")
+
+        m.setattr(f"mcaptools.io.decode.{module}.pixels_to_rgb", no_pixels)
+        headers = annotate_log(src, tmp_path / "headers.mcap", PipelineConfig())
+    monkeypatch.setattr(PipelineConfig, "needs_pixels", property(lambda self: True))
+    pixels = annotate_log(src, tmp_path / "pixels.mcap", PipelineConfig())
+    assert (
+        (headers.frames, headers.decode_errors) == (pixels.frames, pixels.decode_errors) == (5, {})
+    )
+    assert (tmp_path / "headers.mcap").read_bytes() == (tmp_path / "pixels.mcap").read_bytes()

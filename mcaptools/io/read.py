@@ -33,7 +33,14 @@ from mcap.stream_reader import StreamReader
 
 from mcaptools.errors import DecodeError, InputError
 from mcaptools.io.decode import Decoder, decoder_for
-from mcaptools.types import BoxesMessage, CameraCalibration, CameraFrame, LidarScan, Transform
+from mcaptools.types import (
+    BoxesMessage,
+    CameraCalibration,
+    CameraFrame,
+    ImageHeader,
+    LidarScan,
+    Transform,
+)
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 STATIC_TRANSFORM_TOPICS = frozenset({"/tf_static"})
@@ -351,6 +358,20 @@ class LogReader:
         topic = self._channels[message.channel_id].topic
         try:
             return decoder.decode(message.data, topic, message.log_time_ns)
+        except DecodeError:
+            self.decode_errors[topic] = self.decode_errors.get(topic, 0) + 1
+            return None
+
+    def decode_header(self, message: RawMessage) -> ImageHeader | None:
+        """An image message's header without its pixels, or None (not an image, or
+        undecodable: counted per topic). The pixels are not looked at, so a JPEG/PNG with a
+        sound header and a damaged body passes here where `decode` counts it."""
+        decoder = self._decoders.get(message.channel_id)
+        if decoder is None or decoder.header is None:
+            return None
+        topic = self._channels[message.channel_id].topic
+        try:
+            return decoder.header(message.data, topic, message.log_time_ns)
         except DecodeError:
             self.decode_errors[topic] = self.decode_errors.get(topic, 0) + 1
             return None

@@ -4,17 +4,20 @@
 `max_skew_ns`, while the log streams by: a frame waits until a scan stamped at or after it has
 arrived (later scans can only be further away), or until the stream has moved `max_wait_ns`
 past it, and is then resolved, paired or not. Memory is bounded by those two windows.
+The matcher only reads a frame's stamps, so it takes decoded `CameraFrame`s or, for runs that
+never look at pixels, `ImageHeader`s alike (anything `Stamped`).
 """
 
 from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from typing import Generic, Protocol, TypeVar
 
 import numpy as np
 
 from mcaptools.errors import InputError
-from mcaptools.types import CameraFrame, FloatArray, LidarScan, Transform
+from mcaptools.types import FloatArray, LidarScan, Transform
 
 
 @dataclass(frozen=True)
@@ -28,47 +31,61 @@ class SyncConfig:
     keep_scans: int = 8
 
 
+class Stamped(Protocol):
+    """What the matcher reads of a camera frame (CameraFrame and ImageHeader have it)."""
+
+    @property
+    def topic(self) -> str: ...
+    @property
+    def stamp_ns(self) -> int: ...
+    @property
+    def log_time_ns(self) -> int: ...
+
+
+FrameT = TypeVar("FrameT", bound=Stamped)
+
+
 @dataclass(frozen=True)
-class SyncedPair:
+class SyncedPair(Generic[FrameT]):
     """A camera frame and its nearest scan (None when no scan was within the skew)."""
 
-    camera: CameraFrame
+    camera: FrameT
     scan: LidarScan | None
     skew_ns: int | None
     """scan stamp - camera stamp."""
 
 
-class ScanMatcher:
+class ScanMatcher(Generic[FrameT]):
     """Streams camera frames and scans in; yields resolved `SyncedPair`s in arrival order."""
 
     def __init__(self, config: SyncConfig) -> None:
         self.config = config
         self._scans: deque[LidarScan] = deque(maxlen=config.keep_scans)
-        self._pending: deque[CameraFrame] = deque()
+        self._pending: deque[FrameT] = deque()
 
     @property
     def pending_log_time_ns(self) -> int | None:
         """Log time of the oldest frame still waiting for its scan (None when none waits)."""
         return min((f.log_time_ns for f in self._pending), default=None)
 
-    def add_camera(self, frame: CameraFrame) -> list[SyncedPair]:
+    def add_camera(self, frame: FrameT) -> list[SyncedPair[FrameT]]:
         self._pending.append(frame)
         return self._resolve(frame.log_time_ns, final=False)
 
-    def add_scan(self, scan: LidarScan) -> list[SyncedPair]:
+    def add_scan(self, scan: LidarScan) -> list[SyncedPair[FrameT]]:
         self._scans.append(scan)
         return self._resolve(scan.log_time_ns, final=False)
 
-    def advance(self, log_time_ns: int) -> list[SyncedPair]:
+    def advance(self, log_time_ns: int) -> list[SyncedPair[FrameT]]:
         """The stream has reached `log_time_ns`; resolve frames that waited long enough."""
         return self._resolve(log_time_ns, final=False)
 
-    def finish(self) -> list[SyncedPair]:
+    def finish(self) -> list[SyncedPair[FrameT]]:
         return self._resolve(0, final=True)
 
-    def _resolve(self, now_ns: int, final: bool) -> list[SyncedPair]:
-        done: list[SyncedPair] = []
-        still: deque[CameraFrame] = deque()
+    def _resolve(self, now_ns: int, final: bool) -> list[SyncedPair[FrameT]]:
+        done: list[SyncedPair[FrameT]] = []
+        still: deque[FrameT] = deque()
         for frame in self._pending:
             ready = (
                 final
@@ -82,7 +99,7 @@ class ScanMatcher:
         self._pending = still
         return done
 
-    def _pair(self, frame: CameraFrame) -> SyncedPair:
+    def _pair(self, frame: FrameT) -> SyncedPair[FrameT]:
         best: LidarScan | None = None
         for scan in self._scans:
             if best is None or abs(scan.stamp_ns - frame.stamp_ns) < abs(

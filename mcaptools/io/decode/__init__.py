@@ -11,6 +11,8 @@ Kinds and what their decoders return (topic and log_time are passed in by the re
   "calibration"  -> CameraCalibration    (foxglove.CameraCalibration, sensor_msgs/msg/CameraInfo)
   "transforms"   -> list[Transform]      (foxglove.FrameTransform(s), tf2_msgs/msg/TFMessage)
   "boxes"        -> BoxesMessage         (mcaptools.PedestrianBoxes, protobuf or ros2msg)
+Image decoders also have a `header` function -> ImageHeader (stamp, frame_id, size) that does
+not touch the pixels, for runs that never look at them.
 Decoders raise `mcaptools.errors.DecodeError` (with the reason) on a message they cannot read.
 """
 
@@ -20,7 +22,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal, TypeAlias
 
-from mcaptools.types import BoxesMessage, CameraCalibration, CameraFrame, LidarScan, Transform
+from mcaptools.types import (
+    BoxesMessage,
+    CameraCalibration,
+    CameraFrame,
+    ImageHeader,
+    LidarScan,
+    Transform,
+)
 
 DecoderKind: TypeAlias = Literal["image", "scan", "calibration", "transforms", "boxes"]
 Decoded: TypeAlias = CameraFrame | LidarScan | CameraCalibration | list[Transform] | BoxesMessage
@@ -34,11 +43,13 @@ ROS2MSG = "ros2msg"
 class Decoder:
     """What a channel holds (`kind`) and how to decode one of its messages.
 
-    `decode(data, topic, log_time_ns)` returns the decoded value or raises DecodeError.
+    `decode(data, topic, log_time_ns)` returns the decoded value or raises DecodeError;
+    `header(data, topic, log_time_ns)` (images only, else None) the image's header alone.
     """
 
     kind: DecoderKind
     decode: Callable[[bytes, str, int], Decoded]
+    header: Callable[[bytes, str, int], ImageHeader] | None = None
 
 
 def decoder_for(

@@ -46,8 +46,9 @@ def guarded(what: str, fn: Callable[[bytes, str, int], T]) -> Callable[[bytes, s
     return decode
 
 
-def pixels_to_rgb(data: Buffer, width: int, height: int, step: int, encoding: str) -> UInt8Array:
-    """(H, W, 3) RGB uint8 from raw rows of `step` bytes (padding after each row is dropped)."""
+def check_raw_layout(size: int, width: int, height: int, step: int, encoding: str) -> int:
+    """The row step of a raw image of `size` bytes (0 = packed rows); DecodeError when the
+    encoding is not one we read or the bytes do not fit the layout."""
     channels = CHANNELS_BY_ENCODING.get(encoding)
     if channels is None:
         known = ", ".join(CHANNELS_BY_ENCODING)
@@ -59,13 +60,20 @@ def pixels_to_rgb(data: Buffer, width: int, height: int, step: int, encoding: st
         step = row_bytes
     if step < row_bytes:
         raise DecodeError(f"step {step} is less than width {width} x {channels} bytes")
-    if len(data) != height * step:
+    if size != height * step:
         raise DecodeError(
             f"{encoding} image {width}x{height} with step {step} needs {height * step} bytes, "
-            f"got {len(data)}"
+            f"got {size}"
         )
+    return step
+
+
+def pixels_to_rgb(data: Buffer, width: int, height: int, step: int, encoding: str) -> UInt8Array:
+    """(H, W, 3) RGB uint8 from raw rows of `step` bytes (padding after each row is dropped)."""
+    step = check_raw_layout(len(data), width, height, step, encoding)
+    channels = CHANNELS_BY_ENCODING[encoding]
     rows = np.frombuffer(data, dtype=np.uint8).reshape(height, step)
-    pixels = rows[:, :row_bytes].reshape(height, width, channels)
+    pixels = rows[:, : width * channels].reshape(height, width, channels)
     return _to_rgb(pixels, encoding)
 
 
@@ -87,6 +95,73 @@ def decode_compressed(data: Buffer, fmt: str) -> UInt8Array:
     if bgr is None or bgr.ndim != 3 or bgr.shape[2] != 3:
         raise DecodeError(f"{len(data)} bytes of format {fmt!r} are not a decodable JPEG/PNG image")
     return np.ascontiguousarray(bgr[:, :, ::-1], dtype=np.uint8)
+
+
+def compressed_size(data: Buffer, fmt: str) -> tuple[int, int]:
+    """(width, height) of JPEG or PNG bytes, read from the header alone.
+
+    Only the header is read: a PNG or JPEG whose body is damaged passes here (and fails
+    `decode_compressed`). Bytes that are neither (another format OpenCV reads, or a header
+    this reader does not follow) are decoded in full, so both functions accept the same
+    formats.
+    """
+    if len(data) == 0:
+        raise DecodeError(f"compressed image ({fmt!r}) has no data")
+    head = bytes(data[: len(PNG_SIGNATURE) + PNG_IHDR_BYTES])
+    size = _png_size(head) if head.startswith(PNG_SIGNATURE) else None
+    if size is None and head.startswith(JPEG_SOI):
+        size = _jpeg_size(data)
+    if size is None:
+        height, width = decode_compressed(data, fmt).shape[:2]
+        return width, height
+    return size
+
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+PNG_IHDR_BYTES = 16
+"""IHDR chunk: length (4), type (4), width (4), height (4), all big-endian."""
+JPEG_SOI = b"\xff\xd8"
+JPEG_STANDALONE_MARKERS = frozenset({0x01, *range(0xD0, 0xD9)})
+"""Markers without a length field: TEM, RST0..RST7, SOI."""
+JPEG_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+"""Start-of-frame markers (SOF0..SOF15 less DHT, JPG and DAC); they hold the image size."""
+JPEG_SCAN_MARKERS = frozenset({0xDA, 0xD9})
+"""Start of scan and end of image: no frame header can follow."""
+
+
+def _png_size(head: bytes) -> tuple[int, int] | None:
+    n = len(PNG_SIGNATURE)
+    if len(head) < n + PNG_IHDR_BYTES or head[n + 4 : n + 8] != b"IHDR":
+        return None
+    width = int.from_bytes(head[n + 8 : n + 12], "big")
+    height = int.from_bytes(head[n + 12 : n + 16], "big")
+    return (width, height) if width > 0 and height > 0 else None
+
+
+def _jpeg_size(data: Buffer) -> tuple[int, int] | None:
+    """The size in the first start-of-frame segment; None if the markers do not lead there."""
+    view = memoryview(data).cast("B")
+    i = len(JPEG_SOI)
+    while i + 4 <= len(view):
+        if view[i] != 0xFF:
+            return None
+        marker = view[i + 1]
+        if marker == 0xFF:  # fill byte before a marker
+            i += 1
+            continue
+        if marker in JPEG_STANDALONE_MARKERS:
+            i += 2
+            continue
+        if marker in JPEG_SCAN_MARKERS:
+            return None
+        if marker in JPEG_SOF_MARKERS:
+            if i + 9 > len(view):
+                return None
+            height = (view[i + 5] << 8) | view[i + 6]
+            width = (view[i + 7] << 8) | view[i + 8]
+            return (width, height) if width > 0 and height > 0 else None
+        i += 2 + ((view[i + 2] << 8) | view[i + 3])
+    return None
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,8 @@ from mcaptools.io.decode.common import (
     FieldSpec,
     PointLayout,
     apply_pose,
+    check_raw_layout,
+    compressed_size,
     decode_compressed,
     extract_points,
     finite_rows,
@@ -32,6 +34,7 @@ from mcaptools.types import (
     BoxesMessage,
     CameraCalibration,
     CameraFrame,
+    ImageHeader,
     LidarScan,
     Transform,
 )
@@ -74,6 +77,21 @@ def decode_compressed_image(data: bytes, topic: str, log_time_ns: int) -> Camera
     msg = _parse(PbCompressedImage, data)
     rgb = decode_compressed(msg.data, msg.format)
     return CameraFrame(topic, msg.frame_id, _stamp_ns(msg.timestamp), log_time_ns, rgb)
+
+
+def raw_image_header(data: bytes, topic: str, log_time_ns: int) -> ImageHeader:
+    """foxglove.RawImage -> ImageHeader; the same layout checks as `decode_raw_image`."""
+    msg = _parse(PbRawImage, data)
+    check_raw_layout(len(msg.data), msg.width, msg.height, msg.step, msg.encoding)
+    stamp_ns = _stamp_ns(msg.timestamp)
+    return ImageHeader(topic, msg.frame_id, stamp_ns, log_time_ns, msg.width, msg.height)
+
+
+def compressed_image_header(data: bytes, topic: str, log_time_ns: int) -> ImageHeader:
+    """foxglove.CompressedImage -> ImageHeader, the size from the JPEG/PNG header."""
+    msg = _parse(PbCompressedImage, data)
+    width, height = compressed_size(msg.data, msg.format)
+    return ImageHeader(topic, msg.frame_id, _stamp_ns(msg.timestamp), log_time_ns, width, height)
 
 
 def decode_point_cloud(data: bytes, topic: str, log_time_ns: int) -> LidarScan:
@@ -168,6 +186,11 @@ def decode_boxes(data: bytes, topic: str, log_time_ns: int) -> BoxesMessage:
     return BoxesMessage(topic, msg.frame_id, _stamp_ns(msg.timestamp), log_time_ns, boxes)
 
 
+_HEADERS: dict[str, Callable[[bytes, str, int], ImageHeader]] = {
+    "foxglove.RawImage": raw_image_header,
+    "foxglove.CompressedImage": compressed_image_header,
+}
+
 _DECODERS: dict[str, tuple[DecoderKind, Callable[[bytes, str, int], Decoded]]] = {
     "foxglove.RawImage": ("image", decode_raw_image),
     "foxglove.CompressedImage": ("image", decode_compressed_image),
@@ -185,4 +208,5 @@ def decoder_for(schema_name: str) -> Decoder | None:
     if entry is None:
         return None
     kind, fn = entry
-    return Decoder(kind, guarded(schema_name, fn))
+    header = _HEADERS.get(schema_name)
+    return Decoder(kind, guarded(schema_name, fn), guarded(schema_name, header) if header else None)

@@ -21,6 +21,8 @@ from mcaptools.io.decode import Decoded, Decoder, DecoderKind
 from mcaptools.io.decode.common import (
     FieldSpec,
     PointLayout,
+    check_raw_layout,
+    compressed_size,
     decode_compressed,
     extract_points,
     guarded,
@@ -32,6 +34,7 @@ from mcaptools.types import (
     BoxesMessage,
     CameraCalibration,
     CameraFrame,
+    ImageHeader,
     LidarScan,
     Transform,
 )
@@ -61,26 +64,51 @@ def _header(r: CdrReader) -> tuple[int, str]:
     return stamp_ns, r.string()
 
 
-def decode_image(data: bytes, topic: str, log_time_ns: int) -> CameraFrame:
-    """sensor_msgs/msg/Image (rgb8, bgr8, mono8, bgra8, rgba8; rows of `step` bytes)."""
+def _image_fields(data: bytes) -> tuple[int, str, int, int, str, int, memoryview]:
+    """sensor_msgs/msg/Image -> stamp_ns, frame_id, height, width, encoding, step, pixels."""
     r = CdrReader(data)
     stamp_ns, frame_id = _header(r)
     height, width = r.uint32(), r.uint32()
     encoding = r.string()
     r.uint8()  # is_bigendian: irrelevant for 8-bit channels
     step = r.uint32()
-    pixels = r.byte_sequence()
+    return stamp_ns, frame_id, height, width, encoding, step, r.byte_sequence()
+
+
+def decode_image(data: bytes, topic: str, log_time_ns: int) -> CameraFrame:
+    """sensor_msgs/msg/Image (rgb8, bgr8, mono8, bgra8, rgba8; rows of `step` bytes)."""
+    stamp_ns, frame_id, height, width, encoding, step, pixels = _image_fields(data)
     rgb = pixels_to_rgb(pixels, width, height, step, encoding)
     return CameraFrame(topic, frame_id, stamp_ns, log_time_ns, rgb)
 
 
-def decode_compressed_image(data: bytes, topic: str, log_time_ns: int) -> CameraFrame:
-    """sensor_msgs/msg/CompressedImage (jpeg, png)."""
+def image_header(data: bytes, topic: str, log_time_ns: int) -> ImageHeader:
+    """sensor_msgs/msg/Image -> ImageHeader; the same layout checks as `decode_image`."""
+    stamp_ns, frame_id, height, width, encoding, step, pixels = _image_fields(data)
+    check_raw_layout(len(pixels), width, height, step, encoding)
+    return ImageHeader(topic, frame_id, stamp_ns, log_time_ns, width, height)
+
+
+def _compressed_fields(data: bytes) -> tuple[int, str, str, memoryview]:
+    """sensor_msgs/msg/CompressedImage -> stamp_ns, frame_id, format, data."""
     r = CdrReader(data)
     stamp_ns, frame_id = _header(r)
     fmt = r.string()
-    rgb = decode_compressed(r.byte_sequence(), fmt)
+    return stamp_ns, frame_id, fmt, r.byte_sequence()
+
+
+def decode_compressed_image(data: bytes, topic: str, log_time_ns: int) -> CameraFrame:
+    """sensor_msgs/msg/CompressedImage (jpeg, png)."""
+    stamp_ns, frame_id, fmt, encoded = _compressed_fields(data)
+    rgb = decode_compressed(encoded, fmt)
     return CameraFrame(topic, frame_id, stamp_ns, log_time_ns, rgb)
+
+
+def compressed_image_header(data: bytes, topic: str, log_time_ns: int) -> ImageHeader:
+    """sensor_msgs/msg/CompressedImage -> ImageHeader, the size from the JPEG/PNG header."""
+    stamp_ns, frame_id, fmt, encoded = _compressed_fields(data)
+    width, height = compressed_size(encoded, fmt)
+    return ImageHeader(topic, frame_id, stamp_ns, log_time_ns, width, height)
 
 
 def _point_fields(r: CdrReader) -> list[FieldSpec]:
@@ -198,12 +226,21 @@ _FIXED: dict[str, tuple[DecoderKind, Callable[[bytes, str, int], Decoded]]] = {
 }
 
 
+_HEADERS: dict[str, Callable[[bytes, str, int], ImageHeader]] = {
+    ros2msg.short_name(ros2msg.IMAGE): image_header,
+    ros2msg.short_name(ros2msg.COMPRESSED_IMAGE): compressed_image_header,
+}
+
+
 def decoder_for(schema_name: str, schema_data: bytes) -> Decoder | None:
     """The decoder of a CDR channel with ros2msg schema `schema_name`, or None if not ours."""
     key = ros2msg.short_name(schema_name)
     if key in _FIXED:
         kind, fn = _FIXED[key]
-        return Decoder(kind, guarded(schema_name, fn))
+        header = _HEADERS.get(key)
+        return Decoder(
+            kind, guarded(schema_name, fn), guarded(schema_name, header) if header else None
+        )
     if key == ros2msg.short_name(ros2msg.PEDESTRIAN_BOXES):
         return Decoder("boxes", guarded(schema_name, _boxes_decoder(schema_name, schema_data)))
     return None
