@@ -7,16 +7,20 @@ columns = azimuth bins, value = range r) and, for fusion, a camera-sized depth i
 
 Conventions
 -----------
-* LiDAR frame: x forward, y left, z up (REP 103; Velodyne, KITTI, nuScenes).
-* Azimuth theta = atan2(y, x). Range-image column 0 is at theta = +180 deg (straight
-  behind) and columns run clockwise seen from above: +90 deg (left) at cols/4, forward
-  (0 deg) in the centre at cols/2, -90 deg (right) at 3 cols/4. Read like a panorama
-  from the driver's seat: left of the car on the left.
+* Range images are in the LiDAR's own frame, z up. Azimuth theta = atan2(y, x); the
+  centre column is at theta = `center_azimuth_deg` (default 0: the sensor's +x, forward
+  for KITTI's Velodyne) and columns run clockwise seen from above, so with x forward and
+  y left: behind at column 0, left (+90 deg) at cols/4, forward at cols/2, right at
+  3 cols/4. Read like a panorama from the driver's seat: left of the car on the left.
+  nuScenes mounts LIDAR_TOP with x right and y forward: centre it with
+  `center_azimuth_deg=90` (the base_link -> LiDAR transform tells).
 * Elevation phi = atan2(z, hypot(x, y)); row 0 is the top (phi = elevation_max_deg).
 * Camera projection (common.md): X_cam = T_cam_lidar @ X_lidar, X_rect = R @ X_cam,
   (u, v, w) = P @ [X_rect, 1], depth = w, column = floor(u / w + 0.5), row =
   floor(v / w + 0.5). Points with w <= min_depth_m never land in the image. An all-zero
   P means [K | 0].
+* `depth_in_box` / `median_depth_in_box` read a box's depth from its central half (a
+  person fills little of their box; see there).
 * Nearest wins is `np.minimum.at` into an inf-filled image: measured 0.3 ms for 120k
   points on NumPy 2.4 (sorting by depth and assigning, or a lexsort, took 3-22 ms).
 
@@ -70,9 +74,9 @@ DEFAULT_MAX_RANGE_M = 120.0
 DEFAULT_MIN_RANGE_M = 1.0
 """Returns nearer than this hit the vehicle or the sensor mount (nuScenes: 0.45-0.6 m)."""
 DEFAULT_MIN_DEPTH_M = 0.1
+DEFAULT_MAX_DEPTH_M = DEFAULT_MAX_RANGE_M
 BOX_INNER_FRACTION = 0.5
 """Share of a box's width and height, around its centre, that `median_depth_in_box` reads."""
-DEFAULT_MAX_DEPTH_M = DEFAULT_MAX_RANGE_M
 
 FIT_MIN_RANGE_M = 3.0
 """`for_points` fits the elevation span on points at least this far away."""
@@ -108,6 +112,8 @@ class RangeImageConfig:
     elevation_max_deg: float = 4.75
     max_range_m: float = DEFAULT_MAX_RANGE_M
     min_range_m: float = DEFAULT_MIN_RANGE_M
+    center_azimuth_deg: float = 0.0
+    """Azimuth (sensor frame) of the centre column; the vehicle's forward, ideally."""
 
     def __post_init__(self) -> None:
         if self.rows < 1 or self.cols < 1:
@@ -230,7 +236,8 @@ def range_image_cells(
         (r >= cfg.min_range_m) & (r <= cfg.max_range_m) & (row_f >= 0.0) & (row_f < cfg.rows)
     )
     theta = np.arctan2(p[keep, 1], p[keep, 0])
-    col = ((math.pi - theta) * (cfg.cols / _TWO_PI)).astype(np.int64) % cfg.cols
+    start = math.pi + math.radians(cfg.center_azimuth_deg)  # azimuth of column 0's left edge
+    col = ((start - theta) * (cfg.cols / _TWO_PI)).astype(np.int64) % cfg.cols
     return row_f[keep].astype(np.int64), col, r[keep]
 
 

@@ -225,16 +225,25 @@ def test_range_image_cell_of_a_point_at_known_azimuth_elevation_and_range(
 
 
 @pytest.mark.parametrize(
-    ("azimuth_deg", "expected_col"),
-    [(179.9, 0), (90.0, 512), (0.0, 1024), (-90.0, 1536), (-179.9, 2047)],
+    ("center_deg", "azimuth_deg", "expected_col"),
+    [
+        (0.0, 179.9, 0),
+        (0.0, 90.0, 512),
+        (0.0, 0.0, 1024),
+        (0.0, -90.0, 1536),
+        (0.0, -179.9, 2047),
+        (90.0, 90.0, 1024),  # nuScenes: y forward, centred
+        (90.0, 0.0, 1536),  # its x (the vehicle's right) to the right
+        (90.0, -89.9, 2047),
+    ],
 )
 def test_range_image_columns_run_clockwise_from_behind(
-    azimuth_deg: float, expected_col: int
+    center_deg: float, azimuth_deg: float, expected_col: int
 ) -> None:
-    cfg = RangeImageConfig(cols=2048, elevation_min_deg=-10.0, elevation_max_deg=10.0)
-    image = range_image(
-        np.array([spherical(math.radians(azimuth_deg), 0.0, 10.0)], np.float32), cfg
-    )
+    cfg = RangeImageConfig(cols=2048, elevation_min_deg=-10.0, elevation_max_deg=10.0,
+                           center_azimuth_deg=center_deg)  # fmt: skip
+    point = spherical(math.radians(azimuth_deg - 0.05), 0.0, 10.0)  # a bit inside the column
+    image = range_image(np.array([point], np.float32), cfg)
     assert np.nonzero(image)[1].tolist() == [expected_col]
 
 

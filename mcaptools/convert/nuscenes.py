@@ -1,0 +1,256 @@
+"""`convert_nuscenes(src, out)`: nuScenes samples, from an mmdetection3d info file -> a drive log.
+
+Input: a folder with one mmdet3d v1.x info file as JSON (`*.json` holding `data_list`; or the
+file itself), the camera JPEGs and LIDAR_TOP `.pcd.bin` files it names, next to it or under
+`samples/<CHANNEL>/` as in the nuScenes tree.
+
+Frames: `base_link` (the ego vehicle) -> `lidar_top` (lidar2ego, on /tf_static), and
+`lidar_top` -> `camera_<name>` (the inverse of lidar2cam) on /tf with each camera's stamp,
+written before that camera's image. lidar2cam, not cam2ego and lidar2ego: mmdet3d's lidar2cam
+carries the ego motion between the LiDAR and the camera stamps (up to 0.33 m in the demo
+sample, 35 ms apart), and with it 57% of the 30 boxes with 5 or more depth pixels have their
+median depth within 1 m of their centre's, against 50% without. The ego pose (ego2global) is
+`map` -> `base_link` on /tf at the LiDAR stamp.
+
+Topics: `/camera/<name>/image` (name: front, front_left, ..., back_right; PNG of the JPEG's
+pixels: lossless from here on), `/camera/<name>/camera_info` (K = cam2img, P = [K | 0]),
+`/lidar/top/points` (x, y, z, intensity; self-hits left in), and per camera
+`/camera/<name>/image/pedestrians/truth`: the sample's `cam_instances` of category
+pedestrian, the 2D box as given, range_m = their `depth` (z-depth of the 3D centre, as for
+KITTI), visibility 0 (not in the info file), track_id 0 (no instance tokens there).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mcaptools.convert import ConvertSummary, transform_from_matrix
+from mcaptools.convert.kitti import ImageFormat, read_image
+from mcaptools.errors import InputError, UsageError
+from mcaptools.io.logwriter import SensorLogWriter
+from mcaptools.types import (
+    Boxes,
+    BoxesMessage,
+    BoxSource,
+    CameraCalibration,
+    CameraFrame,
+    FloatArray,
+    LidarScan,
+    Transform,
+)
+
+LIDAR_CHANNEL = "LIDAR_TOP"
+LIDAR_FRAME = "lidar_top"
+LIDAR_TOPIC = "/lidar/top/points"
+EGO_FRAME = "base_link"
+MAP_FRAME = "map"
+PEDESTRIAN_LABEL = 7  # mmdet3d nuScenes category id (metainfo.categories.pedestrian)
+LIDAR_FIELDS = 5  # x, y, z, intensity, ring, float32
+US_PER_S = 1_000_000
+NS_PER_US = 1_000
+EXPECTED = (
+    "an mmdetection3d nuScenes info file (*.json with data_list) and the files it names "
+    "(next to it or under samples/<CHANNEL>/)"
+)
+
+
+def camera_name(channel: str) -> str:
+    """CAM_FRONT_LEFT -> front_left."""
+    return channel.removeprefix("CAM_").lower()
+
+
+def camera_topic(channel: str) -> str:
+    return f"/camera/{camera_name(channel)}/image"
+
+
+def camera_frame(channel: str) -> str:
+    return f"camera_{camera_name(channel)}"
+
+
+def stamp_ns(seconds: float) -> int:
+    """nuScenes stamps are whole microseconds, given as float seconds."""
+    return round(float(seconds) * US_PER_S) * NS_PER_US
+
+
+@dataclass(frozen=True)
+class _Sample:
+    index: int
+    record: dict[str, Any]
+
+
+def convert_nuscenes(
+    src: Path | str,
+    out: Path | str,
+    encoding: str = "foxglove",
+    *,
+    image_format: ImageFormat = "png",
+) -> ConvertSummary:
+    """Converts the samples of a nuScenes info file into the drive log `out`."""
+    info_path = find_info_file(Path(src))
+    samples = _load_samples(info_path)
+    if encoding not in ("foxglove", "ros2"):
+        raise UsageError(f"unknown encoding {encoding!r}: use foxglove or ros2")
+    builder = _Builder(info_path, image_format)
+    with SensorLogWriter(out, "ros2" if encoding == "ros2" else "foxglove") as writer:
+        for sample in samples:
+            builder.write_sample(writer, sample)
+        writer.add_metadata(
+            "nuscenes",
+            {"info_file": info_path.name, "samples": str(len(samples))},
+        )
+    return builder.summary()
+
+
+def find_info_file(src: Path) -> Path:
+    """The info JSON: `src` itself, or the one `*.json` with a data_list in the folder."""
+    if src.is_file():
+        return src
+    if not src.is_dir():
+        raise InputError(f"{src}: not a file or folder; expected {EXPECTED}")
+    candidates = [p for p in sorted(src.glob("*.json")) if '"data_list"' in p.read_text()]
+    if len(candidates) != 1:
+        found = ", ".join(p.name for p in candidates) or "none"
+        raise InputError(f"{src}: needs exactly one info file, found {found}; expected {EXPECTED}")
+    return candidates[0]
+
+
+def _load_samples(path: Path) -> list[_Sample]:
+    try:
+        data = json.loads(path.read_text())
+        records = data["data_list"]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise InputError(f"{path}: not an mmdet3d info file ({err}); expected {EXPECTED}") from err
+    if not records:
+        raise InputError(f"{path}: data_list is empty")
+    return [_Sample(i, r) for i, r in enumerate(records)]
+
+
+def _field(sample: _Sample, path: Path, *keys: str) -> Any:
+    value: Any = sample.record
+    for key in keys:
+        if not isinstance(value, dict) or key not in value:
+            raise InputError(f"{path}: sample {sample.index} has no {'.'.join(keys)}")
+        value = value[key]
+    return value
+
+
+def _matrix(sample: _Sample, path: Path, *keys: str, shape: tuple[int, int] = (4, 4)) -> FloatArray:
+    m = np.asarray(_field(sample, path, *keys), dtype=np.float64)
+    if m.shape != shape:
+        raise InputError(
+            f"{path}: sample {sample.index} {'.'.join(keys)} is not {shape[0]}x{shape[1]}"
+        )
+    return m
+
+
+class _Builder:
+    """Writes samples and counts what it wrote."""
+
+    def __init__(self, info_path: Path, image_format: ImageFormat) -> None:
+        self.info_path, self.image_format = info_path, image_format
+        self.images = self.scans = self.pedestrians = 0
+        self.topics: set[str] = set()
+        self.stamps: list[int] = []
+        self._static_written = False
+
+    def locate(self, name: str, channel: str) -> Path:
+        folder = self.info_path.parent
+        for path in (folder / name, folder / "samples" / channel / name):
+            if path.is_file():
+                return path
+        raise InputError(f"{self.info_path}: {name} not found next to it or in samples/{channel}/")
+
+    def write_sample(self, writer: SensorLogWriter, sample: _Sample) -> None:
+        lidar_stamp = stamp_ns(_field(sample, self.info_path, "timestamp"))
+        messages = [(lidar_stamp, 1, LIDAR_CHANNEL)]
+        cameras = _field(sample, self.info_path, "images")
+        for channel in cameras:
+            camera_stamp = stamp_ns(_field(sample, self.info_path, "images", channel, "timestamp"))
+            messages.append((camera_stamp, 0, channel))
+        for stamp, _, channel in sorted(messages):
+            if channel == LIDAR_CHANNEL:
+                self._write_lidar(writer, sample, stamp)
+            else:
+                self._write_camera(writer, sample, channel, stamp)
+            self.stamps.append(stamp)
+
+    def _write_lidar(self, writer: SensorLogWriter, sample: _Sample, stamp: int) -> None:
+        lidar2ego = _matrix(sample, self.info_path, "lidar_points", "lidar2ego")
+        if not self._static_written:
+            tf = transform_from_matrix(EGO_FRAME, LIDAR_FRAME, lidar2ego, stamp, True)
+            self._transforms(writer, "/tf_static", [tf], stamp)
+            self._static_written = True
+        ego = _matrix(sample, self.info_path, "ego2global")
+        pose = transform_from_matrix(MAP_FRAME, EGO_FRAME, ego, stamp, False)
+        self._transforms(writer, "/tf", [pose], stamp)
+        name = _field(sample, self.info_path, "lidar_points", "lidar_path")
+        path = self.locate(Path(name).name, LIDAR_CHANNEL)
+        data = np.fromfile(path, dtype="<f4")
+        if data.size % LIDAR_FIELDS:
+            raise InputError(f"{path}: {data.size} floats is not N x 5 (x, y, z, intensity, ring)")
+        data = data.reshape(-1, LIDAR_FIELDS)
+        data = data[np.isfinite(data[:, :4]).all(axis=1)]
+        points, intensity = np.ascontiguousarray(data[:, :3]), np.ascontiguousarray(data[:, 3])
+        writer.write_scan(LidarScan(LIDAR_TOPIC, LIDAR_FRAME, stamp, stamp, points, intensity))
+        self.scans += 1
+        self.topics.add(LIDAR_TOPIC)
+
+    def _write_camera(
+        self, writer: SensorLogWriter, sample: _Sample, channel: str, stamp: int
+    ) -> None:
+        frame_id, topic = camera_frame(channel), camera_topic(channel)
+        name = Path(_field(sample, self.info_path, "images", channel, "img_path")).name
+        rgb = read_image(self.locate(name, channel))
+        K = _matrix(sample, self.info_path, "images", channel, "cam2img", shape=(3, 3))
+        calib = CameraCalibration(
+            frame_id, rgb.shape[1], rgb.shape[0], K, np.hstack([K, np.zeros((3, 1))]),
+            D=np.zeros(5), distortion_model="plumb_bob",
+        )  # fmt: skip
+        info_topic = f"/camera/{camera_name(channel)}/camera_info"
+        writer.write_calibration(info_topic, calib, stamp, stamp)
+        lidar2cam = _matrix(sample, self.info_path, "images", channel, "lidar2cam")
+        cam_to_lidar = np.asarray(np.linalg.inv(lidar2cam), dtype=np.float64)
+        tf = transform_from_matrix(LIDAR_FRAME, frame_id, cam_to_lidar, stamp, False)
+        self._transforms(writer, "/tf", [tf], stamp)
+        writer.write_image(CameraFrame(topic, frame_id, stamp, stamp, rgb), self.image_format)
+        boxes = pedestrian_boxes(sample.record.get("cam_instances", {}).get(channel, []))
+        writer.write_truth(
+            BoxesMessage(f"{topic}/pedestrians/truth", frame_id, stamp, stamp, boxes)
+        )
+        self.images += 1
+        self.pedestrians += len(boxes)
+        self.topics.update({topic, info_topic, f"{topic}/pedestrians/truth"})
+
+    def _transforms(
+        self, writer: SensorLogWriter, topic: str, tfs: list[Transform], stamp: int
+    ) -> None:
+        writer.write_transforms(topic, tfs, stamp)
+        self.topics.add(topic)
+
+    def summary(self) -> ConvertSummary:
+        return ConvertSummary(
+            layout="nuscenes",
+            images=self.images,
+            scans=self.scans,
+            pedestrians=self.pedestrians,
+            topics=tuple(sorted(self.topics)),
+            first_stamp_ns=min(self.stamps, default=0),
+            last_stamp_ns=max(self.stamps, default=0),
+            timestamps="info file",
+        )
+
+
+def pedestrian_boxes(instances: list[dict[str, Any]]) -> Boxes:
+    """Truth boxes of one camera's `cam_instances` of category pedestrian."""
+    chosen = [i for i in instances if i.get("bbox_label") == PEDESTRIAN_LABEL]
+    n = len(chosen)
+    return Boxes.create(
+        np.array([i["bbox"] for i in chosen], dtype=np.float64).reshape(n, 4),
+        source=np.full(n, BoxSource.TRUTH),
+        range_m=[float(i.get("depth", 0.0)) for i in chosen],
+    )
