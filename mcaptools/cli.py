@@ -7,6 +7,7 @@ Exit codes (DESIGN.md): 0 done; 2 bad usage or unusable input (one line, no trac
 from __future__ import annotations
 
 import os
+import sys
 import traceback
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -37,8 +38,13 @@ def _err() -> Console:
     return Console(stderr=True, highlight=False)
 
 
+PIPE_WIDTH = 160
+"""Width of tables written to a file or pipe (no terminal to fit), unless COLUMNS says."""
+
+
 def _out() -> Console:
-    return Console(highlight=False)
+    width = None if sys.stdout.isatty() or os.environ.get("COLUMNS") else PIPE_WIDTH
+    return Console(highlight=False, width=width)
 
 
 def _fail(message: str, code: int) -> NoReturn:
@@ -293,6 +299,24 @@ def convert_kitti(
     encoding: Annotated[Encoding, typer.Option(help="foxglove or ros2.")] = Encoding.foxglove,
 ) -> None:
     from mcaptools.convert.kitti import convert_kitti as convert
+
+    summary = _guarded(lambda: _atomic(output_path, lambda p: convert(source, p, encoding.value)))
+    _out().print(f"wrote {output_path}: {summary}", markup=False)
+
+
+@convert_app.command(
+    "nuscenes",
+    help=(
+        "Convert nuScenes samples described by an mmdetection3d info file (.json) in DIR: six "
+        "cameras, LIDAR_TOP, calibration, and pedestrian 2D boxes as ground truth."
+    ),
+)
+def convert_nuscenes(
+    source: Annotated[Path, typer.Argument(metavar="DIR", help="Folder with the info file.")],
+    output_path: Annotated[Path, typer.Argument(metavar="OUT", help="Output MCAP.")],
+    encoding: Annotated[Encoding, typer.Option(help="foxglove or ros2.")] = Encoding.foxglove,
+) -> None:
+    from mcaptools.convert.nuscenes import convert_nuscenes as convert
 
     summary = _guarded(lambda: _atomic(output_path, lambda p: convert(source, p, encoding.value)))
     _out().print(f"wrote {output_path}: {summary}", markup=False)
