@@ -4,11 +4,14 @@ The survey reads the summary when the file has one and otherwise makes one linea
 way it decodes only calibrations and transforms, so static transforms and calibrations are known
 for the whole log before the first frame is processed. The streaming pass reads the file
 linearly (chunk by chunk, never the whole file) and puts messages back into log-time order
-within a bounded window.
+within a bounded window. In an indexed file the chunk index bounds the log time of everything
+still to be read, so messages leave the window as soon as nothing later can precede them: an
+ordered log is held about one chunk deep instead of a whole window (2 s of sensor data).
 """
 
 from __future__ import annotations
 
+import contextlib
 import heapq
 import os
 from collections.abc import Iterable, Iterator
@@ -21,6 +24,7 @@ from mcap.reader import SeekingReader
 from mcap.records import (
     Attachment,
     Channel,
+    ChunkIndex,
     DataEnd,
     Footer,
     Header,
@@ -60,7 +64,8 @@ class ReorderConfig:
     """Bounds of the window that puts an unordered input back into log-time order.
 
     A message is released once a message `window_ns` newer has been read, or once
-    `max_messages` are held; inputs disordered by more than that stay disordered.
+    `max_messages` are held; inputs disordered by more than that stay disordered. In an
+    indexed file it is also released once no chunk still to be read starts before it.
     """
 
     window_ns: int = 2_000_000_000
@@ -165,6 +170,8 @@ class LogReader:
         self._decoders: dict[int, Decoder | None] = {}
         self._channels: dict[int, ChannelInfo] = {}
         self._schemas: dict[int, SchemaInfo] = {}
+        self._chunk_floors: dict[int, int] | None = None
+        """End offset of each indexed chunk -> the earliest log time in it or any later one."""
         self.truncated: str | None = None
         """Why the streaming pass stopped early (a broken file), or None."""
         self.decode_errors: dict[str, int] = {}
@@ -188,18 +195,29 @@ class LogReader:
         survey.schemas = list(self._schemas.values())
         survey.channels = list(self._channels.values())
         survey.message_counts = dict(summary.message_counts)
-        wanted = [c.topic for c in survey.channels if c.kind in ("calibration", "transforms")]
-        if wanted:
-            with self.path.open("rb") as f:
-                reader = SeekingReader(f)
-                try:
-                    for _, channel, message in reader.iter_messages(topics=wanted):
-                        self._survey_message(survey, channel.id, message)
-                except READ_ERRORS:
-                    pass  # the streaming pass reports the damage
+        self._chunk_floors = summary.chunk_floors
+        # a broken file stops the survey early; the streaming pass reports the damage
+        with self.path.open("rb") as f, contextlib.suppress(*READ_ERRORS):
+            self._survey_seeking(survey, SeekingReader(f))
         survey.decode_errors = dict(self.decode_errors)
         self.decode_errors.clear()
         return survey
+
+    def _survey_seeking(self, survey: LogSurvey, reader: SeekingReader) -> None:
+        """Every transform message, and the first calibration of each topic that decodes.
+
+        Only the first calibration: logs that repeat it with every image (KITTI converted)
+        would otherwise have every chunk read (and decompressed) twice.
+        """
+        transforms = sorted({c.topic for c in survey.channels if c.kind == "transforms"})
+        if transforms:
+            for _, channel, message in reader.iter_messages(topics=transforms):
+                self._survey_message(survey, channel.id, message)
+        for topic in sorted({c.topic for c in survey.channels if c.kind == "calibration"}):
+            for _, channel, message in reader.iter_messages(topics=[topic]):
+                self._survey_message(survey, channel.id, message)
+                if topic in survey.calibrations:
+                    break
 
     def _survey_linear(self) -> LogSurvey:
         survey = LogSurvey(self.path, self.size_bytes, "", indexed=False)
@@ -286,7 +304,7 @@ class LogReader:
         held: list[tuple[int, int, RawMessage]] = []
         counter = 0
         newest = 0
-        for item in self._linear():
+        for item, floor_ns in self._linear():
             if not isinstance(item, RawMessage):
                 yield item
                 continue
@@ -296,12 +314,16 @@ class LogReader:
             while held and (
                 held[0][0] <= newest - self.reorder.window_ns
                 or len(held) > self.reorder.max_messages
+                or (floor_ns is not None and held[0][0] <= floor_ns)
             ):
                 yield heapq.heappop(held)[2]
         while held:
             yield heapq.heappop(held)[2]
 
-    def _linear(self) -> Iterator[StreamItem]:
+    def _linear(self) -> Iterator[tuple[StreamItem, int | None]]:
+        """Each record with, for messages, the least log time of any message still to be read
+        (from the chunk index; None when unknown)."""
+        floors = self._chunk_floors
         with self.path.open("rb") as f:
             records = StreamReader(f).records
             while True:
@@ -315,8 +337,14 @@ class LogReader:
                     )
                     return
                 item = self._item(record)
+                floor_ns = None
+                if floors is not None and isinstance(item, RawMessage):
+                    # the reader has just read the whole chunk this message came from
+                    floor_ns = floors.get(f.tell())
+                    if floor_ns is None:  # a message the index does not know: stop trusting it
+                        floors = None
                 if item is not None:
-                    yield item
+                    yield item, floor_ns
                 if isinstance(record, (DataEnd, Footer)):
                     return
 
@@ -394,6 +422,8 @@ class _Summary:
     schemas: dict[int, Schema]
     channels: dict[int, Channel]
     message_counts: dict[int, int]
+    chunk_floors: dict[int, int] | None
+    """End offset of each chunk -> the earliest log time in it or any chunk after it."""
 
 
 def _read_summary(f: BinaryIO) -> _Summary | None:
@@ -414,7 +444,22 @@ def _read_summary(f: BinaryIO) -> _Summary | None:
         dict(summary.schemas),
         dict(summary.channels),
         dict(stats.channel_message_counts),
+        _chunk_floors(summary.chunk_indexes),
     )
+
+
+def _chunk_floors(chunks: list[ChunkIndex]) -> dict[int, int] | None:
+    """End offset of each chunk -> the least message start time of it and every later chunk
+    (in file order); None for an unchunked file."""
+    if not chunks:
+        return None
+    floors: dict[int, int] = {}
+    earliest: int | None = None
+    for chunk in sorted(chunks, key=lambda c: c.chunk_start_offset, reverse=True):
+        start = chunk.message_start_time
+        earliest = start if earliest is None else min(earliest, start)
+        floors[chunk.chunk_start_offset + chunk.chunk_length] = earliest
+    return floors
 
 
 def file_size(path: Path) -> int:
