@@ -309,8 +309,12 @@ def annotate_log(
     report = RunReport(in_path, out_path, sensors, input_bytes=survey.size_bytes)
     total = sum(survey.count(c) for c in sensors.cameras)
     run_info = RunInfo(in_path, survey.size_bytes, config.to_dict())
-    with atomic_output(out_path, (in_path,)) as stream:
-        writer = AnnotatedWriter(stream, survey, run_info, only_annotations=config.only_annotations)
+    with (
+        atomic_output(out_path, (in_path,)) as stream,
+        AnnotatedWriter(
+            stream, survey, run_info, only_annotations=config.only_annotations
+        ) as writer,
+    ):
         run = _Run(reader, survey, sensors, config, writer, report, stages)
         done = 0
         for item in stages.timed("read", reader.stream()):

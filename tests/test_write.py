@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import io
 import itertools
@@ -262,3 +263,47 @@ def test_writer_never_alters_an_input_message(
     # Same messages, bytes and times; order may differ only beyond the reorder window.
     want = sorted((t, t + 1, seq, data) for seq, (t, data) in enumerate(payloads))
     assert sorted((m[4], m[5], m[6], m[7]) for m in got) == want  # type: ignore[index]
+
+
+def _copy_to(src: Path, stream: io.BytesIO, background: bool) -> None:
+    reader = LogReader(src)
+    survey = reader.survey()
+    run = RunInfo(src, survey.size_bytes, {"k": 1})
+    with AnnotatedWriter(stream, survey, run, background=background) as writer:
+        for item in reader.stream():
+            writer.copy(item)
+            writer.flush_before(None)
+        writer.finish()
+
+
+def test_writer_thread_writes_the_same_bytes_as_the_caller(tmp_path: Path) -> None:
+    src = tmp_path / "in.mcap"
+    write_variant(src, VARIANTS[0], shuffled=True)
+    inline, threaded = io.BytesIO(), io.BytesIO()
+    _copy_to(src, inline, background=False)
+    _copy_to(src, threaded, background=True)
+    assert len(inline.getvalue()) > 0
+    assert threaded.getvalue() == inline.getvalue()
+
+
+class _FullDisk(io.BytesIO):
+    """A stream that fails like a full disk once `limit` bytes are written."""
+
+    def __init__(self, limit: int) -> None:
+        super().__init__()
+        self.limit = limit
+
+    def write(self, data: bytes) -> int:  # type: ignore[override]
+        if self.tell() + len(data) > self.limit:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return super().write(data)
+
+
+@pytest.mark.parametrize("background", [True, False])
+def test_a_write_failure_in_the_writer_thread_reaches_the_caller(
+    tmp_path: Path, background: bool
+) -> None:
+    src = tmp_path / "in.mcap"
+    write_variant(src, VARIANTS[0])
+    with pytest.raises(OSError, match="No space left"):
+        _copy_to(src, _FullDisk(limit=src.stat().st_size // 2), background)

@@ -6,6 +6,12 @@ sequence, attachments and metadata records are copied, and annotation messages a
 log-time order. Merging is bounded: entries are held in a heap only until the pipeline's
 watermark (the log time of the oldest frame still being worked on) passes them.
 
+The mcap Writer itself runs in one worker thread, fed in order: its chunk compression, CRCs
+and file writes release the GIL, so they overlap the pipeline's own work on a second core (on
+a KITTI drive, compressing the copy is most of what a faithful copy costs). The calls reach
+the Writer in the same order either way, so the bytes are the same; what waits for the worker
+is bounded by `MAX_PENDING_BYTES`, and a failure in it is raised in the caller's thread.
+
 The file is written to a hidden temporary name beside OUT and renamed onto OUT only when
 complete, so a failed or interrupted run never leaves a partial OUT.
 """
@@ -16,10 +22,13 @@ import heapq
 import json
 import os
 import tempfile
-from collections.abc import Iterator
+from collections import deque
+from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
+from types import TracebackType
 from typing import Any, BinaryIO
 
 from google.protobuf.message import Message as ProtoMessage
@@ -33,20 +42,60 @@ from mcaptools.io.read import LogSurvey, RawAttachment, RawMessage, RawMetadata,
 CHUNK_SIZE = 1 << 20
 LIBRARY = f"mcaptools {__version__}"
 METADATA_NAME = "ped-annotate"
+MAX_PENDING_BYTES = 4 * CHUNK_SIZE
+"""Message bytes handed to the writer thread and not yet written, at most (then the caller
+waits): enough to keep it compressing while the pipeline works on the next frame."""
 
 # Heap order within one log time: input messages first, then annotations, in arrival order.
 _INPUT, _ANNOTATION = 0, 1
 
+_Entry = tuple[int, int, int, int, int, int, bytes]
+"""(log_time_ns, klass, order, channel_id, publish_time_ns, sequence, data): a plain tuple,
+compared in C; `order` is unique, so comparisons never reach the data."""
 
-@dataclass(order=True)
-class _Entry:
-    log_time_ns: int
-    klass: int
-    order: int
-    channel_id: int = field(compare=False)
-    publish_time_ns: int = field(compare=False)
-    sequence: int = field(compare=False)
-    data: bytes = field(compare=False)
+
+class _Worker:
+    """Runs calls one at a time, in submission order, in a single background thread (or
+    inline when not `background`). `submit` waits while more than `max_pending_bytes` are
+    queued; the first failure in the worker is raised by the next `submit` or `drain`."""
+
+    def __init__(self, background: bool, max_pending_bytes: int = MAX_PENDING_BYTES) -> None:
+        self._pool = (
+            ThreadPoolExecutor(max_workers=1, thread_name_prefix="mcap-writer")
+            if background
+            else None
+        )
+        self._max_pending = max_pending_bytes
+        self._pending: deque[tuple[Future[None], int]] = deque()
+        self._pending_bytes = 0
+
+    def submit(self, size: int, fn: Callable[..., Any], *args: Any) -> None:
+        if self._pool is None:
+            fn(*args)
+            return
+        self._pending.append((self._pool.submit(fn, *args), size))
+        self._pending_bytes += size
+        while self._pending and (
+            self._pending_bytes > self._max_pending or self._pending[0][0].done()
+        ):
+            self._wait_oldest()
+
+    def drain(self) -> None:
+        """Waits for every call submitted so far."""
+        while self._pending:
+            self._wait_oldest()
+
+    def _wait_oldest(self) -> None:
+        future, size = self._pending.popleft()
+        self._pending_bytes -= size
+        future.result()
+
+    def close(self) -> None:
+        """Stops the thread: calls not yet started are dropped (after a failure)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pending.clear()
+            self._pending_bytes = 0
 
 
 @dataclass(frozen=True)
@@ -67,10 +116,20 @@ class RunInfo:
 
 
 class AnnotatedWriter:
-    """Writes OUT: the copy (unless `only_annotations`) and the annotation channels."""
+    """Writes OUT: the copy (unless `only_annotations`) and the annotation channels.
+
+    A context manager: leaving the block stops the writer thread (`finish` completes OUT).
+    `background=False` runs the mcap Writer in the caller's thread (same bytes, slower).
+    """
 
     def __init__(
-        self, stream: BinaryIO, survey: LogSurvey, run: RunInfo, *, only_annotations: bool = False
+        self,
+        stream: BinaryIO,
+        survey: LogSurvey,
+        run: RunInfo,
+        *,
+        only_annotations: bool = False,
+        background: bool = True,
     ) -> None:
         self._only_annotations = only_annotations
         self._writer = Writer(
@@ -97,6 +156,18 @@ class AnnotatedWriter:
                     channel.topic, channel.message_encoding, channel.schema_id, channel.metadata
                 )
         self._writer.add_metadata(METADATA_NAME, run.record())
+        self._worker = _Worker(background)
+
+    def __enter__(self) -> AnnotatedWriter:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
+        self._worker.close()
 
     def _register_input_channel(
         self, topic: str, encoding: str, schema_id: int, metadata: dict[str, str]
@@ -111,6 +182,7 @@ class AnnotatedWriter:
         """Registers an annotation channel (protobuf) once; call in a fixed order."""
         if topic in self._topics:
             return
+        self._worker.drain()  # the Writer is not thread-safe: let the worker finish first
         name = message_class.DESCRIPTOR.full_name
         if name not in self._annotation_schemas:
             fds = build_file_descriptor_set(message_class=message_class)
@@ -149,17 +221,24 @@ class AnnotatedWriter:
                 _INPUT, channel_id, item.log_time_ns, item.publish_time_ns, item.sequence, item.data
             )
         elif isinstance(item, RawAttachment):
-            self._writer.add_attachment(
-                item.create_time_ns, item.log_time_ns, item.name, item.media_type, item.data
+            self._worker.submit(
+                len(item.data),
+                self._writer.add_attachment,
+                item.create_time_ns,
+                item.log_time_ns,
+                item.name,
+                item.media_type,
+                item.data,
             )
         elif isinstance(item, RawMetadata):
-            self._writer.add_metadata(item.name, item.metadata)
+            self._worker.submit(0, self._writer.add_metadata, item.name, item.metadata)
 
     def add_input_channel(
         self, channel_id: int, topic: str, encoding: str, schema_id: int, metadata: dict[str, str]
     ) -> None:
         """A channel first seen while streaming (an unindexed file whose survey stopped early)."""
         if not self._only_annotations and channel_id not in self._channel_ids:
+            self._worker.drain()  # the Writer is not thread-safe: let the worker finish first
             self._channel_ids[channel_id] = self._register_input_channel(
                 topic, encoding, schema_id, metadata
             )
@@ -175,7 +254,7 @@ class AnnotatedWriter:
     ) -> None:
         heapq.heappush(
             self._heap,
-            _Entry(log_time_ns, klass, self._order, channel_id, publish_time_ns, sequence, data),
+            (log_time_ns, klass, self._order, channel_id, publish_time_ns, sequence, data),
         )
         self._order += 1
 
@@ -185,13 +264,19 @@ class AnnotatedWriter:
         `watermark_ns` is the log time of the oldest frame whose annotations are still to come;
         None means none is, and everything queued is written.
         """
-        while self._heap and (
-            watermark_ns is None
-            or (self._heap[0].log_time_ns, self._heap[0].klass) < (watermark_ns, _ANNOTATION)
+        heap = self._heap
+        while heap and (
+            watermark_ns is None or (heap[0][0], heap[0][1]) < (watermark_ns, _ANNOTATION)
         ):
-            e = heapq.heappop(self._heap)
-            self._writer.add_message(
-                e.channel_id, e.log_time_ns, e.data, e.publish_time_ns, e.sequence
+            log_time_ns, _, _, channel_id, publish_time_ns, sequence, data = heapq.heappop(heap)
+            self._worker.submit(
+                len(data),
+                self._writer.add_message,
+                channel_id,
+                log_time_ns,
+                data,
+                publish_time_ns,
+                sequence,
             )
 
     @property
@@ -199,8 +284,11 @@ class AnnotatedWriter:
         return len(self._heap)
 
     def finish(self) -> None:
+        """Writes what is queued, the summary and the footer, and stops the writer thread."""
         self.flush_before(None)
-        self._writer.finish()  # type: ignore[no-untyped-call]
+        self._worker.submit(0, self._writer.finish)
+        self._worker.drain()
+        self._worker.close()
 
 
 @contextmanager
