@@ -17,6 +17,8 @@ import numpy as np
 import pytest
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
+from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from mcaptools.convert.kitti import (
     CALIBRATION_TOPIC,
@@ -115,6 +117,17 @@ def read_log(path: Path) -> dict[str, list[Decoded]]:
 def typed(messages: list[Decoded], kind: type) -> list:
     assert all(isinstance(m, kind) for m in messages)
     return list(messages)
+
+
+def image_payloads(path: Path, encoding: str = "foxglove") -> list[tuple[str, str, bytes]]:
+    """(schema, format, data) of every message on CAMERA_TOPIC, by the reference decoders."""
+    factory = Ros2DecoderFactory() if encoding == "ros2" else ProtobufDecoderFactory()
+    with path.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[factory])
+        return [
+            (schema.name, getattr(decoded, "format", ""), bytes(decoded.data))
+            for schema, _, _, decoded in reader.iter_decoded_messages(topics=[CAMERA_TOPIC])
+        ]
 
 
 def projection_of(log: dict[str, list[Decoded]], frame: int, tree: TransformTree) -> np.ndarray:
@@ -231,6 +244,62 @@ def test_without_timestamps_frames_are_10_hz_by_index(tmp_path: Path) -> None:
     assert (tmp_path / "a.mcap").read_bytes() == (tmp_path / "b.mcap").read_bytes()
 
 
+@pytest.mark.parametrize("encoding", ["foxglove", "ros2"])
+def test_kitti_pngs_pass_through_byte_for_byte(tmp_path: Path, encoding: str) -> None:
+    root = object_folder(tmp_path / "kitti")
+    files = sorted((root / "training" / "image_2").glob("*.png"))
+    for f in files:  # stored uncompressed: not the bytes OpenCV's default PNG encoding writes
+        bgr = cv2.imread(str(f))
+        cv2.imwrite(str(f), bgr, [cv2.IMWRITE_PNG_COMPRESSION, 0])
+        assert f.read_bytes() != cv2.imencode(".png", bgr)[1].tobytes()
+    convert_kitti(root, tmp_path / "out.mcap", encoding)
+    schema = "sensor_msgs/msg/CompressedImage" if encoding == "ros2" else "foxglove.CompressedImage"
+    assert image_payloads(tmp_path / "out.mcap", encoding) == [
+        (schema, "png", f.read_bytes()) for f in files
+    ]
+
+
+def opencv_jpeg(rgb: np.ndarray) -> np.ndarray:
+    """What OpenCV's default JPEG encoding gives back of `rgb` once decoded."""
+    ok, jpeg = cv2.imencode(".jpg", np.ascontiguousarray(rgb[:, :, ::-1]))
+    assert ok
+    return cv2.imdecode(jpeg, cv2.IMREAD_COLOR)[:, :, ::-1]
+
+
+@pytest.mark.parametrize(
+    ("image_format", "schema", "fmt"),
+    [("raw", "foxglove.RawImage", ""), ("jpeg", "foxglove.CompressedImage", "jpeg")],
+)
+def test_other_image_formats_decode_the_pngs_and_re_encode_them(
+    tmp_path: Path, image_format: str, schema: str, fmt: str
+) -> None:
+    root = object_folder(tmp_path / "kitti")
+    convert_kitti(root, tmp_path / "out.mcap", image_format=image_format)  # type: ignore[arg-type]
+    assert [(s, f) for s, f, _ in image_payloads(tmp_path / "out.mcap")] == [(schema, fmt)] * 2
+    log = read_log(tmp_path / "out.mcap")
+    pixels = write_png(tmp_path / "again.png", 0)
+    expected = pixels if image_format == "raw" else opencv_jpeg(pixels)
+    assert np.array_equal(typed(log[CAMERA_TOPIC], CameraFrame)[0].rgb, expected)
+    calibs = typed(log[CALIBRATION_TOPIC], CameraCalibration)
+    assert [(c.width, c.height) for c in calibs] == [(W, H), (W + 8, H)]
+
+
+def test_images_are_told_apart_by_their_bytes_not_their_names(tmp_path: Path) -> None:
+    """A JPEG saved as .png is re-encoded to the PNG asked for, not mislabelled."""
+    root = object_folder(tmp_path / "kitti")
+    first = root / "training" / "image_2" / "000000.png"
+    rgb = cv2.imread(str(first))
+    ok, jpeg = cv2.imencode(".jpg", rgb)
+    assert ok
+    first.write_bytes(jpeg.tobytes())
+    convert_kitti(root, tmp_path / "out.mcap")
+    payloads = image_payloads(tmp_path / "out.mcap")
+    assert [f for _, f, _ in payloads] == ["png", "png"]
+    assert payloads[0][2].startswith(b"\x89PNG") and payloads[0][2] != first.read_bytes()
+    decoded = cv2.imdecode(np.frombuffer(payloads[0][2], np.uint8), cv2.IMREAD_COLOR)
+    assert np.array_equal(decoded, cv2.imdecode(jpeg, cv2.IMREAD_COLOR))  # the JPEG's pixels
+
+
 # -- errors name the folder and what was expected --------------------------------------------
 
 
@@ -290,6 +359,13 @@ def test_broken_object_frames_are_refused_naming_the_file(tmp_path: Path) -> Non
         convert_kitti(root, tmp_path / "out.mcap")
 
 
+def test_an_image_that_is_no_image_is_refused_naming_the_file(tmp_path: Path) -> None:
+    root = object_folder(tmp_path / "kitti")
+    (root / "training" / "image_2" / "000001.png").write_bytes(b"not a picture")
+    with pytest.raises(InputError, match=r"000001.png: not a readable image"):
+        convert_kitti(root, tmp_path / "out.mcap")
+
+
 # -- real KITTI frames (../shared/data) ------------------------------------------------------
 
 
@@ -332,6 +408,10 @@ def test_kitti_raw_slice_converts_reads_back_and_projects(tmp_path: Path) -> Non
     src = shared_data("kitti-raw-2011_09_26")
     summary = convert_kitti(src, tmp_path / "raw.mcap", max_frames=4)
     assert (summary.layout, summary.images, summary.scans) == ("kitti-raw", 4, 4)
+    files = sorted((src / "image_02" / "data").glob("*.png"))[:4]
+    assert [data for _, _, data in image_payloads(tmp_path / "raw.mcap")] == [
+        f.read_bytes() for f in files
+    ]
     log = read_log(tmp_path / "raw.mcap")
     scans = typed(log[LIDAR_TOPIC], LidarScan)
     original = np.fromfile(src / "velodyne_points" / "data" / "0000000003.bin", "<f4").reshape(

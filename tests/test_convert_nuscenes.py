@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 
 from mcaptools.convert.nuscenes import (
     LIDAR_FRAME,
@@ -73,6 +75,12 @@ def test_nuscenes_sample_gives_six_cameras_that_project_as_the_info_file_says(
     )
     assert truth_counts["CAM_FRONT"] == 17  # as the data's MANIFEST counts them
     log = read_log(tmp_path / "nus.mcap")
+    payloads = {}
+    with (tmp_path / "nus.mcap").open("rb") as f:
+        reader = make_reader(f, decoder_factories=[ProtobufDecoderFactory()])
+        for _, channel, _, decoded in reader.iter_decoded_messages():
+            if channel.topic.endswith("/image"):
+                payloads[channel.topic] = (decoded.format, bytes(decoded.data))
     (scan,) = log[LIDAR_TOPIC]
     assert isinstance(scan, LidarScan)
     assert len(scan.points) == 34_688
@@ -89,6 +97,9 @@ def test_nuscenes_sample_gives_six_cameras_that_project_as_the_info_file_says(
         assert isinstance(image, CameraFrame) and isinstance(calib, CameraCalibration)
         assert isinstance(truth, BoxesMessage)
         assert image.rgb.shape == (900, 1600, 3)
+        assert (calib.width, calib.height) == (1600, 900)  # from the JPEG header
+        jpeg = (src / Path(info["images"][channel]["img_path"]).name).read_bytes()
+        assert payloads[topic] == ("jpeg", jpeg)  # the sample's file, byte for byte
         assert image.stamp_ns == stamp_ns(info["images"][channel]["timestamp"])
         assert np.allclose(calib.K, info["images"][channel]["cam2img"])
         assert len(truth.boxes) == truth_counts[channel]

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from collections import Counter, defaultdict
 from pathlib import Path
+from tempfile import TemporaryDirectory
 from typing import Any
 
+import cv2
 import numpy as np
 import pytest
 from google.protobuf.descriptor_pb2 import FileDescriptorSet
@@ -399,3 +401,108 @@ def test_ros2_tf_static_is_latched_for_playback(tmp_path: Path) -> None:
     by_topic = {c.topic: c.metadata for c in summary.channels.values()}
     assert "durability: 1" in by_topic["/tf_static"]["offered_qos_profiles"]
     assert "offered_qos_profiles" not in by_topic["/tf"]
+
+
+# -- already-encoded images: bytes pass straight through ------------------------------------
+
+
+def _gradient() -> np.ndarray:
+    y, x = np.mgrid[0:40, 0:56]
+    return np.stack([x * 4, y * 6, (x + y) * 2], axis=2).astype(np.uint8)
+
+
+def _opencv_bytes(rgb: np.ndarray, fmt: str) -> bytes:
+    ok, encoded = cv2.imencode(".png" if fmt == "png" else ".jpg", rgb[:, :, ::-1])
+    assert ok
+    return encoded.tobytes()
+
+
+def _payloads(path: Path, encoding: str) -> list[tuple[str, str, bytes]]:
+    """(topic, format, data) of every CompressedImage, read by the reference decoders."""
+    factory = Ros2DecoderFactory() if encoding == "ros2" else ProtobufDecoderFactory()
+    with path.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[factory])
+        return [
+            (channel.topic, decoded.format, bytes(decoded.data))
+            for _, channel, _, decoded in reader.iter_decoded_messages()
+        ]
+
+
+@pytest.mark.parametrize("encoding", ENCODINGS)
+@pytest.mark.parametrize("fmt", ["png", "jpeg"])
+def test_compressed_images_round_trip_with_their_bytes_unchanged(
+    encoding: Any, fmt: Any, tmp_path: Path
+) -> None:
+    rgb = _gradient()
+    data = _opencv_bytes(rgb, fmt)
+    path = tmp_path / "img.mcap"
+    with SensorLogWriter(path, encoding) as w:
+        w.write_compressed_image(COMPRESSED, "camera_front", 11, 12, fmt, data)
+    (frame,) = _decoded(path)[COMPRESSED]
+    assert (frame.topic, frame.frame_id, frame.stamp_ns, frame.log_time_ns) == (
+        COMPRESSED, "camera_front", 11, 12,
+    )  # fmt: skip
+    np.testing.assert_array_equal(
+        frame.rgb, cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
+    )
+    if fmt == "png":
+        np.testing.assert_array_equal(frame.rgb, rgb)
+    assert _payloads(path, encoding) == [(COMPRESSED, fmt, data)]
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    (schema,) = summary.schemas.values()
+    assert schema.name == (
+        "sensor_msgs/msg/CompressedImage" if encoding == "ros2" else "foxglove.CompressedImage"
+    )
+
+
+@pytest.mark.parametrize("encoding", ENCODINGS)
+@pytest.mark.parametrize("fmt", ["png", "jpeg"])
+def test_write_image_compressed_is_write_compressed_image_of_opencvs_bytes(
+    encoding: Any, fmt: Any, tmp_path: Path
+) -> None:
+    frame = CameraFrame(COMPRESSED, "camera_front", 11, 12, _gradient())
+    via_frame, via_bytes = tmp_path / "frame.mcap", tmp_path / "bytes.mcap"
+    with SensorLogWriter(via_frame, encoding) as w:
+        w.write_image(frame, fmt)
+    with SensorLogWriter(via_bytes, encoding) as w:
+        w.write_compressed_image(
+            COMPRESSED, "camera_front", 11, 12, fmt, _opencv_bytes(frame.rgb, fmt)
+        )
+    assert via_frame.read_bytes() == via_bytes.read_bytes()
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    encoding=st.sampled_from(ENCODINGS),
+    fmt=st.sampled_from(["png", "jpeg"]),
+    tail=st.binary(max_size=300),
+)
+def test_compressed_bytes_are_written_as_given(encoding: Any, fmt: Any, tail: bytes) -> None:
+    """The writer checks the signature only: it neither decodes nor re-encodes the rest."""
+    data = (b"\x89PNG\r\n\x1a\n" if fmt == "png" else b"\xff\xd8") + tail
+    with TemporaryDirectory() as folder:
+        path = Path(folder) / "x.mcap"
+        with SensorLogWriter(path, encoding) as w:
+            w.write_compressed_image(COMPRESSED, "c", 1, 2, fmt, data)
+        assert _payloads(path, encoding) == [(COMPRESSED, fmt, data)]
+
+
+@pytest.mark.parametrize(
+    ("fmt", "data", "match"),
+    [
+        ("bmp", b"\x89PNG\r\n\x1a\n", "unknown compressed format 'bmp': use png or jpeg"),
+        ("jpeg", b"\x89PNG\r\n\x1a\n", "8 bytes labelled jpeg do not start with the jpeg"),
+        ("png", b"\xff\xd8\xff\xe0", "4 bytes labelled png do not start with the png"),
+        ("png", b"", "0 bytes labelled png"),
+    ],
+)
+def test_compressed_images_must_be_what_their_format_says(
+    fmt: Any, data: bytes, match: str, tmp_path: Path
+) -> None:
+    with (
+        SensorLogWriter(tmp_path / "x.mcap", "foxglove") as w,
+        pytest.raises(UsageError, match=f"{COMPRESSED} at 5 ns: {match}"),
+    ):
+        w.write_compressed_image(COMPRESSED, "c", 5, 6, fmt, data)

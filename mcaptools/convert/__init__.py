@@ -8,14 +8,23 @@ where the dataset has labels) and returns a `ConvertSummary`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
-from mcaptools.types import FloatArray, Transform
+from mcaptools.errors import DecodeError, InputError
+from mcaptools.io.decode.common import compressed_size, decode_compressed
+from mcaptools.io.logwriter import CompressedFormat, SensorLogWriter, compressed_format
+from mcaptools.types import CameraFrame, FloatArray, Transform, UInt8Array
 
 NS_PER_S = 1_000_000_000
 FRAME_PERIOD_NS = 100_000_000
 """10 Hz: the frame rate given to datasets that come without timestamps."""
+
+ImageFormat = Literal["png", "jpeg", "raw"]
+"""How a converter writes images: a file already in that format passes through byte for
+byte; any other is decoded (and, for png/jpeg, re-encoded by OpenCV)."""
 
 
 @dataclass(frozen=True)
@@ -83,3 +92,53 @@ def transform_from_matrix(
         rotation=rotation_to_quaternion(m[:3, :3]),
         static=static,
     )
+
+
+@dataclass(frozen=True)
+class ImageFile:
+    """An image file as stored: its bytes, the format they start with (None: neither PNG
+    nor JPEG) and its (width, height) from the header."""
+
+    path: Path
+    data: bytes
+    fmt: CompressedFormat | None
+    width: int
+    height: int
+
+    def rgb(self) -> UInt8Array:
+        """(H, W, 3) uint8 RGB, decoded as the log's readers decode it."""
+        try:
+            return decode_compressed(self.data, self.fmt or self.path.suffix)
+        except DecodeError as err:
+            raise InputError(f"{self.path}: cannot decode the image: {err}") from err
+
+
+def read_image_file(path: Path) -> ImageFile:
+    """The file's bytes and size; the pixels are decoded only where `ImageFile.rgb` is called."""
+    try:
+        data = path.read_bytes()
+    except OSError as err:
+        raise InputError(f"{path}: cannot read the image: {err}") from err
+    fmt = compressed_format(data)
+    try:
+        width, height = compressed_size(data, fmt or path.suffix)
+    except DecodeError as err:
+        raise InputError(f"{path}: not a readable image ({err}); expected PNG or JPEG") from err
+    return ImageFile(path, data, fmt, width, height)
+
+
+def write_image_file(
+    writer: SensorLogWriter,
+    image: ImageFile,
+    topic: str,
+    frame_id: str,
+    stamp_ns: int,
+    image_format: ImageFormat,
+) -> None:
+    """`image` on `topic` (log time = `stamp_ns`): its own bytes when it already is
+    `image_format`, else its pixels through `SensorLogWriter.write_image`."""
+    if image.fmt is not None and image.fmt == image_format:
+        writer.write_compressed_image(topic, frame_id, stamp_ns, stamp_ns, image.fmt, image.data)
+    else:
+        frame = CameraFrame(topic, frame_id, stamp_ns, stamp_ns, image.rgb())
+        writer.write_image(frame, image_format)

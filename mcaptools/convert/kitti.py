@@ -21,9 +21,10 @@ Frames and topics
 The root frame is the Velodyne's, "velodyne" (x forward, y left, z up); "camera_2" is its
 child: the rectified camera frame of the KITTI rig (x right, y down, z forward, the axes of
 rectified camera 0; P_rect_02's last column carries camera 2's 6 cm offset). Images on
-`CAMERA_TOPIC` (PNG, lossless: OpenCV's default level writes 650 KB for a 1242x375 frame,
-against 674 KB for KITTI's own file and 1.40 MB raw), `CameraCalibration`/`CameraInfo` with
-every image on `CALIBRATION_TOPIC`, scans (x, y, z, intensity = reflectance) on `LIDAR_TOPIC`.
+`CAMERA_TOPIC`: KITTI's own PNG files, byte for byte (image_format "png", the default; 674 KB
+for a 1242x375 frame, against 1.40 MB raw; "jpeg" and "raw" decode and re-encode them), with
+a `CameraCalibration`/`CameraInfo` of the size in the PNG header on `CALIBRATION_TOPIC`,
+scans (x, y, z, intensity = reflectance) on `LIDAR_TOPIC`.
 
 Ground truth (object layout)
 ----------------------------
@@ -38,17 +39,24 @@ the vocabulary reads as "not given".
 from __future__ import annotations
 
 import calendar
-import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-import cv2
 import numpy as np
 
-from mcaptools.convert import FRAME_PERIOD_NS, NS_PER_S, ConvertSummary, transform_from_matrix
+from mcaptools.convert import (
+    FRAME_PERIOD_NS,
+    NS_PER_S,
+    ConvertSummary,
+    ImageFile,
+    ImageFormat,
+    read_image_file,
+    transform_from_matrix,
+    write_image_file,
+)
 from mcaptools.errors import InputError, UsageError
 from mcaptools.io.logwriter import SensorLogWriter
 from mcaptools.types import (
@@ -56,7 +64,6 @@ from mcaptools.types import (
     BoxesMessage,
     BoxSource,
     CameraCalibration,
-    CameraFrame,
     FloatArray,
     LidarScan,
     Transform,
@@ -86,7 +93,6 @@ EXPECTED = (
     "(image_2/, velodyne/, calib/ and optionally label_2/, in the folder or its training/)"
 )
 
-ImageFormat = Literal["png", "raw", "jpeg"]
 Encoding = Literal["foxglove", "ros2"]
 
 
@@ -353,16 +359,6 @@ def object_calibration(path: Path, width: int, height: int) -> KittiCalibration:
     return KittiCalibration(_camera(_entry(values, "P2", (3, 4), path), width, height), T)
 
 
-def png_size(path: Path) -> tuple[int, int]:
-    """(width, height) from a PNG's header, without decoding it."""
-    with path.open("rb") as f:
-        head = f.read(24)
-    if len(head) < 24 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
-        raise InputError(f"{path}: not a PNG image")
-    width, height = struct.unpack(">II", head[16:24])
-    return int(width), int(height)
-
-
 # -- labels -------------------------------------------------------------------------------
 
 
@@ -396,14 +392,6 @@ def read_pedestrian_labels(path: Path) -> Boxes:
 
 
 # -- reading frames -----------------------------------------------------------------------
-
-
-def read_image(path: Path) -> np.ndarray:
-    """(H, W, 3) uint8 RGB of an image file."""
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise InputError(f"{path}: OpenCV cannot read this image")
-    return np.ascontiguousarray(bgr[:, :, ::-1])
 
 
 def read_velodyne(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -460,6 +448,7 @@ class _LogBuilder:
         self.images = self.scans = self.pedestrians = 0
         self.topics: set[str] = set()
         self._cached: tuple[int, KittiCalibration] | None = None
+        self._image: tuple[int, ImageFile] | None = None
 
     def write(self, message: _Message) -> None:
         handlers: dict[str, Callable[[int, KittiFrame, int], str]] = {
@@ -479,7 +468,8 @@ class _LogBuilder:
         if self._cached is not None and (raw is not None or self._cached[0] == position):
             return self._cached[1]
         frame = self.source.frames[position]
-        width, height = png_size(frame.image)
+        image = self.image(position)
+        width, height = image.width, image.height
         if raw is not None:
             calib = raw_calibration(*raw, width, height)
         else:
@@ -489,6 +479,12 @@ class _LogBuilder:
             calib = object_calibration(path, width, height)
         self._cached = (position, calib)
         return calib
+
+    def image(self, position: int) -> ImageFile:
+        """The frame's image file, read once for its calibration and its image message."""
+        if self._image is None or self._image[0] != position:
+            self._image = (position, read_image_file(self.source.frames[position].image))
+        return self._image[1]
 
     def _transform(self, position: int, stamp_ns: int, static: bool) -> Transform:
         camera_to_lidar = np.asarray(
@@ -520,8 +516,10 @@ class _LogBuilder:
         return LIDAR_TOPIC
 
     def _write_image(self, position: int, frame: KittiFrame, stamp_ns: int) -> str:
-        image = CameraFrame(CAMERA_TOPIC, CAMERA_FRAME, stamp_ns, stamp_ns, read_image(frame.image))
-        self.writer.write_image(image, self.image_format)
+        image = self.image(position)
+        write_image_file(
+            self.writer, image, CAMERA_TOPIC, CAMERA_FRAME, stamp_ns, self.image_format
+        )
         self.images += 1
         return CAMERA_TOPIC
 

@@ -12,8 +12,9 @@ sample, 35 ms apart), and with it 57% of the 30 boxes with 5 or more depth pixel
 median depth within 1 m of their centre's, against 50% without. The ego pose (ego2global) is
 `map` -> `base_link` on /tf at the LiDAR stamp.
 
-Topics: `/camera/<name>/image` (name: front, front_left, ..., back_right; PNG of the JPEG's
-pixels: lossless from here on), `/camera/<name>/camera_info` (K = cam2img, P = [K | 0]),
+Topics: `/camera/<name>/image` (name: front, front_left, ..., back_right; the sample's JPEG
+files byte for byte with image_format "jpeg", the default; "png" and "raw" decode them),
+`/camera/<name>/camera_info` (K = cam2img, P = [K | 0], the size from the JPEG header),
 `/lidar/top/points` (x, y, z, intensity; self-hits left in), and per camera
 `/camera/<name>/image/pedestrians/truth`: the sample's `cam_instances` of category
 pedestrian, the 2D box as given, range_m = their `depth` (z-depth of the 3D centre, as for
@@ -29,8 +30,13 @@ from typing import Any
 
 import numpy as np
 
-from mcaptools.convert import ConvertSummary, transform_from_matrix
-from mcaptools.convert.kitti import ImageFormat, read_image
+from mcaptools.convert import (
+    ConvertSummary,
+    ImageFormat,
+    read_image_file,
+    transform_from_matrix,
+    write_image_file,
+)
 from mcaptools.errors import InputError, UsageError
 from mcaptools.io.logwriter import SensorLogWriter
 from mcaptools.types import (
@@ -38,7 +44,6 @@ from mcaptools.types import (
     BoxesMessage,
     BoxSource,
     CameraCalibration,
-    CameraFrame,
     FloatArray,
     LidarScan,
     Transform,
@@ -88,7 +93,7 @@ def convert_nuscenes(
     out: Path | str,
     encoding: str = "foxglove",
     *,
-    image_format: ImageFormat = "png",
+    image_format: ImageFormat = "jpeg",
 ) -> ConvertSummary:
     """Converts the samples of a nuScenes info file into the drive log `out`."""
     info_path = find_info_file(Path(src))
@@ -205,10 +210,10 @@ class _Builder:
     ) -> None:
         frame_id, topic = camera_frame(channel), camera_topic(channel)
         name = Path(_field(sample, self.info_path, "images", channel, "img_path")).name
-        rgb = read_image(self.locate(name, channel))
+        image = read_image_file(self.locate(name, channel))
         K = _matrix(sample, self.info_path, "images", channel, "cam2img", shape=(3, 3))
         calib = CameraCalibration(
-            frame_id, rgb.shape[1], rgb.shape[0], K, np.hstack([K, np.zeros((3, 1))]),
+            frame_id, image.width, image.height, K, np.hstack([K, np.zeros((3, 1))]),
             D=np.zeros(5), distortion_model="plumb_bob",
         )  # fmt: skip
         info_topic = f"/camera/{camera_name(channel)}/camera_info"
@@ -217,7 +222,7 @@ class _Builder:
         cam_to_lidar = np.asarray(np.linalg.inv(lidar2cam), dtype=np.float64)
         tf = transform_from_matrix(LIDAR_FRAME, frame_id, cam_to_lidar, stamp, False)
         self._transforms(writer, "/tf", [tf], stamp)
-        writer.write_image(CameraFrame(topic, frame_id, stamp, stamp, rgb), self.image_format)
+        write_image_file(writer, image, topic, frame_id, stamp, self.image_format)
         boxes = pedestrian_boxes(sample.record.get("cam_instances", {}).get(channel, []))
         writer.write_truth(
             BoxesMessage(f"{topic}/pedestrians/truth", frame_id, stamp, stamp, boxes)

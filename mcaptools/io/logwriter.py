@@ -29,6 +29,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from mcaptools import __version__
 from mcaptools.errors import OutputError, UsageError
 from mcaptools.io import ros2msg
+from mcaptools.io.decode.common import JPEG_SOI, PNG_SIGNATURE
 from mcaptools.schemas.mcaptools.pedestrian_boxes_pb2 import PedestrianBoxes as PbBoxes
 from mcaptools.types import BoxesMessage, CameraCalibration, CameraFrame, LidarScan, Transform
 
@@ -57,6 +58,9 @@ _COMPRESSION = {
     "none": CompressionType.NONE,
 }
 _IMAGE_FORMATS = ("raw", "png", "jpeg")
+CompressedFormat = Literal["png", "jpeg"]
+_SIGNATURES: dict[CompressedFormat, bytes] = {"png": PNG_SIGNATURE, "jpeg": JPEG_SOI}
+"""The bytes each compressed format starts with (PNG's 8-byte signature, JPEG's SOI marker)."""
 
 
 @dataclass(frozen=True)
@@ -77,6 +81,26 @@ def _check_rgb(frame: CameraFrame) -> None:
         raise UsageError(
             f"{frame.topic} at {frame.stamp_ns} ns: image must be (H, W, 3) uint8 RGB, "
             f"got {rgb.shape} {rgb.dtype}"
+        )
+
+
+def compressed_format(data: bytes) -> CompressedFormat | None:
+    """The format whose signature `data` starts with ("png" or "jpeg"), or None."""
+    for fmt, signature in _SIGNATURES.items():
+        if data.startswith(signature):
+            return fmt
+    return None
+
+
+def _check_compressed(topic: str, stamp_ns: int, fmt: str, data: bytes) -> None:
+    if fmt not in _SIGNATURES:
+        raise UsageError(
+            f"{topic} at {stamp_ns} ns: unknown compressed format {fmt!r}: use png or jpeg"
+        )
+    if compressed_format(data) != fmt:
+        raise UsageError(
+            f"{topic} at {stamp_ns} ns: {len(data)} bytes labelled {fmt} do not start with the "
+            f"{fmt} signature {_SIGNATURES[fmt]!r}: pass the file's bytes and its own format"
         )
 
 
@@ -254,8 +278,35 @@ class SensorLogWriter:
             raise UsageError(f"unknown image format {fmt!r}: use raw, png or jpeg")
         if fmt == "raw":
             self._write_raw(frame)
-        else:
-            self._write_compressed(frame, fmt, _compress(frame, fmt))
+            return
+        self.write_compressed_image(
+            frame.topic, frame.frame_id, frame.stamp_ns, frame.log_time_ns, fmt,
+            _compress(frame, fmt),
+        )  # fmt: skip
+
+    def write_compressed_image(
+        self,
+        topic: str,
+        frame_id: str,
+        stamp_ns: int,
+        log_time_ns: int,
+        fmt: CompressedFormat,
+        data: bytes,
+    ) -> None:
+        """One image already encoded as PNG or JPEG, its bytes written as given.
+
+        foxglove: foxglove.CompressedImage; ros2: sensor_msgs/msg/CompressedImage, `format`
+        = `fmt`. `data` must start with the signature of `fmt` (UsageError otherwise), so a
+        viewer never gets bytes that are not what the message says.
+        """
+        _check_compressed(topic, stamp_ns, fmt, data)
+        if self._ros2():
+            encoded = ros2msg.encode_compressed_image(stamp_ns, frame_id, fmt, data)
+            self._write(topic, ros2msg.COMPRESSED_IMAGE, encoded, log_time_ns)
+            return
+        msg = PbCompressedImage(frame_id=frame_id, format=fmt, data=data)
+        _timestamp(msg.timestamp, stamp_ns)
+        self._write(topic, "foxglove.CompressedImage", msg.SerializeToString(), log_time_ns)
 
     def _write_raw(self, frame: CameraFrame) -> None:
         height, width = frame.rgb.shape[:2]
@@ -273,17 +324,6 @@ class SensorLogWriter:
         )  # fmt: skip
         _timestamp(msg.timestamp, frame.stamp_ns)
         self._write(frame.topic, "foxglove.RawImage", msg.SerializeToString(), frame.log_time_ns)
-
-    def _write_compressed(self, frame: CameraFrame, fmt: str, encoded: bytes) -> None:
-        if self._ros2():
-            data = ros2msg.encode_compressed_image(frame.stamp_ns, frame.frame_id, fmt, encoded)
-            self._write(frame.topic, ros2msg.COMPRESSED_IMAGE, data, frame.log_time_ns)
-            return
-        msg = PbCompressedImage(frame_id=frame.frame_id, format=fmt, data=encoded)
-        _timestamp(msg.timestamp, frame.stamp_ns)
-        self._write(
-            frame.topic, "foxglove.CompressedImage", msg.SerializeToString(), frame.log_time_ns
-        )
 
     def write_scan(self, scan: LidarScan) -> None:
         """One LiDAR scan: fields x, y, z (+ intensity) float32, unorganised."""
