@@ -2,14 +2,24 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
+import numpy.typing as npt
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from google.protobuf.timestamp_pb2 import Timestamp
 
 from mcaptools.schemas.mcaptools.pedestrian_boxes_pb2 import PedestrianBox, PedestrianBoxes
 from mcaptools.types import Boxes, Float32Array, UInt8Array
 
-__all__ = ["PedestrianBoxes", "RawImage", "depth_image", "pedestrian_boxes", "rgb_image"]
+__all__ = [
+    "PedestrianBoxes",
+    "RawImage",
+    "depth_image",
+    "pedestrian_boxes",
+    "raw_image_bytes",
+    "rgb_image",
+]
 
 NS_PER_S = 1_000_000_000
 
@@ -18,33 +28,60 @@ def timestamp(stamp_ns: int) -> Timestamp:
     return Timestamp(seconds=stamp_ns // NS_PER_S, nanos=stamp_ns % NS_PER_S)
 
 
-def depth_image(depth_m: Float32Array, frame_id: str, stamp_ns: int) -> RawImage:
-    """A (H, W) float32 depth image in metres as a foxglove.RawImage 32FC1 (little-endian)."""
-    h, w = depth_m.shape
-    data = np.ascontiguousarray(depth_m, dtype="<f4").tobytes()
-    return RawImage(
-        timestamp=timestamp(stamp_ns),
-        frame_id=frame_id,
-        width=w,
-        height=h,
-        encoding="32FC1",
-        step=4 * w,
-        data=data,
+def depth_image(depth_m: Float32Array, frame_id: str, stamp_ns: int) -> bytes:
+    """A (H, W) float32 depth image in metres as a serialised foxglove.RawImage 32FC1
+    (little-endian)."""
+    _, w = depth_m.shape  # (H, W), or ValueError
+    return raw_image_bytes(
+        np.ascontiguousarray(depth_m, dtype="<f4"), "32FC1", 4 * w, frame_id, stamp_ns
     )
 
 
-def rgb_image(rgb: UInt8Array, frame_id: str, stamp_ns: int) -> RawImage:
-    """A (H, W, 3) uint8 RGB image as a foxglove.RawImage rgb8."""
-    h, w, _ = rgb.shape
-    return RawImage(
-        timestamp=timestamp(stamp_ns),
-        frame_id=frame_id,
-        width=w,
-        height=h,
-        encoding="rgb8",
-        step=3 * w,
-        data=np.ascontiguousarray(rgb).tobytes(),
+def rgb_image(rgb: UInt8Array, frame_id: str, stamp_ns: int) -> bytes:
+    """A (H, W, 3) uint8 RGB image as a serialised foxglove.RawImage rgb8."""
+    _, w, _ = rgb.shape  # (H, W, 3), or ValueError
+    return raw_image_bytes(
+        np.ascontiguousarray(rgb, dtype=np.uint8), "rgb8", 3 * w, frame_id, stamp_ns
     )
+
+
+def raw_image_bytes(
+    pixels: npt.NDArray[Any], encoding: str, step: int, frame_id: str, stamp_ns: int
+) -> bytes:
+    """`RawImage(...).SerializeToString(deterministic=True)` of (H, W, ...) `pixels`, with
+    the pixels copied once instead of three times (to bytes, into the message, out of it:
+    ~1 ms a frame for a 1242x375 depth and colour image).
+
+    Deterministic serialisation writes fields in number order, so the message is the fields
+    before `data` (timestamp 1, width 2, height 3, encoding 4, step 5), then `data` (6), then
+    `frame_id` (7); protobuf itself encodes the parts around `data` (and leaves out proto3
+    defaults, as it would in one message).
+    """
+    h, w = pixels.shape[:2]
+    head = RawImage(timestamp=timestamp(stamp_ns), width=w, height=h, encoding=encoding, step=step)
+    tail = RawImage(frame_id=frame_id)
+    data = np.ascontiguousarray(pixels).reshape(-1).view(np.uint8).data
+    field = (_DATA_TAG, _varint(len(data)), data) if len(data) else ()
+    return b"".join(
+        (
+            head.SerializeToString(deterministic=True),
+            *field,
+            tail.SerializeToString(deterministic=True),
+        )
+    )
+
+
+_DATA_TAG = bytes([(6 << 3) | 2])
+"""RawImage.data: field 6, wire type 2 (length-delimited)."""
+
+
+def _varint(value: int) -> bytes:
+    out = bytearray()
+    while value >= 0x80:
+        out.append((value & 0x7F) | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
 
 
 def pedestrian_boxes(boxes: Boxes, frame_id: str, stamp_ns: int) -> PedestrianBoxes:

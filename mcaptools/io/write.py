@@ -193,19 +193,16 @@ class AnnotatedWriter:
             topic, "protobuf", self._annotation_schemas[name], {}
         )
 
-    def annotate(self, topic: str, log_time_ns: int, message: ProtoMessage) -> None:
-        """Queues an annotation message at `log_time_ns` (the log time of what it annotates)."""
+    def annotate(self, topic: str, log_time_ns: int, message: ProtoMessage | bytes) -> None:
+        """Queues an annotation message (or its deterministic serialisation) at `log_time_ns`
+        (the log time of what it annotates)."""
         channel_id = self._topics[topic]
         sequence = self._seq.get(channel_id, 0)
         self._seq[channel_id] = sequence + 1
-        self._push(
-            _ANNOTATION,
-            channel_id,
-            log_time_ns,
-            log_time_ns,
-            sequence,
-            message.SerializeToString(deterministic=True),
+        data = (
+            message if isinstance(message, bytes) else message.SerializeToString(deterministic=True)
         )
+        self._push(_ANNOTATION, channel_id, log_time_ns, log_time_ns, sequence, data)
 
     # --- the copy ---------------------------------------------------------------------------
 
