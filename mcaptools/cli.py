@@ -120,17 +120,22 @@ def ped_annotate(
         list[str] | None,
         typer.Option(
             "--camera",
+            metavar="TOPIC",
             help="Camera image topic to process (repeatable). Default: every image "
             "topic that has a calibration topic in its namespace.",
         ),
     ] = None,
     lidar: Annotated[
         str | None,
-        typer.Option(help="LiDAR point-cloud topic. Default: the log's only point-cloud topic."),
+        typer.Option(
+            metavar="TOPIC",
+            help="LiDAR point-cloud topic. Default: the log's only point-cloud topic.",
+        ),
     ] = None,
     max_skew_ms: Annotated[
         float,
         typer.Option(
+            metavar="MS",
             help="Pair a camera frame with the LiDAR scan nearest in header stamp only if they "
             "are at most this far apart; frames with no scan that close are counted as unpaired.",
             min=0.0,
@@ -140,27 +145,34 @@ def ped_annotate(
         float,
         typer.Option(
             "--max-range",
-            help="Range in metres at the end of the grey and jet depth scales.",
+            metavar="M",
+            help="Range in metres at the far (blue) end of the jet scale of C/depth_color; "
+            "returns farther than this are left out of the range image.",
             min=0.1,
         ),
     ] = 80.0,
     range_rows: Annotated[
         int | None,
         typer.Option(
-            help="Rows (elevation bins) of the range image. Default: fitted to the scanner.", min=1
+            metavar="N",
+            help="Rows (elevation bins) of the range image. Default: fitted to the scanner.",
+            min=1,
         ),
     ] = None,
     range_cols: Annotated[
         int | None,
         typer.Option(
-            help="Columns (azimuth bins) of the range image. Default: fitted to the scanner.", min=1
+            metavar="N",
+            help="Columns (azimuth bins) of the range image. Default: fitted to the scanner.",
+            min=1,
         ),
     ] = None,
     only_annotations: Annotated[
         bool,
         typer.Option(
+            "--only-annotations",
             help="Write only the new channels (a sidecar to open beside IN in Foxglove); use it "
-            "for ROS 2 bags, which must not mix encodings."
+            "for ROS 2 bags, which must not mix encodings.",
         ),
     ] = False,
     quiet: Annotated[
