@@ -6,6 +6,7 @@ import errno
 import hashlib
 import io
 import itertools
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,7 +20,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 
 from mcaptools.errors import OutputError
 from mcaptools.io.read import LogReader
-from mcaptools.io.write import AnnotatedWriter, RunInfo, atomic_output
+from mcaptools.io.write import AnnotatedWriter, RunInfo, _Worker, atomic_output
 
 
 @dataclass(frozen=True)
@@ -307,3 +308,23 @@ def test_a_write_failure_in_the_writer_thread_reaches_the_caller(
     write_variant(src, VARIANTS[0])
     with pytest.raises(OSError, match="No space left"):
         _copy_to(src, _FullDisk(limit=src.stat().st_size // 2), background)
+
+
+def test_writer_thread_runs_calls_in_order_and_bounds_what_waits() -> None:
+    started: list[int] = []
+    release = threading.Event()
+
+    def call(i: int) -> None:
+        started.append(i)
+        release.wait(timeout=5)
+
+    worker = _Worker(background=True, max_pending_bytes=30)
+    waiter = threading.Thread(target=lambda: [worker.submit(10, call, i) for i in range(6)])
+    waiter.start()
+    waiter.join(timeout=0.3)
+    assert waiter.is_alive(), "the fourth 10-byte call must wait while 30 bytes are pending"
+    release.set()
+    waiter.join(timeout=5)
+    worker.drain()
+    worker.close()
+    assert started == list(range(6))
