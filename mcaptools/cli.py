@@ -195,6 +195,12 @@ def ped_annotate(
         report = _guarded(lambda: annotate_log(input_path, output_path, config, progress))
     if not quiet:
         _print_report(report)
+        if report.mixed_encodings:
+            _err().print(
+                f"note: {input_path} is a ROS 2 bag; {output_path} adds protobuf channels to it, "
+                "which `ros2 bag play` refuses; --only-annotations writes a sidecar instead",
+                markup=False,
+            )
     if report.partial:
         lost = []
         if report.truncated:

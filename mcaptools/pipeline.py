@@ -80,6 +80,8 @@ class RunReport:
     input_path: Path
     output_path: Path
     sensors: Sensors
+    mixed_encodings: bool = False
+    """OUT is a ROS 2 bag that gained protobuf channels (`ros2 bag play` refuses those)."""
     scans: int = 0
     cameras: dict[str, CameraStats] = field(default_factory=dict)
     stage_s: dict[str, float] = field(default_factory=dict)
@@ -306,7 +308,13 @@ def annotate_log(
     with stages("read"):
         survey = reader.survey()
     sensors = select_sensors(survey, config.cameras, config.lidar)
-    report = RunReport(in_path, out_path, sensors, input_bytes=survey.size_bytes)
+    report = RunReport(
+        in_path,
+        out_path,
+        sensors,
+        mixed_encodings=survey.profile == "ros2" and not config.only_annotations,
+        input_bytes=survey.size_bytes,
+    )
     total = sum(survey.count(c) for c in sensors.cameras)
     run_info = RunInfo(in_path, survey.size_bytes, config.to_dict())
     with (

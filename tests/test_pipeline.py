@@ -64,7 +64,8 @@ def test_output_is_deterministic_and_input_unchanged(tmp_path: Path) -> None:
 def test_only_annotations_writes_a_sidecar(tmp_path: Path) -> None:
     src = write_log(tmp_path / "in.mcap", "ros2")
     out = tmp_path / "side.mcap"
-    annotate_log(src, out, PipelineConfig(only_annotations=True))
+    assert annotate_log(src, tmp_path / "full.mcap", PipelineConfig()).mixed_encodings
+    assert not annotate_log(src, out, PipelineConfig(only_annotations=True)).mixed_encodings
     with out.open("rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
