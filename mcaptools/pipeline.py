@@ -16,7 +16,8 @@ from typing import Any
 from mcaptools import depth
 from mcaptools.errors import InputError, UsageError
 from mcaptools.io import protos
-from mcaptools.io.read import Decoded, LogReader, LogSurvey, RawMessage, ReorderConfig
+from mcaptools.io.decode import Decoded
+from mcaptools.io.read import LogReader, LogSurvey, RawMessage, ReorderConfig
 from mcaptools.io.sync import ScanMatcher, SyncConfig, SyncedPair, TransformTree
 from mcaptools.io.write import AnnotatedWriter, RunInfo, atomic_output
 from mcaptools.types import CameraCalibration, CameraFrame, ImageHeader, LidarScan

@@ -13,8 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import heapq
-import os
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO
@@ -36,13 +35,10 @@ from mcap.records import (
 from mcap.stream_reader import StreamReader
 
 from mcaptools.errors import DecodeError, InputError
-from mcaptools.io.decode import Decoder, decoder_for
+from mcaptools.io.decode import Decoded, Decoder, decoder_for
 from mcaptools.types import (
-    BoxesMessage,
     CameraCalibration,
-    CameraFrame,
     ImageHeader,
-    LidarScan,
     Transform,
 )
 
@@ -99,7 +95,6 @@ class RawMetadata:
 
 
 StreamItem = RawMessage | RawAttachment | RawMetadata
-Decoded = CameraFrame | LidarScan | CameraCalibration | list[Transform] | BoxesMessage
 
 
 @dataclass(frozen=True)
@@ -460,12 +455,3 @@ def _chunk_floors(chunks: list[ChunkIndex]) -> dict[int, int] | None:
         earliest = start if earliest is None else min(earliest, start)
         floors[chunk.chunk_start_offset + chunk.chunk_length] = earliest
     return floors
-
-
-def file_size(path: Path) -> int:
-    return os.stat(path).st_size
-
-
-def iter_topics(survey: LogSurvey, kinds: Iterable[str]) -> list[ChannelInfo]:
-    wanted = set(kinds)
-    return [c for c in survey.channels if c.kind in wanted]
