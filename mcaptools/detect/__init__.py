@@ -1,0 +1,36 @@
+"""Pedestrian detectors. Only this package imports torch or onnxruntime, and only lazily.
+
+A `Detector` takes RGB images of any sizes and returns, per image, `Boxes` in that image's
+pixels (score in [0, 1], source UNKNOWN: the caller knows which sensor an image came from).
+One `detect` call is one batched forward pass.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+from mcaptools.types import Boxes, UInt8Array
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """`min_score`: boxes below it are dropped. `nms_iou`: the detector's own NMS overlap.
+    `device`: auto (CUDA when available), cpu or cuda."""
+
+    min_score: float = 0.3
+    nms_iou: float = 0.6
+    device: str = "auto"
+
+
+class Detector(Protocol):
+    """What the pipeline needs of a detector."""
+
+    name: str
+    input_size: tuple[int, int]
+    """(width, height) the network sees; images are resized (or tiled) to it."""
+
+    def detect(self, images: Sequence[UInt8Array]) -> list[Boxes]:
+        """One batched forward pass over (H_i, W_i, 3) uint8 RGB images."""
+        ...
