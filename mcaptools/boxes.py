@@ -10,7 +10,7 @@ from mcaptools.types import FloatArray, IntArray
 def areas(xyxy: FloatArray) -> FloatArray:
     """(N,) areas; boxes with x_max < x_min or y_max < y_min have area 0."""
     wh = np.clip(xyxy[:, 2:4] - xyxy[:, 0:2], 0.0, None)
-    return wh[:, 0] * wh[:, 1]  # type: ignore[no-any-return]
+    return wh[:, 0] * wh[:, 1]
 
 
 def iou_matrix(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -24,7 +24,7 @@ def iou_matrix(a: FloatArray, b: FloatArray) -> FloatArray:
     union = areas(a)[:, None] + areas(b)[None, :] - inter
     with np.errstate(invalid="ignore", divide="ignore"):
         iou = np.where(union > 0, inter / union, 0.0)
-    return np.clip(iou, 0.0, 1.0)  # type: ignore[no-any-return]
+    return np.clip(iou, 0.0, 1.0)
 
 
 def nms(xyxy: FloatArray, scores: FloatArray, iou_threshold: float) -> IntArray:
