@@ -143,6 +143,43 @@ class Boxes:
     def __len__(self) -> int:
         return len(self.xyxy)
 
+    def take(self, which: npt.ArrayLike) -> Boxes:
+        """The boxes selected by an index array or a boolean mask."""
+        idx = np.asarray(which)
+        return Boxes(
+            self.xyxy[idx].reshape(-1, 4),
+            self.score[idx],
+            self.track_id[idx],
+            self.source[idx],
+            self.range_m[idx],
+            self.visibility[idx],
+        )
+
+    def with_columns(self, **columns: npt.ArrayLike) -> Boxes:
+        """A copy with some columns replaced (a scalar fills the column)."""
+        values = {
+            name: getattr(self, name)
+            for name in ("xyxy", "score", "track_id", "source", "range_m", "visibility")
+        }
+        for name, value in columns.items():
+            if name not in values:
+                raise ValueError(f"Boxes has no column {name!r}")
+            values[name] = np.broadcast_to(
+                np.asarray(value, values[name].dtype), values[name].shape
+            ).copy()
+        return Boxes(**values)
+
+    @staticmethod
+    def concat(parts: list[Boxes]) -> Boxes:
+        if not parts:
+            return Boxes.empty()
+        return Boxes(
+            *(
+                np.concatenate([getattr(p, name) for p in parts])
+                for name in ("xyxy", "score", "track_id", "source", "range_m", "visibility")
+            )
+        )
+
     @staticmethod
     def empty() -> Boxes:
         return Boxes.create(np.zeros((0, 4)))

@@ -1,0 +1,163 @@
+"""One detector call for both sensors, and the naive fusion of their boxes.
+
+The method's detection stage: the RGB image x_r and the LiDAR depth image x_s (camera-sized)
+are stacked vertically into x = [x_r; x_s] (`stack="vertical"`, the paper's) or passed as a
+batch of two (`stack="batch"`), the detector runs once over x (and over the tiles of x_r and
+x_s, in the same call), and the boxes are split by sensor: a box of the stacked image whose
+centre lies below the offset o = height of x_r is a depth box, moved up by o.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import cv2
+import numpy as np
+
+from mcaptools import depth
+from mcaptools.boxes import clip_to_image, iou_matrix, nms
+from mcaptools.detect import Detector
+from mcaptools.detect.tiling import Tile, TileConfig, crop, from_tile, merge
+from mcaptools.types import Boxes, BoxSource, Float32Array, UInt8Array
+
+Fusion = Literal["rgb", "naive"]
+Stack = Literal["vertical", "batch"]
+DepthDetector = Literal["image", "geometric"]
+DepthView = Literal["grey", "jet"]
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """How the detection stage runs.
+
+    `fusion`: rgb (camera boxes only, no LiDAR needed) or naive (RGB and depth boxes united,
+    overlaps above `naive_iou` suppressed, no filter). `stack`: vertical or batch (see the
+    module docstring). `depth_detector`: image (the detector sees x_s) or geometric (LiDAR
+    clusters). `depth_view`: how x_s is drawn for the detector (grey or jet over
+    0..`depth_view_range_m`, points thickened by `depth_dilate_px`).
+    """
+
+    fusion: Fusion = "naive"
+    stack: Stack = "vertical"
+    depth_detector: DepthDetector = "image"
+    depth_view: DepthView = "grey"
+    depth_view_range_m: float = 50.0
+    depth_dilate_px: int = 2
+    naive_iou: float = 0.5
+    tile: TileConfig = field(default_factory=TileConfig)
+
+
+@dataclass(frozen=True)
+class FrameDetections:
+    """The boxes of one camera frame: per sensor, and as fused."""
+
+    rgb: Boxes
+    depth: Boxes
+    fused: Boxes
+
+
+def depth_view(x_s: Float32Array, config: FusionConfig) -> UInt8Array:
+    """x_s as the (H, W, 3) uint8 image the detector sees."""
+    if config.depth_view == "jet":
+        return depth.depth_to_jet(x_s, config.depth_view_range_m, dilate_px=config.depth_dilate_px)
+    grey = depth.depth_to_grey(x_s, config.depth_view_range_m, dilate_px=config.depth_dilate_px)
+    return np.asarray(cv2.cvtColor(grey, cv2.COLOR_GRAY2RGB), np.uint8)
+
+
+def split_at_offset(boxes: Boxes, offset: int, height: int) -> tuple[Boxes, Boxes]:
+    """Boxes of the stacked image [x_r; x_s] -> (RGB boxes, depth boxes moved up by `offset`).
+
+    A box belongs to the half its centre lies in, and is clipped to that half.
+    """
+    centre_y = (boxes.xyxy[:, 1] + boxes.xyxy[:, 3]) / 2
+    top = centre_y < offset
+    width = float(np.max(boxes.xyxy[:, 2], initial=0.0)) + 1.0
+    rgb = boxes.take(top)
+    rgb = rgb.with_columns(xyxy=clip_to_image(rgb.xyxy, int(np.ceil(width)), offset))
+    low = boxes.take(~top)
+    moved = low.xyxy - np.array([0.0, offset, 0.0, offset])
+    low = low.with_columns(xyxy=clip_to_image(moved, int(np.ceil(width)), height))
+    return rgb, low
+
+
+def _views(
+    rgb: UInt8Array, x_s_view: UInt8Array, config: FusionConfig
+) -> tuple[list[UInt8Array], list[tuple[str, Tile | None]]]:
+    """The images of the one detector call, and what each is: the whole stacked image (or
+    the two whole images), then the tiles of x_r and of x_s."""
+    h, w = rgb.shape[:2]
+    if config.stack == "vertical":
+        images = [np.vstack([rgb, x_s_view])]
+        owners: list[tuple[str, Tile | None]] = [("stacked", None)]
+    else:
+        images = [rgb, x_s_view]
+        owners = [("rgb", None), ("depth", None)]
+    for tile in config.tile.tiles_for(w, h):
+        images += [crop(rgb, tile), crop(x_s_view, tile)]
+        owners += [("rgb", tile), ("depth", tile)]
+    return images, owners
+
+
+def detect_both(
+    detector: Detector, rgb: UInt8Array, x_s: Float32Array, config: FusionConfig
+) -> tuple[Boxes, Boxes]:
+    """RGB and depth boxes of one frame from ONE detector call (camera pixels, scores)."""
+    h, w = rgb.shape[:2]
+    images, owners = _views(rgb, depth_view(x_s, config), config)
+    results = detector.detect(images)
+    parts: dict[str, list[Boxes]] = {"rgb": [], "depth": []}
+    for (what, tile), boxes in zip(owners, results, strict=True):
+        if what == "stacked":
+            top, bottom = split_at_offset(boxes, h, h)
+            parts["rgb"].append(top)
+            parts["depth"].append(bottom)
+        elif tile is None:
+            parts[what].append(boxes)
+        else:
+            parts[what].append(from_tile(boxes, tile, w, h, config.tile.edge_px))
+    rgb_boxes = merge(parts["rgb"], config.tile.merge_iou)
+    depth_boxes = merge(parts["depth"], config.tile.merge_iou)
+    return rgb_boxes.with_columns(source=BoxSource.RGB), depth_boxes.with_columns(
+        source=BoxSource.DEPTH
+    )
+
+
+def naive_fusion(rgb: Boxes, depth_boxes: Boxes, iou: float) -> Boxes:
+    """RGB and depth boxes united, overlaps suppressed by NMS (no filter, no tracking).
+
+    A kept box that suppressed a box of the other sensor is marked FUSED.
+    """
+    both = Boxes.concat([rgb, depth_boxes])
+    keep = nms(both.xyxy, both.score, iou)
+    fused = both.take(keep)
+    if len(rgb) and len(depth_boxes) and len(fused):
+        overlap = iou_matrix(fused.xyxy, both.xyxy) > iou
+        other = both.source[None, :] != fused.source[:, None]
+        source = np.where((overlap & other).any(axis=1), BoxSource.FUSED, fused.source)
+        fused = fused.with_columns(source=source)
+    return fused
+
+
+def with_ranges(boxes: Boxes, x_s: Float32Array | None) -> Boxes:
+    """Boxes with `range_m` from the LiDAR depth inside them, where they have none yet."""
+    if x_s is None or len(boxes) == 0:
+        return boxes
+    ranges = boxes.range_m.copy()
+    for i in np.flatnonzero(ranges <= 0):
+        ranges[i] = depth.median_depth_in_box(x_s, boxes.xyxy[i].tolist())
+    return boxes.with_columns(range_m=ranges)
+
+
+def fuse(rgb: Boxes, depth_boxes: Boxes, config: FusionConfig) -> Boxes:
+    """The frame's detections as the chosen fusion gives them."""
+    if config.fusion == "rgb":
+        return rgb
+    return naive_fusion(rgb, depth_boxes, config.naive_iou)
+
+
+def frame_detections(
+    rgb: Boxes, depth_boxes: Boxes, x_s: Float32Array | None, config: FusionConfig
+) -> FrameDetections:
+    rgb, depth_boxes = with_ranges(rgb, x_s), with_ranges(depth_boxes, x_s)
+    return FrameDetections(rgb, depth_boxes, fuse(rgb, depth_boxes, config))
