@@ -57,7 +57,7 @@ import json, sys, time
 from pathlib import Path
 from mcaptools.pipeline import PipelineConfig, annotate_log
 start = time.perf_counter()
-report = annotate_log(Path(sys.argv[1]), Path(sys.argv[2]), PipelineConfig())
+report = annotate_log(Path(sys.argv[1]), Path(sys.argv[2]), PipelineConfig(detector="none"))
 seconds = time.perf_counter() - start
 # VmHWM: this process's own peak (ru_maxrss would include the parent's before exec)
 rss = next(int(line.split()[1]) * 1024 for line in open("/proc/self/status")

@@ -14,7 +14,7 @@ from contextlib import contextmanager
 from enum import Enum
 from pathlib import Path
 from statistics import median
-from typing import Annotated, NoReturn, TypeVar
+from typing import TYPE_CHECKING, Annotated, NoReturn, TypeVar
 
 import typer
 from rich.console import Console
@@ -29,6 +29,9 @@ from rich.table import Table
 
 from mcaptools import __version__
 from mcaptools.errors import InputError, McapToolsError, OutputError, UsageError
+
+if TYPE_CHECKING:
+    from mcaptools.detect.tiling import TileConfig
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_PARTIAL = 0, 1, 2, 3
 T = TypeVar("T")
@@ -96,6 +99,79 @@ def _progress(quiet: bool, what: str) -> Iterator[Callable[[int, int], None]]:
             bar.update(task, completed=done, total=max(total, done), rate=rate)
 
         yield update
+
+
+# --- options shared by the commands that detect ------------------------------------------------
+
+
+class Device(str, Enum):
+    auto = "auto"
+    cpu = "cpu"
+    cuda = "cuda"
+
+
+class FusionChoice(str, Enum):
+    rgb = "rgb"
+    naive = "naive"
+
+
+class StackChoice(str, Enum):
+    vertical = "vertical"
+    batch = "batch"
+
+
+class DepthDetectorChoice(str, Enum):
+    image = "image"
+    geometric = "geometric"
+
+
+DetectorOpt = Annotated[
+    str,
+    typer.Option(
+        "--detector",
+        metavar="NAME|PATH",
+        help="ssdlite: the bundled SSDLite-MobileNetV2 person detector; none: no detection "
+        "(depth images only); or a path to your own weights: YOLOv5 TorchScript (.torchscript) "
+        "or YOLOv5/YOLOv8 ONNX (.onnx, needs the onnx extra: pip install 'mcaptools[onnx]').",
+    ),
+]
+DeviceOpt = Annotated[
+    Device, typer.Option(help="Where the detector runs: auto (CUDA when available), cpu, cuda.")
+]
+MinScoreOpt = Annotated[
+    float, typer.Option(min=0.0, max=1.0, help="Detections scored below this are dropped.")
+]
+PersonClassOpt = Annotated[
+    int | None,
+    typer.Option(
+        metavar="INDEX",
+        help="Class index of people in your YOLO model. Default: the class named person "
+        "in the model's metadata.",
+    ),
+]
+TileOpt = Annotated[
+    str,
+    typer.Option(
+        metavar="none|auto|PIXELS",
+        help="none: the whole image resized to the detector input (as the original graph "
+        "does); auto: square overlapping tiles of the image's height for wide images, plus the "
+        "whole image, in one batched pass; PIXELS: tiles of that side.",
+    ),
+]
+
+
+def _tile_config(value: str) -> TileConfig:
+    from mcaptools.detect.tiling import TileConfig
+
+    if value == "none":
+        return TileConfig(tile_px=None)
+    if value == "auto":
+        return TileConfig(tile_px=0)
+    if value.isdigit() and int(value) > 0:
+        return TileConfig(tile_px=int(value))
+    raise typer.BadParameter(
+        f"{value!r}: use none, auto or a tile side in pixels", param_hint="--tile"
+    )
 
 
 # --- ped-annotate -----------------------------------------------------------------------------
@@ -175,14 +251,52 @@ def ped_annotate(
             "for ROS 2 bags, which must not mix encodings.",
         ),
     ] = False,
+    detector: DetectorOpt = "ssdlite",
+    device: DeviceOpt = Device.auto,
+    min_score: MinScoreOpt = 0.3,
+    person_class: PersonClassOpt = None,
+    tile: TileOpt = "auto",
+    fusion: Annotated[
+        FusionChoice,
+        typer.Option(
+            help="rgb: camera detections only (also for logs without LiDAR); naive: camera "
+            "and LiDAR depth detections united, overlaps suppressed (no filter)."
+        ),
+    ] = FusionChoice.naive,
+    stack: Annotated[
+        StackChoice,
+        typer.Option(
+            help="How one detector call sees both sensors: vertical (the paper's: the camera "
+            "image above the depth image, one image) or batch (the two as a batch of two)."
+        ),
+    ] = StackChoice.vertical,
+    depth_detector: Annotated[
+        DepthDetectorChoice,
+        typer.Option(
+            help="image: the detector also sees the LiDAR depth image (the paper's); "
+            "geometric: LiDAR clusters shaped like a person, projected into the camera."
+        ),
+    ] = DepthDetectorChoice.image,
     quiet: Annotated[
         bool, typer.Option("--quiet", "-q", help="No progress bar and no summary table.")
     ] = False,
 ) -> None:
+    from mcaptools.detect import DetectorConfig
+    from mcaptools.fuse import FusionConfig
     from mcaptools.io.sync import SyncConfig
     from mcaptools.pipeline import PipelineConfig, annotate_log
 
+    tiles = _tile_config(tile)
     config = PipelineConfig(
+        detector=detector,
+        detector_config=DetectorConfig(min_score=min_score, device=device.value),
+        person_class=person_class,
+        fusion=FusionConfig(
+            fusion=fusion.value,
+            stack=stack.value,
+            depth_detector=depth_detector.value,
+            tile=tiles,
+        ),
         cameras=tuple(camera or ()),
         lidar=lidar,
         sync=SyncConfig(max_skew_ns=round(max_skew_ms * 1e6)),
@@ -346,6 +460,44 @@ def _atomic(out: Path, write: Callable[[Path], T]) -> T:
 
     with atomic_path(out) as tmp:
         return write(tmp)
+
+
+@app.command(help="Detect pedestrians in image files (for debugging and scripting).")
+def detect(
+    images: Annotated[list[Path], typer.Argument(metavar="IMAGE...", help="Image files.")],
+    detector: DetectorOpt = "ssdlite",
+    tile: TileOpt = "auto",
+    min_score: MinScoreOpt = 0.3,
+    device: DeviceOpt = Device.auto,
+    person_class: PersonClassOpt = None,
+    as_json: Annotated[
+        bool,
+        typer.Option(
+            "--json",
+            help='Print {"IMAGE": [{"box": [x_min, y_min, x_max, y_max], "score": s}, ...]} '
+            "in image pixels.",
+        ),
+    ] = False,
+) -> None:
+    import json
+
+    from mcaptools.detect import DetectorConfig
+    from mcaptools.detect.images import detect_image_files
+
+    config = DetectorConfig(min_score=min_score, device=device.value)
+    found = _guarded(
+        lambda: detect_image_files(images, detector, config, _tile_config(tile), person_class)
+    )
+    if as_json:
+        print(json.dumps({str(path): boxes for path, boxes in found.items()}, indent=1))
+        return
+    for path, boxes in found.items():
+        table = Table(title=f"{path}: {len(boxes)} pedestrians")
+        for col in ("x_min", "y_min", "x_max", "y_max", "score"):
+            table.add_column(col, justify="right")
+        for b in boxes:
+            table.add_row(*(f"{v:.1f}" for v in b["box"]), f"{b['score']:.3f}")
+        _out().print(table)
 
 
 @app.command(help="Topics, counts, the sensors and calibrations found, and sync statistics.")

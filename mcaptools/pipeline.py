@@ -13,14 +13,28 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from mcaptools import depth
+from mcaptools.detect import NO_DETECTOR, Detector, DetectorConfig
+from mcaptools.detect.tiling import detect_tiled
 from mcaptools.errors import InputError, UsageError
+from mcaptools.fuse import FrameDetections, FusionConfig, detect_both, frame_detections
 from mcaptools.io import protos
 from mcaptools.io.decode import Decoded
 from mcaptools.io.read import LogReader, LogSurvey, RawMessage, ReorderConfig
 from mcaptools.io.sync import ScanMatcher, SyncConfig, SyncedPair, TransformTree
 from mcaptools.io.write import AnnotatedWriter, RunInfo, atomic_output
-from mcaptools.types import CameraCalibration, CameraFrame, ImageHeader, LidarScan
+from mcaptools.types import (
+    Boxes,
+    BoxSource,
+    CameraCalibration,
+    CameraFrame,
+    Float32Array,
+    FloatArray,
+    ImageHeader,
+    LidarScan,
+)
 
 ProgressFn = Callable[[int, int], None]
 """progress(camera frames done, camera frames in the log)."""
@@ -46,13 +60,28 @@ class PipelineConfig:
     """Columns (azimuth bins) of the range image; None = fitted to the first scan."""
     only_annotations: bool = False
     """Write the new channels alone (a sidecar), not the copy of the input."""
+    detector: str = "ssdlite"
+    """ssdlite (the bundled detector), a path to YOLO weights, or none (depth images only)."""
+    detector_config: DetectorConfig = field(default_factory=DetectorConfig)
+    person_class: int | None = None
+    """Class index of people in the user's YOLO model; None = found by name in its metadata."""
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+
+    @property
+    def detects(self) -> bool:
+        return self.detector != NO_DETECTOR
 
     @property
     def needs_pixels(self) -> bool:
-        """Whether a stage of the run reads camera pixels. None does yet (the depth stage needs
-        only the image's stamp and frame), so images are decoded to their `ImageHeader`s:
-        decoding a 1242x375 PNG costs ~10 ms a frame. A pixel-reading stage says so here."""
-        return False
+        """Whether a stage of the run reads camera pixels: the detector does. Without it (the
+        depth stage needs only the image's stamp and frame) images are decoded to their
+        `ImageHeader`s: decoding a 1242x375 PNG costs ~10 ms a frame."""
+        return self.detects
+
+    @property
+    def needs_lidar(self) -> bool:
+        """Camera-only detection (`fusion` rgb) runs on logs without LiDAR; the rest needs one."""
+        return not (self.detects and self.fusion.fusion == "rgb")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -60,10 +89,11 @@ class PipelineConfig:
 
 @dataclass(frozen=True)
 class Sensors:
-    """The topics a run processes: each camera with its calibration topic, and the LiDAR."""
+    """The topics a run processes: each camera with its calibration topic (None: a camera-only
+    log without calibration, for camera-only detection), and the LiDAR (None: none)."""
 
-    cameras: dict[str, str]
-    lidar: str
+    cameras: dict[str, str | None]
+    lidar: str | None
 
 
 @dataclass
@@ -102,8 +132,13 @@ class RunReport:
         return self.truncated is not None or bool(self.decode_errors)
 
 
-def select_sensors(survey: LogSurvey, cameras: tuple[str, ...], lidar: str | None) -> Sensors:
-    """The camera and LiDAR topics to process; InputError listing what was found otherwise."""
+def select_sensors(
+    survey: LogSurvey, cameras: tuple[str, ...], lidar: str | None, lidar_required: bool = True
+) -> Sensors:
+    """The camera and LiDAR topics to process; InputError listing what was found otherwise.
+
+    Without `lidar_required` a log with no LiDAR is fine, and so are uncalibrated cameras
+    when the log has no LiDAR to project."""
     images = survey.topics_of_kind("image")
     calibrations = survey.topics_of_kind("calibration")
     scans = survey.topics_of_kind("scan")
@@ -114,10 +149,11 @@ def select_sensors(survey: LogSurvey, cameras: tuple[str, ...], lidar: str | Non
     for topic in cameras:
         if topic not in images:
             raise UsageError(f"{survey.path}: --camera {topic} is not an image topic ({found})")
-    chosen: dict[str, str] = {}
+    camera_only = not lidar_required and not scans
+    chosen: dict[str, str | None] = {}
     for topic in cameras or tuple(images):
         calib = _calibration_topic(topic, images, calibrations)
-        if calib is not None:
+        if calib is not None or camera_only:
             chosen[topic] = calib
         elif cameras:
             raise InputError(f"{survey.path}: camera {topic} has no calibration topic ({found})")
@@ -129,10 +165,13 @@ def select_sensors(survey: LogSurvey, cameras: tuple[str, ...], lidar: str | Non
     if lidar is not None and lidar not in scans:
         raise UsageError(f"{survey.path}: --lidar {lidar} is not a point-cloud topic ({found})")
     if lidar is None:
-        if len(scans) != 1:
-            what = "no LiDAR" if not scans else "several LiDARs; choose one with --lidar"
-            raise InputError(f"{survey.path}: {what} ({found})")
-        lidar = scans[0]
+        if len(scans) > 1:
+            raise InputError(f"{survey.path}: several LiDARs; choose one with --lidar ({found})")
+        if not scans and lidar_required:
+            raise InputError(
+                f"{survey.path}: no LiDAR ({found}); for camera-only detection use --fusion rgb"
+            )
+        lidar = scans[0] if scans else None
     return Sensors(chosen, lidar)
 
 
@@ -187,20 +226,27 @@ class _Run:
         writer: AnnotatedWriter,
         report: RunReport,
         stages: _Stages,
+        detector: Detector | None,
     ) -> None:
         self.reader, self.survey, self.sensors, self.config = reader, survey, sensors, config
         self.writer, self.report, self.stages = writer, report, stages
+        self.detector = detector
         self.tree = TransformTree(survey.transforms)
         self.matcher: ScanMatcher[Frame] = ScanMatcher(config.sync)
         self.pixels = config.needs_pixels
         self.calibrations: dict[str, CameraCalibration] = dict(survey.calibrations)
         self.range_config: depth.RangeImageConfig | None = None
-        self.calib_to_camera = {calib: cam for cam, calib in sensors.cameras.items()}
+        self.calib_to_camera = {c: cam for cam, c in sensors.cameras.items() if c is not None}
         for camera in sensors.cameras:
-            writer.add_channel(f"{camera}/depth", protos.RawImage)
-            writer.add_channel(f"{camera}/depth_color", protos.RawImage)
             report.cameras[camera] = CameraStats()
-        writer.add_channel(f"{sensors.lidar}/range_image", protos.RawImage)
+            if sensors.lidar is not None:
+                writer.add_channel(f"{camera}/depth", protos.RawImage)
+                writer.add_channel(f"{camera}/depth_color", protos.RawImage)
+            if detector is not None:
+                writer.add_channel(f"{camera}/pedestrians", protos.ImageAnnotations)
+                writer.add_channel(f"{camera}/pedestrians/detections", protos.PedestrianBoxes)
+        if sensors.lidar is not None:
+            writer.add_channel(f"{sensors.lidar}/range_image", protos.RawImage)
 
     def route(self, message: RawMessage) -> list[SyncedPair[Frame]]:
         """Decodes a message the run needs and feeds it to its stage."""
@@ -224,6 +270,8 @@ class _Run:
         with self.stages("sync"):
             if isinstance(decoded, (CameraFrame, ImageHeader)):
                 self.report.cameras[topic].frames += 1
+                if self.sensors.lidar is None:
+                    return [SyncedPair(decoded, None, None)]
                 return self.matcher.add_camera(decoded)
             if isinstance(decoded, LidarScan):
                 return self.matcher.add_scan(decoded)
@@ -258,24 +306,71 @@ class _Run:
         )
 
     def process(self, pair: SyncedPair[Frame]) -> None:
-        """The per-frame work on a resolved camera frame."""
+        """The per-frame work on a resolved camera frame: depth, then detection."""
         frame = pair.camera
         stats = self.report.cameras[frame.topic]
+        x_s: Float32Array | None = None
+        lidar_to_camera: FloatArray | None = None
         if pair.scan is None or pair.skew_ns is None:
-            stats.unpaired += 1
-            return
-        stats.paired += 1
-        stats.skews_ns.append(pair.skew_ns)
-        calib = self.calibrations.get(self.sensors.cameras[frame.topic])
+            stats.unpaired += int(self.sensors.lidar is not None)
+        else:
+            stats.paired += 1
+            stats.skews_ns.append(pair.skew_ns)
+            calib = self.calibration(frame)
+            with self.stages("depth"):
+                lidar_to_camera = self.tree.lookup(
+                    calib.frame_id or frame.frame_id, pair.scan.frame_id
+                )
+                x_s = depth.project_to_camera(pair.scan.points, lidar_to_camera, calib)
+            self.write_depth(frame, x_s)
+        if self.detector is not None and isinstance(frame, CameraFrame):
+            with self.stages("detect"):
+                found = self.detect(frame, x_s, pair.scan, lidar_to_camera)
+            self.write_detections(frame, found)
+
+    def calibration(self, frame: Frame) -> CameraCalibration:
+        topic = self.sensors.cameras[frame.topic]
+        calib = self.calibrations.get(topic) if topic is not None else None
         if calib is None:
             raise InputError(
                 f"{self.survey.path}: camera {frame.topic} has no calibration "
                 f"message before t={frame.log_time_ns} ns"
             )
+        return calib
+
+    def detect(
+        self,
+        frame: CameraFrame,
+        x_s: Float32Array | None,
+        scan: LidarScan | None,
+        lidar_to_camera: FloatArray | None,
+    ) -> FrameDetections:
+        """RGB and depth boxes of one frame, from one detector call, and their fusion."""
+        assert self.detector is not None
+        fusion = self.config.fusion
+        camera_only = fusion.fusion == "rgb" or x_s is None
+        if not camera_only and fusion.depth_detector == "image" and x_s is not None:
+            rgb, depth_boxes = detect_both(self.detector, frame.rgb, x_s, fusion)
+        else:
+            (rgb,) = detect_tiled(self.detector, [frame.rgb], fusion.tile)
+            rgb = rgb.with_columns(source=BoxSource.RGB)
+            depth_boxes = Boxes.empty()
+            if not camera_only and scan is not None and lidar_to_camera is not None:
+                depth_boxes = self.detect_geometric(frame, scan, lidar_to_camera)
+        return frame_detections(rgb, depth_boxes, x_s, fusion)
+
+    def detect_geometric(
+        self, frame: CameraFrame, scan: LidarScan, lidar_to_camera: FloatArray
+    ) -> Boxes:
+        from mcaptools.detect.geometric import GeometricConfig, detect_geometric
+
+        up = _up_in(self.tree, scan.frame_id)
+        return detect_geometric(
+            scan.points, lidar_to_camera, self.calibration(frame), up, GeometricConfig()
+        )
+
+    def write_depth(self, frame: Frame, x_s: Float32Array) -> None:
         with self.stages("depth"):
-            camera_frame = calib.frame_id or frame.frame_id
-            transform = self.tree.lookup(camera_frame, pair.scan.frame_id)
-            x_s = depth.project_to_camera(pair.scan.points, transform, calib)
             color = depth.depth_to_jet(x_s, self.config.depth_max_range_m)
         with self.stages("write"):
             self.writer.annotate(
@@ -289,6 +384,34 @@ class _Run:
                 protos.rgb_image(color, frame.frame_id, frame.stamp_ns),
             )
 
+    def write_detections(self, frame: Frame, found: FrameDetections) -> None:
+        boxes = found.fused
+        with self.stages("write"):
+            self.writer.annotate(
+                f"{frame.topic}/pedestrians/detections",
+                frame.log_time_ns,
+                protos.pedestrian_boxes(boxes, frame.frame_id, frame.stamp_ns),
+            )
+            labels = [_detection_label(boxes, i) for i in range(len(boxes))]
+            self.writer.annotate(
+                f"{frame.topic}/pedestrians",
+                frame.log_time_ns,
+                protos.box_annotations([(boxes, protos.DETECTION_STYLE, labels)], frame.stamp_ns),
+            )
+
+
+def _detection_label(boxes: Boxes, i: int) -> str:
+    """'RGB 0.87 12.3 m': the source, the score and the range when known."""
+    text = f"{BoxSource(int(boxes.source[i])).name} {boxes.score[i]:.2f}"
+    return text + (f" {boxes.range_m[i]:.1f} m" if boxes.range_m[i] > 0 else "")
+
+
+def _up_in(tree: TransformTree, frame: str) -> FloatArray:
+    """The root frame's +z (up, by ROS convention for base_link and map) in `frame`."""
+    root = tree.root_of(frame)
+    rotation = tree.lookup(frame, root)[:3, :3]
+    return np.asarray(rotation @ np.array([0.0, 0.0, 1.0]), np.float64)
+
 
 def _decode(
     reader: LogReader, message: RawMessage, kind: str | None, pixels: bool
@@ -300,15 +423,26 @@ def _decode(
 
 
 def annotate_log(
-    in_path: Path, out_path: Path, config: PipelineConfig, progress: ProgressFn | None = None
+    in_path: Path,
+    out_path: Path,
+    config: PipelineConfig,
+    progress: ProgressFn | None = None,
+    detector: Detector | None = None,
 ) -> RunReport:
-    """ped-annotate: reads IN, writes OUT (atomically) with the annotation channels."""
+    """ped-annotate: reads IN, writes OUT (atomically) with the annotation channels.
+
+    `detector` overrides the one `config.detector` names (for tests and embedding)."""
     start = time.perf_counter()
     stages = _Stages()
     reader = LogReader(in_path, config.reorder)
     with stages("read"):
         survey = reader.survey()
-    sensors = select_sensors(survey, config.cameras, config.lidar)
+    sensors = select_sensors(survey, config.cameras, config.lidar, config.needs_lidar)
+    if detector is None and config.detects:
+        from mcaptools.detect.loader import load_detector
+
+        with stages("load"):
+            detector = load_detector(config.detector, config.detector_config, config.person_class)
     report = RunReport(
         in_path,
         out_path,
@@ -324,7 +458,7 @@ def annotate_log(
             stream, survey, run_info, only_annotations=config.only_annotations
         ) as writer,
     ):
-        run = _Run(reader, survey, sensors, config, writer, report, stages)
+        run = _Run(reader, survey, sensors, config, writer, report, stages, detector)
         done = 0
         for item in stages.timed("read", reader.stream()):
             with stages("write"):
@@ -381,7 +515,8 @@ class LogInfo:
         if self.sensors is None:
             out.append(f"sensors: {self.problem}")
             return out
-        out.append(f"LiDAR {self.sensors.lidar}: {self.scans} scans")
+        lidar = self.sensors.lidar
+        out.append(f"LiDAR {lidar}: {self.scans} scans" if lidar else "LiDAR: none (camera only)")
         for topic, stats in self.cameras.items():
             skews = sorted(abs(s) / 1e6 for s in stats.skews_ns)
             skew = (
@@ -402,7 +537,7 @@ def inspect_log(in_path: Path, sync: SyncConfig) -> LogInfo:
     reader = LogReader(in_path)
     survey = reader.survey()
     try:
-        sensors = select_sensors(survey, (), None)
+        sensors = select_sensors(survey, (), None, lidar_required=False)
     except (InputError, UsageError) as err:
         return LogInfo(survey, None, str(err).split(": ", 1)[-1])
     log = LogInfo(survey, sensors, None)

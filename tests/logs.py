@@ -42,8 +42,10 @@ def write_log(
     camera_offset_ns: int = 3 * MS,
     use_summary: bool = True,
     chunk_size: int = 1 << 20,
+    blob: tuple[int, int, int, int] | None = None,
 ) -> Path:
-    """A log at 10 Hz: camera frames `camera_offset_ns` after each scan."""
+    """A log at 10 Hz: camera frames `camera_offset_ns` after each scan; `blob` (x0, y0, x1,
+    y1) draws a white rectangle in every image (what tests.doubles.BlobDetector finds)."""
     with SensorLogWriter(path, encoding, use_summary=use_summary, chunk_size=chunk_size) as w:
         if with_transforms:
             tfs = [
@@ -71,7 +73,9 @@ def write_log(
                     LidarScan(f"/lidar/{lidar}/points", "lidar_top", t, t, wall_points(seed=i))
                 )
             for c in cameras:
-                rgb = np.full((H, W, 3), 40 * i % 256, np.uint8)
+                rgb = np.full((H, W, 3), 10 * i % 256, np.uint8)
+                if blob is not None:
+                    rgb[blob[1] : blob[3], blob[0] : blob[2]] = 255
                 stamp = t + camera_offset_ns
                 w.write_image(CameraFrame(f"/camera/{c}/image", f"camera_{c}", stamp, stamp, rgb))
     return path

@@ -17,7 +17,9 @@ runner = CliRunner(env={"COLUMNS": "200"})
 
 def test_ped_annotate_writes_output_and_summary(tmp_path: Path) -> None:
     src = write_log(tmp_path / "in.mcap")
-    result = runner.invoke(annotate_app, [str(src), str(tmp_path / "out.mcap")])
+    result = runner.invoke(
+        annotate_app, [str(src), str(tmp_path / "out.mcap"), "--detector", "none"]
+    )
     assert result.exit_code == 0, result.output
     assert (tmp_path / "out.mcap").exists()
     assert "5 frames" in result.output and "/camera/front/image" in result.output
@@ -25,7 +27,9 @@ def test_ped_annotate_writes_output_and_summary(tmp_path: Path) -> None:
 
 def test_quiet_prints_nothing(tmp_path: Path) -> None:
     src = write_log(tmp_path / "in.mcap")
-    result = runner.invoke(annotate_app, [str(src), str(tmp_path / "out.mcap"), "--quiet"])
+    result = runner.invoke(
+        annotate_app, [str(src), str(tmp_path / "out.mcap"), "--quiet", "--detector", "none"]
+    )
     assert result.exit_code == 0
     assert result.output == ""
 
@@ -52,7 +56,7 @@ def test_bad_input_exits_2_with_one_line(
         write_log(src)
     out = src if make == "same" else tmp_path / "out.mcap"
     before = src.read_bytes() if src.exists() else None
-    result = runner.invoke(annotate_app, [str(src), str(out), *args])
+    result = runner.invoke(annotate_app, [str(src), str(out), "--detector", "none", *args])
     assert result.exit_code == 2, result.output
     lines = result.output.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
@@ -66,7 +70,7 @@ def test_truncated_log_gives_frames_before_the_break_and_exit_3(tmp_path: Path) 
     data = src.read_bytes()
     src.write_bytes(data[: int(len(data) * 0.6)])
     out = tmp_path / "out.mcap"
-    result = runner.invoke(annotate_app, [str(src), str(out)])
+    result = runner.invoke(annotate_app, [str(src), str(out), "--detector", "none"])
     assert result.exit_code == 3, result.output
     assert "unreadable after byte" in result.output
     frames = int(result.output.split(" frames,")[0].split()[-1])

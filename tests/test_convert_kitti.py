@@ -395,7 +395,9 @@ def test_kitti_object_pedestrian_depth_matches_its_label_and_frames_keep_their_c
     assert abs(median_depth_in_box(projections[0], pedestrian) - label_m) < 0.5
     assert [p.shape for p in projections] == [(370, 1224), (375, 1242), (375, 1242)]
     # ped-annotate projects every frame with that frame's own calibration and transform
-    annotate_log(tmp_path / "object.mcap", tmp_path / "annotated.mcap", PipelineConfig())
+    annotate_log(
+        tmp_path / "object.mcap", tmp_path / "annotated.mcap", PipelineConfig(detector="none")
+    )
     written = depth_images(tmp_path / "annotated.mcap", f"{CAMERA_TOPIC}/depth")
     for ours, theirs in zip(projections, written, strict=True):
         assert ours.shape == theirs.shape

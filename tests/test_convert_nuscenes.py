@@ -110,6 +110,8 @@ def test_nuscenes_sample_gives_six_cameras_that_project_as_the_info_file_says(
             scan.points, np.array(info["images"][channel]["lidar2cam"]), calib
         )
         assert np.mean((ours > 0) == (reference > 0)) > 0.9999
-    report = annotate_log(tmp_path / "nus.mcap", tmp_path / "out.mcap", PipelineConfig())
+    report = annotate_log(
+        tmp_path / "nus.mcap", tmp_path / "out.mcap", PipelineConfig(detector="none")
+    )
     assert sorted(report.cameras) == sorted(camera_topic(c) for c in CAMERAS)
     assert all(stats.paired == 1 for stats in report.cameras.values())

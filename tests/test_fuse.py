@@ -1,15 +1,12 @@
 """Box geometry, tiling, the one-call stacking of RGB and depth, and naive fusion.
 
-The detector here is a test double that "sees" bright rectangles: it returns the bounding box
-of each connected bright blob of every image it is given, and records its calls.
+The detector here is a test double (tests/doubles.py) that "sees" bright blobs.
 """
 
 from __future__ import annotations
 
 import itertools
-from collections.abc import Sequence
 
-import cv2
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -18,29 +15,8 @@ from hypothesis import strategies as st
 from mcaptools.boxes import iou_matrix, nms
 from mcaptools.detect.tiling import TileConfig, detect_tiled, tile_grid
 from mcaptools.fuse import FusionConfig, detect_both, naive_fusion, split_at_offset
-from mcaptools.types import Boxes, BoxSource, UInt8Array
-
-
-class BlobDetector:
-    """Boxes around bright blobs (>= `min_px` pixels); score = blob's mean brightness / 255."""
-
-    name = "blobs"
-    input_size = (300, 300)
-
-    def __init__(self, min_px: int = 4) -> None:
-        self.calls: list[list[tuple[int, int]]] = []
-        self.min_px = min_px
-
-    def detect(self, images: Sequence[UInt8Array]) -> list[Boxes]:
-        self.calls.append([im.shape[:2] for im in images])
-        out = []
-        for im in images:
-            grey = im.max(axis=2)
-            _n, _, stats, _ = cv2.connectedComponentsWithStats((grey > 100).astype(np.uint8))
-            boxes = [(x, y, x + w, y + h) for x, y, w, h, area in stats[1:] if area >= self.min_px]
-            out.append(Boxes.create(boxes, np.full(len(boxes), 0.9)))
-        return out
-
+from mcaptools.types import Boxes, BoxSource
+from tests.doubles import BlobDetector
 
 box_st = st.tuples(st.floats(0, 100), st.floats(0, 100), st.floats(0, 50), st.floats(0, 50)).map(
     lambda t: (t[0], t[1], t[0] + t[2], t[1] + t[3])

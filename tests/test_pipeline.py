@@ -7,12 +7,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from mcap.reader import make_reader
 
 from mcaptools.errors import InputError, UsageError
+from mcaptools.fuse import FusionConfig
 from mcaptools.io.sync import SyncConfig
 from mcaptools.pipeline import PipelineConfig, annotate_log, inspect_log
+from mcaptools.schemas.mcaptools.pedestrian_boxes_pb2 import PedestrianBox, PedestrianBoxes
+from tests.doubles import BlobDetector
 from tests.logs import MS, WALL_M, H, W, write_log
 
 
@@ -27,7 +31,7 @@ def messages(path: Path, topic: str) -> list[tuple[int, bytes]]:
 def test_depth_channels_are_written(tmp_path: Path, encoding: str) -> None:
     src = write_log(tmp_path / "in.mcap", encoding)  # type: ignore[arg-type]
     out = tmp_path / "out.mcap"
-    report = annotate_log(src, out, PipelineConfig())
+    report = annotate_log(src, out, PipelineConfig(detector="none"))
     assert report.frames == 5 and report.scans == 5
     stats = report.cameras["/camera/front/image"]
     assert (stats.paired, stats.unpaired) == (5, 0)
@@ -54,8 +58,8 @@ def test_depth_channels_are_written(tmp_path: Path, encoding: str) -> None:
 def test_output_is_deterministic_and_input_unchanged(tmp_path: Path) -> None:
     src = write_log(tmp_path / "in.mcap")
     before = src.read_bytes()
-    annotate_log(src, tmp_path / "a.mcap", PipelineConfig())
-    annotate_log(src, tmp_path / "b.mcap", PipelineConfig())
+    annotate_log(src, tmp_path / "a.mcap", PipelineConfig(detector="none"))
+    annotate_log(src, tmp_path / "b.mcap", PipelineConfig(detector="none"))
     assert src.read_bytes() == before
     a, b = ((tmp_path / n).read_bytes() for n in ("a.mcap", "b.mcap"))
     assert hashlib.sha256(a).digest() == hashlib.sha256(b).digest()
@@ -64,8 +68,12 @@ def test_output_is_deterministic_and_input_unchanged(tmp_path: Path) -> None:
 def test_only_annotations_writes_a_sidecar(tmp_path: Path) -> None:
     src = write_log(tmp_path / "in.mcap", "ros2")
     out = tmp_path / "side.mcap"
-    assert annotate_log(src, tmp_path / "full.mcap", PipelineConfig()).mixed_encodings
-    assert not annotate_log(src, out, PipelineConfig(only_annotations=True)).mixed_encodings
+    assert annotate_log(
+        src, tmp_path / "full.mcap", PipelineConfig(detector="none")
+    ).mixed_encodings
+    assert not annotate_log(
+        src, out, PipelineConfig(detector="none", only_annotations=True)
+    ).mixed_encodings
     with out.open("rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
@@ -82,7 +90,9 @@ def test_only_annotations_writes_a_sidecar(tmp_path: Path) -> None:
 def test_unpaired_frames_are_counted(tmp_path: Path) -> None:
     src = write_log(tmp_path / "in.mcap", camera_offset_ns=60 * MS)
     report = annotate_log(
-        src, tmp_path / "out.mcap", PipelineConfig(sync=SyncConfig(max_skew_ns=30 * MS))
+        src,
+        tmp_path / "out.mcap",
+        PipelineConfig(detector="none", sync=SyncConfig(max_skew_ns=30 * MS)),
     )
     stats = report.cameras["/camera/front/image"]
     assert (stats.frames, stats.paired, stats.unpaired) == (5, 0, 5)
@@ -91,18 +101,20 @@ def test_unpaired_frames_are_counted(tmp_path: Path) -> None:
 
 def test_every_camera_against_the_same_lidar(tmp_path: Path) -> None:
     src = write_log(tmp_path / "in.mcap", cameras=("front", "left"))
-    report = annotate_log(src, tmp_path / "out.mcap", PipelineConfig())
+    report = annotate_log(src, tmp_path / "out.mcap", PipelineConfig(detector="none"))
     assert sorted(report.cameras) == ["/camera/front/image", "/camera/left/image"]
     assert all(s.paired == 5 for s in report.cameras.values())
-    only = annotate_log(src, tmp_path / "one.mcap", PipelineConfig(cameras=("/camera/left/image",)))
+    only = annotate_log(
+        src, tmp_path / "one.mcap", PipelineConfig(detector="none", cameras=("/camera/left/image",))
+    )
     assert list(only.cameras) == ["/camera/left/image"]
 
 
 def test_unindexed_input_gives_the_same_output(tmp_path: Path) -> None:
     a = write_log(tmp_path / "a.mcap")
     b = write_log(tmp_path / "b.mcap", use_summary=False)
-    annotate_log(a, tmp_path / "oa.mcap", PipelineConfig())
-    annotate_log(b, tmp_path / "ob.mcap", PipelineConfig())
+    annotate_log(a, tmp_path / "oa.mcap", PipelineConfig(detector="none"))
+    annotate_log(b, tmp_path / "ob.mcap", PipelineConfig(detector="none"))
     topic = "/camera/front/image/depth"
     assert messages(tmp_path / "oa.mcap", topic) == messages(tmp_path / "ob.mcap", topic)
 
@@ -112,22 +124,32 @@ def test_unindexed_input_gives_the_same_output(tmp_path: Path) -> None:
     [
         (
             {"with_calibration": False},
-            PipelineConfig(),
+            PipelineConfig(detector="none"),
             InputError,
             "no camera with a calibration.*image topics: /camera/front/image",
         ),
-        ({"lidars": ()}, PipelineConfig(), InputError, "no LiDAR"),
+        ({"lidars": ()}, PipelineConfig(detector="none"), InputError, "no LiDAR"),
         (
             {"lidars": ("a", "b")},
-            PipelineConfig(),
+            PipelineConfig(detector="none"),
             InputError,
             "several LiDARs; choose one with --lidar.*/lidar/a/points, /lidar/b/points",
         ),
-        ({}, PipelineConfig(lidar="/nope"), UsageError, "--lidar /nope is not a point-cloud"),
-        ({}, PipelineConfig(cameras=("/nope",)), UsageError, "--camera /nope is not an image"),
+        (
+            {},
+            PipelineConfig(detector="none", lidar="/nope"),
+            UsageError,
+            "--lidar /nope is not a point-cloud",
+        ),
+        (
+            {},
+            PipelineConfig(detector="none", cameras=("/nope",)),
+            UsageError,
+            "--camera /nope is not an image",
+        ),
         (
             {"with_transforms": False},
-            PipelineConfig(),
+            PipelineConfig(detector="none"),
             InputError,
             "no transform from frame 'lidar_top' to frame 'camera_front'",
         ),
@@ -163,7 +185,7 @@ def test_depth_only_runs_skip_pixels_and_write_what_pixel_runs_write(
     tmp_path: Path, encoding: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     src = write_log(tmp_path / "in.mcap", encoding)  # type: ignore[arg-type]
-    assert not PipelineConfig().needs_pixels
+    assert not PipelineConfig(detector="none").needs_pixels
     with monkeypatch.context() as m:
         module = "foxglove" if encoding == "foxglove" else "ros2"
 
@@ -171,10 +193,58 @@ def test_depth_only_runs_skip_pixels_and_write_what_pixel_runs_write(
             raise AssertionError("a depth-only run decoded pixels")
 
         m.setattr(f"mcaptools.io.decode.{module}.pixels_to_rgb", no_pixels)
-        headers = annotate_log(src, tmp_path / "headers.mcap", PipelineConfig())
+        headers = annotate_log(src, tmp_path / "headers.mcap", PipelineConfig(detector="none"))
     monkeypatch.setattr(PipelineConfig, "needs_pixels", property(lambda self: True))
-    pixels = annotate_log(src, tmp_path / "pixels.mcap", PipelineConfig())
+    pixels = annotate_log(src, tmp_path / "pixels.mcap", PipelineConfig(detector="none"))
     assert (
         (headers.frames, headers.decode_errors) == (pixels.frames, pixels.decode_errors) == (5, {})
     )
     assert (tmp_path / "headers.mcap").read_bytes() == (tmp_path / "pixels.mcap").read_bytes()
+
+
+def test_detections_are_written_with_their_source_and_range(tmp_path: Path) -> None:
+    src = write_log(tmp_path / "in.mcap", blob=(20, 18, 30, 40))
+    det = BlobDetector()
+    report = annotate_log(src, tmp_path / "out.mcap", PipelineConfig(), detector=det)
+    assert report.frames == 5
+    assert len(det.calls) == 5, "one detector call per frame, for both sensors"
+    assert det.calls[0] == [(2 * H, W)], "x = [x_r; x_s], small images are not tiled"
+    boxes = [
+        PedestrianBoxes.FromString(d)
+        for _, d in messages(tmp_path / "out.mcap", "/camera/front/image/pedestrians/detections")
+    ]
+    assert len(boxes) == 5
+    (box,) = boxes[0].boxes
+    assert (box.x_min, box.y_min, box.x_max, box.y_max) == (20, 18, 30, 40)
+    assert box.source == PedestrianBox.RGB
+    assert box.range_m == pytest.approx(WALL_M, abs=1e-3), "range from the LiDAR depth in it"
+    drawn = ImageAnnotations.FromString(
+        messages(tmp_path / "out.mcap", "/camera/front/image/pedestrians")[0][1]
+    )
+    (loop,) = drawn.points
+    assert [(p.x, p.y) for p in loop.points] == [(20, 18), (30, 18), (30, 40), (20, 40)]
+    assert (loop.outline_color.g, loop.outline_color.r) == (1.0, 0.0), "detections are green"
+    assert drawn.texts[0].text == "RGB 0.90 10.0 m"
+
+
+def test_camera_only_detection_runs_without_lidar(tmp_path: Path) -> None:
+    src = write_log(tmp_path / "in.mcap", lidars=(), blob=(20, 18, 30, 40))
+    with pytest.raises(InputError, match=r"no LiDAR.*use --fusion rgb"):
+        annotate_log(src, tmp_path / "out.mcap", PipelineConfig(), detector=BlobDetector())
+    config = PipelineConfig(fusion=FusionConfig(fusion="rgb"))
+    report = annotate_log(src, tmp_path / "out.mcap", config, detector=BlobDetector())
+    assert report.cameras["/camera/front/image"].frames == 5
+    topics = {t for t in report_topics(tmp_path / "out.mcap")}
+    assert "/camera/front/image/pedestrians/detections" in topics
+    assert not any(t.endswith("/depth") for t in topics)
+    (box,) = PedestrianBoxes.FromString(
+        messages(tmp_path / "out.mcap", "/camera/front/image/pedestrians/detections")[0][1]
+    ).boxes
+    assert box.range_m == 0.0 and box.source == PedestrianBox.RGB
+
+
+def report_topics(path: Path) -> set[str]:
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    return {c.topic for c in summary.channels.values()}

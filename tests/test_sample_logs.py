@@ -89,7 +89,7 @@ def digest(path: Path) -> dict[str, Any]:
 @pytest.mark.parametrize("name", sorted(SAMPLES))
 def test_annotated_sample_log_matches_golden(tmp_path: Path, name: str) -> None:
     out = tmp_path / "out.mcap"
-    report = annotate_log(SAMPLE_LOGS / name, out, PipelineConfig())
+    report = annotate_log(SAMPLE_LOGS / name, out, PipelineConfig(detector="none"))
     assert report.frames == 30 and not report.partial
     got = digest(out)
     golden = GOLDEN / f"{Path(name).stem}.json"

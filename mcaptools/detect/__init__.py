@@ -13,6 +13,9 @@ from typing import Protocol
 
 from mcaptools.types import Boxes, UInt8Array
 
+NO_DETECTOR = "none"
+"""`--detector none`: no detection stage (depth images only)."""
+
 
 @dataclass(frozen=True)
 class DetectorConfig:

@@ -2,19 +2,27 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+from foxglove_schemas_protobuf.Point2_pb2 import Point2
+from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from foxglove_schemas_protobuf.TextAnnotation_pb2 import TextAnnotation
 from google.protobuf.timestamp_pb2 import Timestamp
 
 from mcaptools.schemas.mcaptools.pedestrian_boxes_pb2 import PedestrianBox, PedestrianBoxes
 from mcaptools.types import Boxes, Float32Array, UInt8Array
 
 __all__ = [
+    "ImageAnnotations",
     "PedestrianBoxes",
     "RawImage",
+    "box_annotations",
     "depth_image",
     "pedestrian_boxes",
     "raw_image_bytes",
@@ -102,4 +110,60 @@ def pedestrian_boxes(boxes: Boxes, frame_id: str, stamp_ns: int) -> PedestrianBo
                 visibility=float(boxes.visibility[i]),
             )
         )
+    return msg
+
+
+@dataclass(frozen=True)
+class BoxStyle:
+    """How a set of boxes is drawn on the camera image: RGBA colour in [0, 1], line width in
+    pixels, label font size in pixels."""
+
+    color: tuple[float, float, float, float]
+    thickness: float = 2.0
+    font_size: float = 12.0
+
+
+DETECTION_STYLE = BoxStyle((0.0, 1.0, 0.0, 1.0))
+"""Detections: green."""
+TRACK_STYLE = BoxStyle((0.0, 1.0, 1.0, 1.0), thickness=3.0)
+"""Tracks: cyan."""
+_LABEL_BACKGROUND = Color(r=0.0, g=0.0, b=0.0, a=0.6)
+
+
+def box_annotations(
+    layers: list[tuple[Boxes, BoxStyle, list[str]]], stamp_ns: int
+) -> ImageAnnotations:
+    """A foxglove.ImageAnnotations: each box a 4-point LINE_LOOP, each label a text above it
+    (TextAnnotation positions are bottom-left). `layers`: (boxes, style, one label per box)."""
+    stamp = timestamp(stamp_ns)
+    msg = ImageAnnotations()
+    for boxes, style, labels in layers:
+        color = Color(r=style.color[0], g=style.color[1], b=style.color[2], a=style.color[3])
+        for (x0, y0, x1, y1), label in zip(boxes.xyxy.tolist(), labels, strict=True):
+            corners = [
+                Point2(x=x0, y=y0),
+                Point2(x=x1, y=y0),
+                Point2(x=x1, y=y1),
+                Point2(x=x0, y=y1),
+            ]
+            msg.points.append(
+                PointsAnnotation(
+                    timestamp=stamp,
+                    type=PointsAnnotation.Type.LINE_LOOP,
+                    points=corners,
+                    outline_color=color,
+                    thickness=style.thickness,
+                )
+            )
+            if label:
+                msg.texts.append(
+                    TextAnnotation(
+                        timestamp=stamp,
+                        position=Point2(x=x0, y=max(y0 - 2.0, style.font_size)),
+                        text=label,
+                        font_size=style.font_size,
+                        text_color=color,
+                        background_color=_LABEL_BACKGROUND,
+                    )
+                )
     return msg

@@ -132,6 +132,10 @@ class TransformTree:
     def frames(self) -> set[str]:
         return set(self._edges) | {t.parent_frame for t in self._edges.values()}
 
+    def root_of(self, frame: str) -> str:
+        """The top of the tree above `frame` (the frame itself when it has no parent)."""
+        return self._to_root(frame)[-1]
+
     def _to_root(self, frame: str) -> list[str]:
         chain = [frame]
         while chain[-1] in self._edges:
