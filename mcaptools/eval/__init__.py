@@ -1,0 +1,1 @@
+"""Evaluation of detections and tracks against ground truth."""

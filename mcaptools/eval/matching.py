@@ -1,0 +1,88 @@
+"""Detections against ground truth: one-to-one matching at an IoU threshold.
+
+The PASCAL/Caltech convention: detections are taken in decreasing score, each matched to the
+still unmatched truth box it overlaps most, if that IoU is at least `iou_threshold`; a
+detection with no such truth box is a false positive, a truth box no detection matched a miss.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mcaptools.boxes import iou_matrix
+from mcaptools.types import Boxes, IntArray
+
+IOU_THRESHOLD = 0.5
+"""The paper's (and PASCAL's) match threshold."""
+
+
+@dataclass(frozen=True)
+class FrameMatch:
+    """One image: `truth_of[i]` is the truth box detection i matched (-1: a false positive)."""
+
+    truth_of: IntArray
+    truths: int
+
+    @property
+    def tp(self) -> int:
+        return int(np.count_nonzero(self.truth_of >= 0))
+
+    @property
+    def fp(self) -> int:
+        return int(np.count_nonzero(self.truth_of < 0))
+
+    @property
+    def fn(self) -> int:
+        return self.truths - self.tp
+
+
+def match_frame(
+    detections: Boxes, truth: Boxes, iou_threshold: float = IOU_THRESHOLD
+) -> FrameMatch:
+    """Greedy one-to-one matching in decreasing detection score (ties: lower index first)."""
+    truth_of = np.full(len(detections), -1, np.int64)
+    if len(detections) and len(truth):
+        iou = iou_matrix(detections.xyxy, truth.xyxy)
+        taken = np.zeros(len(truth), bool)
+        for i in np.lexsort((np.arange(len(detections)), -detections.score)):
+            candidates = np.where(taken, -1.0, iou[i])
+            j = int(np.argmax(candidates))
+            if candidates[j] >= iou_threshold:
+                truth_of[i] = j
+                taken[j] = True
+    return FrameMatch(truth_of, len(truth))
+
+
+@dataclass(frozen=True)
+class Counts:
+    """TP, FP and FN summed over images, and what the paper's Table I derives from them."""
+
+    tp: int
+    fp: int
+    fn: int
+    images: int
+
+    @property
+    def precision(self) -> float:
+        return self.tp / (self.tp + self.fp) if self.tp + self.fp else 0.0
+
+    @property
+    def recall(self) -> float:
+        return self.tp / (self.tp + self.fn) if self.tp + self.fn else 0.0
+
+    @property
+    def accuracy(self) -> float:
+        """TP / (TP + FP + FN), as the paper defines it."""
+        total = self.tp + self.fp + self.fn
+        return self.tp / total if total else 0.0
+
+
+def count(matches: list[FrameMatch]) -> Counts:
+    return Counts(
+        tp=sum(m.tp for m in matches),
+        fp=sum(m.fp for m in matches),
+        fn=sum(m.fn for m in matches),
+        images=len(matches),
+    )

@@ -1,0 +1,47 @@
+"""Matching detections to truth, and the counts of the paper's Table I, on hand-made cases."""
+
+from __future__ import annotations
+
+import pytest
+
+from mcaptools.eval.matching import Counts, count, match_frame
+from mcaptools.types import Boxes
+
+TRUTH = Boxes.create([[0, 0, 10, 20], [50, 0, 60, 20]])
+
+
+@pytest.mark.parametrize(
+    ("detections", "scores", "tp", "fp", "fn"),
+    [
+        ([[0, 0, 10, 20], [50, 0, 60, 20]], [0.9, 0.8], 2, 0, 0),  # perfect
+        ([], [], 0, 0, 2),  # all missed
+        ([[100, 0, 110, 20]], [0.9], 0, 1, 2),  # all false
+        ([[0, 0, 10, 20], [1, 0, 11, 20]], [0.9, 0.8], 1, 1, 1),  # a duplicate is a FP
+        ([[0, 0, 10, 14]], [0.9], 1, 0, 1),  # IoU 0.7
+        ([[0, 0, 10, 9]], [0.9], 0, 1, 2),  # IoU 0.45 < 0.5
+    ],
+)
+def test_counts(
+    detections: list[list[float]], scores: list[float], tp: int, fp: int, fn: int
+) -> None:
+    m = match_frame(Boxes.create(detections, scores), TRUTH)
+    assert (m.tp, m.fp, m.fn) == (tp, fp, fn)
+
+
+def test_the_higher_score_takes_the_truth_box() -> None:
+    dets = Boxes.create([[1, 0, 11, 20], [0, 0, 10, 20]], [0.5, 0.9])
+    m = match_frame(dets, TRUTH)
+    assert m.truth_of.tolist() == [-1, 0]
+
+
+def test_table_one_figures() -> None:
+    """The paper's YOLOv5 row: FP 12, TP 105, FN 75 -> precision 0.897, recall 0.583 and
+    accuracy 105/192 = 0.5469 (the paper prints 0.546, truncated)."""
+    c = count([])
+    assert (c.precision, c.recall, c.accuracy) == (0.0, 0.0, 0.0)
+    c = Counts(tp=105, fp=12, fn=75, images=456)
+    assert (round(c.accuracy, 3), round(c.precision, 3), round(c.recall, 3)) == (
+        0.547,
+        0.897,
+        0.583,
+    )
