@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
-from mcaptools.eval.matching import Counts, count, match_frame
+from mcaptools.eval.matching import IGNORED, Counts, count, match_frame
 from mcaptools.types import Boxes
 
 TRUTH = Boxes.create([[0, 0, 10, 20], [50, 0, 60, 20]])
@@ -45,3 +46,11 @@ def test_table_one_figures() -> None:
         0.897,
         0.583,
     )
+
+
+def test_ignored_truth_is_neither_missed_nor_a_false_positive() -> None:
+    truth = Boxes.create([[0, 0, 10, 20], [50, 0, 60, 20]])
+    dets = Boxes.create([[50, 0, 60, 20], [200, 0, 210, 20]], [0.9, 0.8])
+    m = match_frame(dets, truth, ignore=np.array([False, True]))
+    assert (m.tp, m.fp, m.fn) == (0, 1, 1)
+    assert m.truth_of.tolist() == [IGNORED, -1]

@@ -18,9 +18,14 @@ IOU_THRESHOLD = 0.5
 """The paper's (and PASCAL's) match threshold."""
 
 
+IGNORED = -2
+"""`truth_of` value of a detection that matched only an ignored truth box (neither TP nor FP)."""
+
+
 @dataclass(frozen=True)
 class FrameMatch:
-    """One image: `truth_of[i]` is the truth box detection i matched (-1: a false positive)."""
+    """One image: `truth_of[i]` is the truth box detection i matched (-1: a false positive,
+    IGNORED: it fell on a truth box marked ignore); `truths`: truth boxes not ignored."""
 
     truth_of: IntArray
     truths: int
@@ -31,7 +36,7 @@ class FrameMatch:
 
     @property
     def fp(self) -> int:
-        return int(np.count_nonzero(self.truth_of < 0))
+        return int(np.count_nonzero(self.truth_of == -1))
 
     @property
     def fn(self) -> int:
