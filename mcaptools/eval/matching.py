@@ -44,20 +44,31 @@ class FrameMatch:
 
 
 def match_frame(
-    detections: Boxes, truth: Boxes, iou_threshold: float = IOU_THRESHOLD
+    detections: Boxes,
+    truth: Boxes,
+    iou_threshold: float = IOU_THRESHOLD,
+    ignore: BoolArray | None = None,
 ) -> FrameMatch:
-    """Greedy one-to-one matching in decreasing detection score (ties: lower index first)."""
+    """Greedy one-to-one matching in decreasing detection score (ties: lower index first).
+
+    Truth boxes marked in `ignore` (too small, too occluded, or not of the evaluated class)
+    are not counted as misses, and a detection that overlaps one of them by `iou_threshold`
+    and matched nothing else is not counted as a false positive.
+    """
+    ignored = np.zeros(len(truth), bool) if ignore is None else np.asarray(ignore, bool)
     truth_of = np.full(len(detections), -1, np.int64)
     if len(detections) and len(truth):
         iou = iou_matrix(detections.xyxy, truth.xyxy)
-        taken = np.zeros(len(truth), bool)
+        taken = ignored.copy()
         for i in np.lexsort((np.arange(len(detections)), -detections.score)):
             candidates = np.where(taken, -1.0, iou[i])
             j = int(np.argmax(candidates))
             if candidates[j] >= iou_threshold:
                 truth_of[i] = j
                 taken[j] = True
-    return FrameMatch(truth_of, len(truth))
+            elif np.any(iou[i][ignored] >= iou_threshold):
+                truth_of[i] = IGNORED
+    return FrameMatch(truth_of, int(np.count_nonzero(~ignored)))
 
 
 @dataclass(frozen=True)
