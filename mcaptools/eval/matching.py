@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mcaptools.boxes import iou_matrix
-from mcaptools.types import Boxes, IntArray
+from mcaptools.types import BoolArray, Boxes, IntArray
 
 IOU_THRESHOLD = 0.5
 """The paper's (and PASCAL's) match threshold."""
