@@ -1,0 +1,210 @@
+"""Detection measurements behind the defaults of the detection stage, side by side in one run.
+
+    python benchmarks/detect.py [--sim-frames 30] [--skip-mot] [--skip-fusion]
+
+1. Tiling (recall against time), RGB only, on real frames with truth: the MOT17-mini sequences
+   (1920x1080 and 640x480, 814 pedestrian boxes), the nuScenes frame's six cameras and the
+   KITTI object frames: --tile none | auto | 540.
+2. The depth branch and the stacking, through the whole pipeline (`annotate_log`) on converted
+   logs with truth: KITTI object, nuScenes, and simulated day and night logs: --fusion rgb,
+   naive with the image depth branch (vertical and batch stacking), naive with the geometric
+   depth branch.
+
+Truth counted ("reasonable" subset, as in the Caltech protocol): boxes at least 25 px tall and,
+where visibility is given, at least half visible; MOT17 boxes of class 1 with flag 1. Other
+truth boxes are ignored (a detection on them is neither a TP nor a FP). Matches at IoU 0.5.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from mcaptools.detect import DetectorConfig
+from mcaptools.detect.loader import load_detector
+from mcaptools.detect.tiling import TileConfig, detect_tiled
+from mcaptools.eval.matching import Counts, FrameMatch, count, match_frame
+from mcaptools.fuse import FusionConfig
+from mcaptools.io.read import LogReader, RawMessage
+from mcaptools.pipeline import PipelineConfig, annotate_log
+from mcaptools.types import Boxes, BoxesMessage
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+MIN_HEIGHT_PX = 25.0
+MIN_VISIBILITY = 0.5
+MOT_EVALUATED_CLASS = 1
+TILINGS = {
+    "none": TileConfig(tile_px=None),
+    "auto": TileConfig(tile_px=0),
+    "540": TileConfig(tile_px=540),
+}
+
+
+@dataclass(frozen=True)
+class Row:
+    data: str
+    variant: str
+    counts: Counts
+    seconds_per_frame: float
+
+    def markdown(self) -> str:
+        c = self.counts
+        return (
+            f"| {self.data} | {self.variant} | {c.images} | {c.tp + c.fn} | {c.tp} | {c.fp} | "
+            f"{c.fn} | {c.recall:.3f} | {c.precision:.3f} | {1000 * self.seconds_per_frame:.0f} |"
+        )
+
+
+HEADER = (
+    "| data | variant | images | pedestrians | TP | FP | FN | recall | precision | "
+    "ms/frame |\n|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"
+)
+
+
+def ignored(truth: Boxes) -> np.ndarray:
+    height = truth.xyxy[:, 3] - truth.xyxy[:, 1]
+    low_vis = (truth.visibility > 0) & (truth.visibility < MIN_VISIBILITY)
+    return np.asarray((height < MIN_HEIGHT_PX) | low_vis)
+
+
+# --- 1. tiling on image datasets ------------------------------------------------------------
+
+
+def mot_frames() -> Iterator[tuple[str, np.ndarray, Boxes, np.ndarray]]:
+    """(sequence, RGB image, truth boxes, ignore mask) per MOT17-mini frame."""
+    for seq in sorted((DATA / "mot17-mini").glob("MOT17-*")):
+        gt = np.loadtxt(seq / "gt" / "gt.txt", delimiter=",", ndmin=2)
+        for image_path in sorted((seq / "img1").glob("*.jpg")):
+            frame = int(image_path.stem)
+            rows = gt[gt[:, 0] == frame]
+            x, y, w, h = rows[:, 2], rows[:, 3], rows[:, 4], rows[:, 5]
+            truth = Boxes.create(np.stack([x, y, x + w, y + h], axis=1))
+            evaluated = (rows[:, 7] == MOT_EVALUATED_CLASS) & (rows[:, 6] == 1)
+            rgb = cv2.cvtColor(cv2.imread(str(image_path)), cv2.COLOR_BGR2RGB)
+            yield seq.name, rgb, truth, ~evaluated | ignored(truth)
+
+
+def tiling_rows(detector_spec: str) -> list[Row]:
+    detector = load_detector(detector_spec, DetectorConfig(min_score=0.3, device="cpu"))
+    frames = list(mot_frames())
+    rows = []
+    for name, tiles in TILINGS.items():
+        detect_tiled(detector, [frames[0][1]], tiles)  # warm up
+        matches: list[FrameMatch] = []
+        start = time.perf_counter()
+        for _, rgb, truth, ignore in frames:
+            (boxes,) = detect_tiled(detector, [rgb], tiles)
+            matches.append(match_frame(boxes, truth, ignore=ignore))
+        seconds = (time.perf_counter() - start) / len(frames)
+        rows.append(Row("MOT17-mini (5 seq.)", f"RGB, --tile {name}", count(matches), seconds))
+    return rows
+
+
+# --- 2. fusion through the pipeline on converted logs ---------------------------------------
+
+
+def boxes_by_stamp(path: Path, suffix: str) -> dict[tuple[str, int], Boxes]:
+    """(camera topic, stamp) -> boxes of every channel whose topic ends with `suffix`."""
+    reader = LogReader(path)
+    reader.survey()
+    out: dict[tuple[str, int], Boxes] = {}
+    for item in reader.stream():
+        if not isinstance(item, RawMessage):
+            continue
+        channel = reader.channel(item.channel_id)
+        if channel is None or not channel.topic.endswith(suffix):
+            continue
+        decoded = reader.decode(item)
+        if isinstance(decoded, BoxesMessage):
+            camera = channel.topic[: -len(suffix)]
+            out[(camera, decoded.stamp_ns)] = decoded.boxes
+    return out
+
+
+def evaluate_log(path: Path) -> Counts:
+    truth = boxes_by_stamp(path, "/pedestrians/truth")
+    found = boxes_by_stamp(path, "/pedestrians/detections")
+    matches = [
+        match_frame(found.get(key, Boxes.empty()), t, ignore=ignored(t)) for key, t in truth.items()
+    ]
+    return count(matches)
+
+
+FUSIONS = {
+    "rgb": FusionConfig(fusion="rgb"),
+    "naive, depth image, vertical": FusionConfig(fusion="naive", stack="vertical"),
+    "naive, depth image, batch": FusionConfig(fusion="naive", stack="batch"),
+    "naive, geometric": FusionConfig(fusion="naive", depth_detector="geometric"),
+}
+
+
+def fusion_rows(logs: dict[str, Path], detector_spec: str, work: Path) -> list[Row]:
+    detector = load_detector(detector_spec, DetectorConfig(min_score=0.3, device="cpu"))
+    rows = []
+    for data, log in logs.items():
+        for variant, fusion in FUSIONS.items():
+            config = PipelineConfig(fusion=fusion)
+            out = work / f"{log.stem}-{len(rows)}.mcap"
+            report = annotate_log(log, out, config, detector=detector)
+            frames = max(report.frames, 1)
+            rows.append(Row(data, variant, evaluate_log(out), report.wall_s / frames))
+            out.unlink()
+    return rows
+
+
+def converted_logs(work: Path, sim_frames: int) -> dict[str, Path]:
+    from mcaptools.convert.kitti import convert_kitti
+    from mcaptools.convert.nuscenes import convert_nuscenes
+    from mcaptools.sim import SimConfig, write_simulated_log
+
+    logs: dict[str, Path] = {}
+    if (DATA / "kitti-object").exists():
+        convert_kitti(DATA / "kitti-object", work / "kitti_object.mcap")
+        logs["KITTI object (3 frames)"] = work / "kitti_object.mcap"
+    if (DATA / "nuscenes-demo").exists():
+        convert_nuscenes(DATA / "nuscenes-demo", work / "nuscenes.mcap")
+        logs["nuScenes (6 cameras)"] = work / "nuscenes.mcap"
+    for lighting in ("day", "night"):
+        for seed in (11, 12):
+            path = work / f"sim_{lighting}_{seed}.mcap"
+            write_simulated_log(path, SimConfig(seed=seed, frames=sim_frames, lighting=lighting))
+            logs[f"sim {lighting} seed {seed} ({sim_frames} frames)"] = path
+    return logs
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--detector", default="ssdlite")
+    parser.add_argument("--sim-frames", type=int, default=30)
+    parser.add_argument("--skip-mot", action="store_true")
+    parser.add_argument("--skip-fusion", action="store_true")
+    args = parser.parse_args()
+    if not DATA.exists():
+        sys.exit(f"real data not found at {DATA}")
+    print(
+        f"Machine: {platform.machine()}, {platform.python_version()}, "
+        f"{time.strftime('%Y-%m-%d')}, detector {args.detector}, CPU\n"
+    )
+    if not args.skip_mot:
+        print("Tiling, RGB only:\n\n" + HEADER)
+        for row in tiling_rows(args.detector):
+            print(row.markdown(), flush=True)
+    if not args.skip_fusion:
+        with tempfile.TemporaryDirectory() as tmp:
+            logs = converted_logs(Path(tmp), args.sim_frames)
+            print("\nDepth branch and stacking, whole pipeline, --tile auto:\n\n" + HEADER)
+            for row in fusion_rows(logs, args.detector, Path(tmp)):
+                print(row.markdown(), flush=True)
+
+
+if __name__ == "__main__":
+    main()
