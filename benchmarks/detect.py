@@ -42,10 +42,8 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 MIN_HEIGHT_PX = 25.0
 MIN_VISIBILITY = 0.5
 MOT_EVALUATED_CLASS = 1
-TILINGS = {
-    "none": TileConfig(tile_px=None),
-    "auto": TileConfig(tile_px=0),
-    "540": TileConfig(tile_px=540),
+TILINGS = {"none": TileConfig(tile_px=None), "auto": TileConfig(tile_px=0)} | {
+    str(px): TileConfig(tile_px=px) for px in (300, 450, 600, 750)
 }
 
 
@@ -131,11 +129,14 @@ def boxes_by_stamp(path: Path, suffix: str) -> dict[tuple[str, int], Boxes]:
 
 
 def evaluate_log(path: Path) -> Counts:
+    """Counts over the frames with truth; a log without truth (KITTI raw: no pedestrians in
+    view) counts every detection as a false positive."""
     truth = boxes_by_stamp(path, "/pedestrians/truth")
     found = boxes_by_stamp(path, "/pedestrians/detections")
-    matches = [
-        match_frame(found.get(key, Boxes.empty()), t, ignore=ignored(t)) for key, t in truth.items()
-    ]
+    matches = []
+    for key in truth.keys() if truth else found.keys():
+        t = truth.get(key, Boxes.empty())
+        matches.append(match_frame(found.get(key, Boxes.empty()), t, ignore=ignored(t)))
     return count(matches)
 
 
@@ -167,6 +168,9 @@ def converted_logs(work: Path, sim_frames: int) -> dict[str, Path]:
     from mcaptools.sim import SimConfig, write_simulated_log
 
     logs: dict[str, Path] = {}
+    if (DATA / "kitti-raw-2011_09_26").exists():
+        convert_kitti(DATA / "kitti-raw-2011_09_26", work / "kitti_raw.mcap")
+        logs["KITTI raw (20 frames, no pedestrians)"] = work / "kitti_raw.mcap"
     if (DATA / "kitti-object").exists():
         convert_kitti(DATA / "kitti-object", work / "kitti_object.mcap")
         logs["KITTI object (3 frames)"] = work / "kitti_object.mcap"

@@ -2,9 +2,10 @@
 
 The method's detection stage: the RGB image x_r and the LiDAR depth image x_s (camera-sized)
 are stacked vertically into x = [x_r; x_s] (`stack="vertical"`, the paper's) or passed as a
-batch of two (`stack="batch"`), the detector runs once over x (and over the tiles of x_r and
-x_s, in the same call), and the boxes are split by sensor: a box of the stacked image whose
-centre lies below the offset o = height of x_r is a depth box, moved up by o.
+batch of two (`stack="batch"`), the detector runs once over x (and, in the same call, over
+the tiles of x_r, and of x_s if `depth_tiles`), and the boxes are split by sensor: a box of
+the stacked image whose centre lies below the offset o = height of x_r is a depth box, moved
+up by o.
 """
 
 from __future__ import annotations
@@ -46,6 +47,10 @@ class FusionConfig:
     depth_dilate_px: int = 2
     naive_iou: float = 0.5
     tile: TileConfig = field(default_factory=TileConfig)
+    depth_tiles: bool = False
+    """Also run the detector on tiles of x_s (not only on x in one piece). Off: measured on
+    KITTI, nuScenes and simulated logs (benchmarks/detect.py), depth tiles found no
+    pedestrian the camera missed and doubled the cost."""
 
 
 @dataclass(frozen=True)
@@ -94,8 +99,11 @@ def _views(
         images = [rgb, x_s_view]
         owners = [("rgb", None), ("depth", None)]
     for tile in config.tile.tiles_for(w, h):
-        images += [crop(rgb, tile), crop(x_s_view, tile)]
-        owners += [("rgb", tile), ("depth", tile)]
+        images.append(crop(rgb, tile))
+        owners.append(("rgb", tile))
+        if config.depth_tiles:
+            images.append(crop(x_s_view, tile))
+            owners.append(("depth", tile))
     return images, owners
 
 

@@ -30,13 +30,19 @@ class TileConfig:
     detector's input, as the original graph does); 0 = auto (the image's shorter side, for
     images at least `auto_min_aspect` times wider than tall, else no tiling).
     `overlap`: least share of a tile shared with its neighbour. `merge_iou`: NMS overlap when
-    merging tiles. `edge_px`: a box this close to an inner tile border counts as cut by it."""
+    merging tiles. `edge_px`: a box this close to an inner tile border counts as cut by it.
+
+    Auto, measured with benchmarks/detect.py (BENCHMARKS.md): tiles of the image height
+    for KITTI-size frames (1242x375: 5 tiles, 1.25x downscale into 300x300), at most
+    `auto_max_px` for big frames (MOT17 1920x1080: recall 0.24 with 1080-px tiles at 63 ms,
+    0.37 with 600-px tiles at 204 ms, 0.44 with 300-px tiles at 899 ms a frame)."""
 
     tile_px: int | None = 0
     overlap: float = 0.25
     merge_iou: float = 0.5
     edge_px: float = 2.0
     auto_min_aspect: float = 1.5
+    auto_max_px: int = 600
 
     def __post_init__(self) -> None:
         if self.tile_px is not None and self.tile_px < 0:
@@ -52,6 +58,8 @@ class TileConfig:
             return None
         if self.tile_px == 0:
             short, long = min(width, height), max(width, height)
+            if short > self.auto_max_px:
+                return self.auto_max_px
             return short if long >= self.auto_min_aspect * short else None
         return self.tile_px if self.tile_px < max(width, height) else None
 
