@@ -162,6 +162,38 @@ def fusion_rows(logs: dict[str, Path], detector_spec: str, work: Path) -> list[R
     return rows
 
 
+SPEED_REPEATS = 3
+
+
+def speed_rows(log: Path, detector_spec: str, work: Path) -> list[str]:
+    """Frames/s of the whole default pipeline against --fusion rgb on one log: the runs
+    alternate, SPEED_REPEATS times, and the median of each is reported."""
+    detector = load_detector(detector_spec, DetectorConfig(min_score=0.3, device="cpu"))
+    variants = {
+        "default (naive, depth image, vertical, --tile auto)": FusionConfig(),
+        "--fusion rgb": FusionConfig(fusion="rgb"),
+        "default with --tile none": FusionConfig(tile=TileConfig(tile_px=None)),
+    }
+    seconds: dict[str, list[float]] = {name: [] for name in variants}
+    frames = 0
+    for _ in range(SPEED_REPEATS):
+        for name, fusion in variants.items():
+            report = annotate_log(
+                log, work / "speed.mcap", PipelineConfig(fusion=fusion), detector=detector
+            )
+            seconds[name].append(report.wall_s)
+            frames = report.frames
+    base = float(np.median(seconds["--fusion rgb"]))
+    lines = [
+        "| variant | frames | seconds (median of 3) | frames/s | x --fusion rgb |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for name, values in seconds.items():
+        s = float(np.median(values))
+        lines.append(f"| {name} | {frames} | {s:.2f} | {frames / s:.1f} | {s / base:.3f} |")
+    return lines
+
+
 def converted_logs(work: Path, sim_frames: int) -> dict[str, Path]:
     from mcaptools.convert.kitti import convert_kitti
     from mcaptools.convert.nuscenes import convert_nuscenes
@@ -205,6 +237,13 @@ def main() -> None:
     if not args.skip_fusion:
         with tempfile.TemporaryDirectory() as tmp:
             logs = converted_logs(Path(tmp), args.sim_frames)
+            kitti_raw = next((p for name, p in logs.items() if name.startswith("KITTI raw")), None)
+            if kitti_raw is not None:
+                print(
+                    "\nSpeed of the whole pipeline on KITTI raw (1242x375, 20 frames, "
+                    "detector loaded once, CPU):\n"
+                )
+                print("\n".join(speed_rows(kitti_raw, args.detector, Path(tmp))), flush=True)
             print("\nDepth branch and stacking, whole pipeline, --tile auto:\n\n" + HEADER)
             for row in fusion_rows(logs, args.detector, Path(tmp)):
                 print(row.markdown(), flush=True)
