@@ -8,25 +8,36 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.CubePrimitive_pb2 import CubePrimitive
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
 from foxglove_schemas_protobuf.Point2_pb2 import Point2
 from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
+from foxglove_schemas_protobuf.Pose_pb2 import Pose
+from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from foxglove_schemas_protobuf.TextAnnotation_pb2 import TextAnnotation
+from foxglove_schemas_protobuf.TextPrimitive_pb2 import TextPrimitive
+from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+from google.protobuf.duration_pb2 import Duration
 from google.protobuf.timestamp_pb2 import Timestamp
 
 from mcaptools.schemas.mcaptools.pedestrian_boxes_pb2 import PedestrianBox, PedestrianBoxes
 from mcaptools.types import Boxes, Float32Array, UInt8Array
 
 __all__ = [
+    "Cube",
     "ImageAnnotations",
     "PedestrianBoxes",
     "RawImage",
+    "SceneUpdate",
     "box_annotations",
     "depth_image",
     "pedestrian_boxes",
     "raw_image_bytes",
     "rgb_image",
+    "scene_update",
 ]
 
 NS_PER_S = 1_000_000_000
@@ -166,4 +177,59 @@ def box_annotations(
                         background_color=_LABEL_BACKGROUND,
                     )
                 )
+    return msg
+
+
+@dataclass(frozen=True)
+class Cube:
+    """One tracked pedestrian in 3D: `entity_id`, centre (x, y, z) in `frame_id` (metres),
+    size (x, y, z) metres, and its label."""
+
+    entity_id: str
+    frame_id: str
+    centre: tuple[float, float, float]
+    size: tuple[float, float, float]
+    label: str
+
+
+TRACK_CUBE_COLOR = (0.0, 1.0, 1.0, 0.5)
+LABEL_LIFT_M = 0.3
+"""How far above a cube its label floats."""
+
+
+def scene_update(cubes: list[Cube], stamp_ns: int, lifetime_ns: int) -> SceneUpdate:
+    """A foxglove.SceneUpdate: an entity (cube + billboard label) per cube; entities with the
+    same id replace earlier ones, and vanish after `lifetime_ns` unless renewed."""
+    stamp = timestamp(stamp_ns)
+    lifetime = Duration(seconds=lifetime_ns // NS_PER_S, nanos=lifetime_ns % NS_PER_S)
+    r, g, b, a = TRACK_CUBE_COLOR
+    msg = SceneUpdate()
+    for cube in cubes:
+        x, y, z = cube.centre
+        top = z + cube.size[2] / 2 + LABEL_LIFT_M
+        msg.entities.append(
+            SceneEntity(
+                timestamp=stamp,
+                frame_id=cube.frame_id,
+                id=cube.entity_id,
+                lifetime=lifetime,
+                cubes=[
+                    CubePrimitive(
+                        pose=Pose(position=Vector3(x=x, y=y, z=z), orientation=Quaternion(w=1.0)),
+                        size=Vector3(x=cube.size[0], y=cube.size[1], z=cube.size[2]),
+                        color=Color(r=r, g=g, b=b, a=a),
+                    )
+                ],
+                texts=[
+                    TextPrimitive(
+                        pose=Pose(position=Vector3(x=x, y=y, z=top), orientation=Quaternion(w=1.0)),
+                        billboard=True,
+                        font_size=14.0,
+                        scale_invariant=True,
+                        color=Color(r=r, g=g, b=b, a=1.0),
+                        text=cube.label,
+                    )
+                ],
+            )
+        )
     return msg
