@@ -1,0 +1,309 @@
+"""Multi-pedestrian tracker of one camera: Kalman filters fusing RGB boxes, depth boxes and
+optical flow; IoU association with Mahalanobis gating and Hungarian assignment.
+
+Per frame (`Tracker.update`):
+1. predict every live track to the frame's stamp (dt from the stamps);
+2. optical flow, measured in each track's box of the previous frame, updates its velocity;
+3. RGB boxes of high score are assigned to tracks (IoU cost, gated); then, as ByteTrack does,
+   low-score RGB boxes to the tracks still unmatched, with a stricter IoU;
+4. matched tracks are updated with their RGB box; unmatched high-score RGB boxes start tracks;
+5. depth boxes are assigned to all tracks (a track an RGB box updated can take a depth box
+   too: both sensors update its filter, the track is FUSED); unmatched depth boxes start
+   depth-only tracks, which are never reported until an RGB box confirms them;
+6. tracks that got no box coast (PREDICTED) and are deleted after `max_age` missed frames.
+
+Call order for optical flow: `last_boxes()` (each live track's box in the previous frame:
+where flow features are picked in the previous image) -> measure flow between the previous
+and the current image -> `update(stamp_ns, rgb, depth, flow)`. `predict(stamp_ns)` may be
+called first (it is idempotent per stamp) when the flow stage wants the predicted boxes of the
+current frame (`predicted_boxes()`), e.g. to search around them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment  # type: ignore[import-untyped]
+
+from mcaptools.boxes import iou_matrix
+from mcaptools.errors import UsageError
+from mcaptools.track.kalman import BoxFilter, BoxFilterFactory, KalmanConfig
+from mcaptools.types import Boxes, BoxSource, FloatArray, IntArray
+
+NS_PER_S = 1e9
+
+CHI2_4DOF_99 = 13.2767
+"""99% quantile of chi-square with 4 degrees of freedom (a box observation)."""
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Every threshold of the tracker (frames are update calls; scores in [0, 1])."""
+
+    high_score: float = 0.5
+    """RGB boxes at or above this score take part in the first association round."""
+    low_score: float = 0.1
+    """RGB boxes in [low_score, high_score) take part only in the second (ByteTrack) round;
+    below it they are dropped."""
+    birth_score: float = 0.6
+    """An unmatched RGB box starts a track only at or above this score."""
+    min_iou: float = 0.2
+    """First round: a track and an RGB box are paired only if their IoU is at least this."""
+    low_score_min_iou: float = 0.5
+    """Second round (low-score RGB boxes): the stricter IoU floor; 1.0 disables the round."""
+    depth_min_iou: float = 0.2
+    """A track and a depth box are paired only if their IoU is at least this."""
+    mahalanobis_gate: float = CHI2_4DOF_99
+    """Squared Mahalanobis distance above which a box cannot update a track (inf: no gate)."""
+    min_hits: int = 2
+    """Frames with an update a track needs before it is reported."""
+    min_rgb_hits: int = 1
+    """Frames with an RGB update a track needs before it is reported: depth-only tracks stay
+    tentative until the camera confirms them (a lone depth box is never a pedestrian)."""
+    depth_only_min_hits: int | None = None
+    """If set, a track no RGB box ever updated is reported after this many depth updates
+    (for night logs with a blind camera); None: never."""
+    max_age: int = 30
+    """Missed frames a confirmed track coasts (reported PREDICTED) before it is deleted."""
+    tentative_max_age: int = 1
+    """Missed frames a track not yet confirmed survives."""
+    kalman: KalmanConfig = field(default_factory=KalmanConfig)
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.low_score <= self.high_score:
+            raise UsageError(
+                f"TrackerConfig: need 0 <= low_score ({self.low_score}) <= "
+                f"high_score ({self.high_score})"
+            )
+        for name in ("min_hits", "min_rgb_hits", "max_age", "tentative_max_age"):
+            if getattr(self, name) < 0:
+                raise UsageError(f"TrackerConfig.{name} must be >= 0, got {getattr(self, name)}")
+
+
+# --- cost functions (small and composable, as ByteTrack's matching module) ---
+
+
+def iou_cost(a: FloatArray, b: FloatArray) -> FloatArray:
+    """(N, M) 1 - IoU of boxes a (N, 4) and b (M, 4), xyxy."""
+    return 1.0 - iou_matrix(a, b)
+
+
+def gate(cost: FloatArray, allowed: np.ndarray) -> FloatArray:
+    """`cost` with the pairs not `allowed` (bool, same shape) set to +inf."""
+    return np.where(allowed, cost, np.inf)
+
+
+def mahalanobis_allowed(
+    filters: list[BoxFilter], boxes: FloatArray, source: BoxSource, threshold: float
+) -> np.ndarray:
+    """(N, M) bool: box j is within the squared-Mahalanobis `threshold` of filter i."""
+    if math.isinf(threshold):
+        return np.ones((len(filters), len(boxes)), bool)
+    d2 = [f.box_distances(boxes, source) for f in filters]
+    return np.asarray(d2, np.float64).reshape(len(filters), len(boxes)) <= threshold
+
+
+def linear_assignment(cost: FloatArray, thresh: float) -> tuple[IntArray, IntArray, IntArray]:
+    """Optimal assignment among the pairs with cost <= `thresh` (inf/nan: never).
+
+    Minimises sum(cost - thresh) over the matched pairs: a pair is worth matching only while
+    its cost is below the threshold, and no pair above it is ever matched. Returns matches
+    (K, 2) [row, col], the unmatched rows and the unmatched columns.
+    """
+    cost = np.asarray(cost, np.float64)
+    n, m = cost.shape
+    allowed = np.isfinite(cost) & (cost <= thresh)
+    matches = np.zeros((0, 2), np.int64)
+    if n and m and allowed.any():
+        # Pairs not allowed cost 0, as leaving both unmatched does: a full assignment of this
+        # matrix, minus those pairs, is an optimal partial one.
+        gain = np.where(allowed, cost - thresh, 0.0)
+        rows, cols = linear_sum_assignment(gain)
+        keep = allowed[rows, cols]
+        matches = np.stack([rows[keep], cols[keep]], axis=1).astype(np.int64)
+    unmatched_rows = np.setdiff1d(np.arange(n), matches[:, 0]).astype(np.int64)
+    unmatched_cols = np.setdiff1d(np.arange(m), matches[:, 1]).astype(np.int64)
+    return matches, unmatched_rows, unmatched_cols
+
+
+# --- tracks ---
+
+
+@dataclass
+class Track:
+    """One pedestrian hypothesis: its filter and its bookkeeping (mutable, tracker-private)."""
+
+    track_id: int
+    filter: BoxFilter
+    last_box: FloatArray
+    hits: int = 0
+    rgb_hits: int = 0
+    depth_hits: int = 0
+    misses: int = 0
+    confirmed: bool = False
+    score: float = 0.0
+    range_m: float = 0.0
+    seen_by: frozenset[BoxSource] = frozenset()
+    """Sensors whose box updated the track in the current frame."""
+
+    def observe(self, box: FloatArray, source: BoxSource, score: float, range_m: float) -> None:
+        self.filter.update_box(box, source)
+        self.seen_by = self.seen_by | {source}
+        if source == BoxSource.RGB or BoxSource.RGB not in self.seen_by:
+            self.score = score
+        if range_m > 0:
+            self.range_m = range_m
+
+    @property
+    def source(self) -> BoxSource:
+        """FUSED / RGB / DEPTH by the sensors of this frame; PREDICTED when none saw it."""
+        if len(self.seen_by) == 2:
+            return BoxSource.FUSED
+        if self.seen_by:
+            return next(iter(self.seen_by))
+        return BoxSource.PREDICTED
+
+
+class Tracker:
+    """Tracks the pedestrians of one camera. Ids count from 1 per instance, never reused."""
+
+    def __init__(self, config: TrackerConfig | None = None) -> None:
+        self.config = config or TrackerConfig()
+        self._factory = BoxFilterFactory(self.config.kalman)
+        self._tracks: list[Track] = []
+        self._next_id = 1
+        self._stamp_ns: int | None = None
+
+    # --- the public calls, in frame order ---
+
+    def last_boxes(self) -> dict[int, FloatArray]:
+        """Each live track's (4,) xyxy estimate at the previous frame (not yet predicted)."""
+        return {t.track_id: t.last_box.copy() for t in self._tracks}
+
+    def predict(self, stamp_ns: int) -> dict[int, FloatArray]:
+        """Advance every live track to `stamp_ns` (idempotent per stamp); the predicted boxes."""
+        if self._stamp_ns is not None and stamp_ns < self._stamp_ns:
+            raise UsageError(
+                f"tracker: frame stamp {stamp_ns} ns is before the previous frame's "
+                f"{self._stamp_ns} ns; feed each camera's frames in stamp order"
+            )
+        dt_s = 0.0 if self._stamp_ns is None else (stamp_ns - self._stamp_ns) / NS_PER_S
+        for t in self._tracks:
+            t.filter.predict(dt_s)
+        self._stamp_ns = stamp_ns
+        return self.predicted_boxes()
+
+    def predicted_boxes(self) -> dict[int, FloatArray]:
+        """Each live track's (4,) xyxy box at the latest `predict`/`update` stamp."""
+        return {t.track_id: t.filter.box() for t in self._tracks}
+
+    def update(
+        self,
+        stamp_ns: int,
+        rgb: Boxes,
+        depth: Boxes,
+        flow: Mapping[int, tuple[float, float]] | None = None,
+    ) -> Boxes:
+        """One camera frame: RGB and depth boxes (xyxy, score, range_m) and optional optical
+        flow {track_id: (vx, vy) px/s}. Returns the confirmed tracks' boxes (track_id, xyxy,
+        score, source FUSED/RGB/DEPTH/PREDICTED, range_m)."""
+        cfg = self.config
+        self.predict(stamp_ns)
+        for t in self._tracks:
+            t.seen_by = frozenset()
+        self._apply_flow(stamp_ns, flow or {})
+
+        rgb = rgb.take(rgb.score >= cfg.low_score)
+        high = rgb.score >= cfg.high_score
+        strong, weak = rgb.take(high), rgb.take(~high)
+        unmatched = self._associate(self._tracks, strong, BoxSource.RGB, cfg.min_iou)
+        if cfg.low_score_min_iou < 1.0:
+            rest = [t for t in self._tracks if not t.seen_by]
+            self._associate(rest, weak, BoxSource.RGB, cfg.low_score_min_iou)
+        born = unmatched[strong.score[unmatched] >= cfg.birth_score]
+        self._birth(strong.take(born), BoxSource.RGB)
+
+        unmatched = self._associate(self._tracks, depth, BoxSource.DEPTH, cfg.depth_min_iou)
+        self._birth(depth.take(unmatched), BoxSource.DEPTH)
+
+        self._count_hits_and_misses()
+        self._prune()
+        return self._report()
+
+    # --- the steps ---
+
+    def _apply_flow(self, stamp_ns: int, flow: Mapping[int, tuple[float, float]]) -> None:
+        by_id = {t.track_id: t for t in self._tracks}
+        for track_id, velocity in flow.items():
+            if track_id not in by_id:
+                raise UsageError(
+                    f"tracker: optical flow at {stamp_ns} ns for track {track_id}, which is "
+                    f"not live (live: {sorted(by_id)}); measure flow in last_boxes()"
+                )
+            by_id[track_id].filter.update_flow(velocity)
+
+    def _associate(
+        self, tracks: list[Track], boxes: Boxes, source: BoxSource, min_iou: float
+    ) -> IntArray:
+        """Assign `boxes` to `tracks` and update the matched ones; the unmatched box indices."""
+        if not tracks or not len(boxes):
+            return np.arange(len(boxes), dtype=np.int64)
+        predicted = np.array([t.filter.box() for t in tracks])
+        allowed = mahalanobis_allowed(
+            [t.filter for t in tracks], boxes.xyxy, source, self.config.mahalanobis_gate
+        )
+        cost = gate(iou_cost(predicted, boxes.xyxy), allowed)
+        matches, _, unmatched = linear_assignment(cost, 1.0 - min_iou)
+        for i, j in matches:
+            tracks[i].observe(boxes.xyxy[j], source, float(boxes.score[j]), float(boxes.range_m[j]))
+        return unmatched
+
+    def _birth(self, boxes: Boxes, source: BoxSource) -> None:
+        for j in range(len(boxes)):
+            track = Track(self._next_id, self._factory.new(boxes.xyxy[j], source), boxes.xyxy[j])
+            self._next_id += 1
+            # The birth box is already in the filter: count it, do not update twice.
+            track.seen_by = frozenset({source})
+            track.score = float(boxes.score[j])
+            track.range_m = float(boxes.range_m[j])
+            self._tracks.append(track)
+
+    def _count_hits_and_misses(self) -> None:
+        cfg = self.config
+        for t in self._tracks:
+            t.last_box = t.filter.box()
+            if not t.seen_by:
+                t.misses += 1
+                continue
+            t.misses = 0
+            t.hits += 1
+            t.rgb_hits += BoxSource.RGB in t.seen_by
+            t.depth_hits += BoxSource.DEPTH in t.seen_by
+            by_rgb = t.hits >= cfg.min_hits and t.rgb_hits >= cfg.min_rgb_hits
+            by_depth = (
+                cfg.depth_only_min_hits is not None
+                and t.rgb_hits == 0
+                and t.depth_hits >= cfg.depth_only_min_hits
+            )
+            t.confirmed = t.confirmed or by_rgb or by_depth
+
+    def _prune(self) -> None:
+        cfg = self.config
+        self._tracks = [
+            t
+            for t in self._tracks
+            if t.misses <= (cfg.max_age if t.confirmed else cfg.tentative_max_age)
+        ]
+
+    def _report(self) -> Boxes:
+        shown = [t for t in self._tracks if t.confirmed]
+        return Boxes.create(
+            np.array([t.last_box for t in shown]).reshape(-1, 4),
+            score=[t.score for t in shown],
+            track_id=[t.track_id for t in shown],
+            source=[t.source for t in shown],
+            range_m=[t.range_m for t in shown],
+        )

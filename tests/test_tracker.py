@@ -1,0 +1,310 @@
+"""The tracker as a specification: scripted scenarios on plain arrays, and properties of the
+assignment and of the filter."""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from mcaptools.errors import UsageError
+from mcaptools.track.kalman import (
+    BoxFilterFactory,
+    KalmanConfig,
+    process_noise,
+    xyxy_to_z,
+    z_to_xyxy,
+)
+from mcaptools.track.tracker import Tracker, TrackerConfig, linear_assignment
+from mcaptools.types import Boxes, BoxSource, FloatArray
+
+FPS = 30.0
+FRAME_NS = int(1e9 / FPS)
+NONE = Boxes.empty()
+
+
+def box(cx: float, cy: float, w: float = 40.0, h: float = 100.0) -> list[float]:
+    return [cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2]
+
+
+def rgb(*boxes: list[float], score: float = 0.9, range_m: float = 0.0) -> Boxes:
+    n = len(boxes)
+    return Boxes.create(
+        np.array(boxes).reshape(-1, 4),
+        score=[score] * n,
+        source=[BoxSource.RGB] * n,
+        range_m=[range_m] * n,
+    )
+
+
+def depth(*boxes: list[float], range_m: float = 12.0) -> Boxes:
+    n = len(boxes)
+    return Boxes.create(
+        np.array(boxes).reshape(-1, 4),
+        score=[0.7] * n,
+        source=[BoxSource.DEPTH] * n,
+        range_m=[range_m] * n,
+    )
+
+
+def centre(b: FloatArray) -> FloatArray:
+    return np.asarray((b[:2] + b[2:]) / 2)
+
+
+def ids(out: Boxes) -> set[int]:
+    return {int(i) for i in out.track_id}
+
+
+def run(tracker: Tracker, frames: Iterator[tuple[Boxes, Boxes]]) -> list[Boxes]:
+    return [tracker.update(k * FRAME_NS, r, d) for k, (r, d) in enumerate(frames)]
+
+
+# --- scripted scenarios ---
+
+
+def test_two_pedestrians_crossing_keep_their_ids() -> None:
+    speed = 300.0 / FPS  # px per frame, opposite directions, crossing at frame 30
+    frames = [
+        (rgb(box(200 + speed * k, 300), box(800 - speed * k, 315, h=110)), NONE) for k in range(60)
+    ]
+    outs = run(Tracker(), iter(frames))
+    assert all(len(o) == 2 for o in outs[2:])
+    # Each pedestrian, told apart by its height, keeps one id through the crossing ...
+    heights = [o.xyxy[:, 3] - o.xyxy[:, 1] for o in outs[2:]]
+    tall = {int(o.track_id[np.argmax(h)]) for o, h in zip(outs[2:], heights, strict=True)}
+    short = {int(o.track_id[np.argmin(h)]) for o, h in zip(outs[2:], heights, strict=True)}
+    assert len(tall) == len(short) == 1 and tall != short
+    # ... and the one that started on the left ends on the right.
+    assert (
+        outs[5].track_id[np.argmin(outs[5].xyxy[:, 0])]
+        == outs[55].track_id[np.argmax(outs[55].xyxy[:, 0])]
+    )
+
+
+def walker(k: int) -> list[float]:
+    return box(100 + 6.0 * k, 400 + 1.0 * k)
+
+
+def test_pedestrian_unseen_for_fewer_than_max_age_frames_keeps_its_id() -> None:
+    cfg = TrackerConfig(max_age=10)
+    gap = range(20, 28)  # 8 < max_age missed frames
+    tracker = Tracker(cfg)
+    outs = run(tracker, iter((NONE if k in gap else rgb(walker(k)), NONE) for k in range(40)))
+    assert ids(outs[10]) == ids(outs[39]) == {1}
+    for k in gap:  # coasting: reported, PREDICTED, and where the walker really is
+        assert list(outs[k].source) == [BoxSource.PREDICTED]
+        assert np.abs(outs[k].xyxy[0] - walker(k)).max() < 5.0
+    assert list(outs[30].source) == [BoxSource.RGB]
+
+
+def test_pedestrian_unseen_for_longer_than_max_age_gets_a_new_id() -> None:
+    cfg = TrackerConfig(max_age=5)
+    gap = range(20, 27)  # 7 > max_age missed frames
+    outs = run(Tracker(cfg), iter((NONE if k in gap else rgb(walker(k)), NONE) for k in range(40)))
+    assert ids(outs[19]) == {1}
+    assert ids(outs[20 + cfg.max_age - 1]) == {1}  # still coasting at its last allowed frame
+    assert len(outs[20 + cfg.max_age + 1]) == 0  # then deleted
+    assert ids(outs[39]) == {2}
+
+
+def test_a_lone_depth_box_never_becomes_a_confirmed_track() -> None:
+    outs = run(Tracker(), iter((NONE, depth(walker(k))) for k in range(60)))
+    assert all(len(o) == 0 for o in outs)
+
+
+def test_a_depth_track_that_an_rgb_box_confirms_is_reported_with_its_depth_id() -> None:
+    frames = [(NONE if k < 10 else rgb(walker(k)), depth(walker(k))) for k in range(20)]
+    outs = run(Tracker(), iter(frames))
+    assert all(len(o) == 0 for o in outs[:10])
+    assert ids(outs[11]) == ids(outs[19]) == {1}  # the depth track, not a new one
+    assert list(outs[19].source) == [BoxSource.FUSED]
+    assert outs[19].range_m[0] == pytest.approx(12.0)
+
+
+def test_depth_only_tracks_can_be_allowed_after_more_hits() -> None:
+    cfg = TrackerConfig(depth_only_min_hits=5)
+    outs = run(Tracker(cfg), iter((NONE, depth(walker(k))) for k in range(8)))
+    assert [len(o) for o in outs] == [0, 0, 0, 0, 1, 1, 1, 1]
+    assert list(outs[-1].source) == [BoxSource.DEPTH]
+
+
+def test_both_sensors_update_the_filter_and_the_track_is_fused() -> None:
+    # The depth box sits 6 px right of the RGB box: the fused estimate lies between them,
+    # nearer the RGB box (smaller noise).
+    frames = [(rgb(box(300, 300)), depth(box(306, 300))) for _ in range(10)]
+    outs = run(Tracker(), iter(frames))
+    assert list(outs[-1].source) == [BoxSource.FUSED]
+    cx = centre(outs[-1].xyxy[0])[0]
+    assert 300 < cx < 303
+    rgb_only = run(Tracker(), iter((r, NONE) for r, _ in frames))
+    assert centre(rgb_only[-1].xyxy[0])[0] == pytest.approx(300, abs=1e-6)
+
+
+def test_flow_moves_a_coasting_box_in_the_direction_of_the_flow() -> None:
+    tracker, still = Tracker(), Tracker()
+    for k in range(10):  # a standing pedestrian
+        for t in (tracker, still):
+            t.update(k * FRAME_NS, rgb(box(300, 300)), NONE)
+    track_id = next(iter(tracker.last_boxes()))
+    for k in range(10, 16):  # the detector loses it; flow says it walks right-up
+        out = tracker.update(k * FRAME_NS, NONE, NONE, {track_id: (150.0, -60.0)})
+        still_out = still.update(k * FRAME_NS, NONE, NONE)
+    moved = centre(out.xyxy[0]) - centre(still_out.xyxy[0])
+    assert moved[0] > 5.0 and moved[1] < -2.0
+    assert list(out.source) == [BoxSource.PREDICTED]
+
+
+def test_irregular_frame_times_use_dt_from_the_stamps() -> None:
+    rng = np.random.default_rng(7)
+    stamps = np.cumsum(rng.uniform(0.02, 0.15, 40))  # 7-50 Hz, frames dropped at random
+    velocity = np.array([120.0, -40.0])  # px/s
+
+    def truth(t: float) -> list[float]:
+        return box(*(np.array([200.0, 500.0]) + velocity * t))
+
+    tracker = Tracker()
+    for t in stamps[:30]:
+        tracker.update(int(t * 1e9), rgb(truth(t)), NONE)
+    # After half a second with no detection, the prediction is where the walker is.
+    t_gap = stamps[29] + 0.5
+    out = tracker.update(int(t_gap * 1e9), NONE, NONE)
+    assert np.abs(centre(out.xyxy[0]) - centre(np.array(truth(t_gap)))).max() < 3.0
+
+
+def test_stamps_out_of_order_are_refused() -> None:
+    tracker = Tracker()
+    tracker.update(10 * FRAME_NS, rgb(box(100, 100)), NONE)
+    with pytest.raises(UsageError, match="stamp order"):
+        tracker.update(5 * FRAME_NS, rgb(box(100, 100)), NONE)
+
+
+def test_flow_for_a_track_that_is_not_live_is_refused() -> None:
+    with pytest.raises(UsageError, match="track 7"):
+        Tracker().update(0, NONE, NONE, {7: (1.0, 0.0)})
+
+
+def test_low_score_boxes_keep_a_track_but_never_start_one() -> None:
+    cfg = TrackerConfig(tentative_max_age=0, max_age=2)
+    low = [rgb(walker(k), score=0.3) for k in range(10)]
+    assert all(len(o) == 0 for o in run(Tracker(cfg), iter((b, NONE) for b in low)))
+    frames = [(rgb(walker(k)), NONE) for k in range(5)] + [(b, NONE) for b in low[5:]]
+    outs = run(Tracker(cfg), iter(frames))
+    assert ids(outs[-1]) == {1} and list(outs[-1].source) == [BoxSource.RGB]
+
+
+def test_ids_count_from_one_per_tracker_and_are_never_reused() -> None:
+    for _ in range(2):  # a second tracker starts at 1 again: no shared counter
+        tracker = Tracker(TrackerConfig(max_age=1, min_hits=1))
+        seen: list[int] = []
+        for k in range(30):  # a pedestrian that appears 3 frames out of 6
+            out = tracker.update(k * FRAME_NS, rgb(box(300, 300)) if k % 6 < 3 else NONE, NONE)
+            seen += [int(i) for i in out.track_id if int(i) not in seen]
+        assert seen == [1, 2, 3, 4, 5]
+
+
+def test_predict_is_idempotent_and_last_boxes_are_the_previous_estimates() -> None:
+    tracker = Tracker()
+    for k in range(5):
+        tracker.update(k * FRAME_NS, rgb(walker(k)), NONE)
+    before = tracker.last_boxes()
+    first = tracker.predict(5 * FRAME_NS)
+    again = tracker.predict(5 * FRAME_NS)
+    assert first.keys() == again.keys() == before.keys()
+    for i in first:
+        np.testing.assert_array_equal(first[i], again[i])
+        np.testing.assert_array_equal(tracker.last_boxes()[i], before[i])
+        assert first[i][0] > before[i][0]  # moving right
+
+
+# --- the filter ---
+
+
+def test_box_converters_round_trip() -> None:
+    b = np.array([[10.0, 20.0, 50.0, 120.0], [0.0, 0.0, 1.0, 3.0]])
+    np.testing.assert_allclose(xyxy_to_z(b), [[30, 70, 40, 100], [0.5, 1.5, 1, 3]])
+    np.testing.assert_allclose(z_to_xyxy(xyxy_to_z(b)), b)
+
+
+def test_factory_gives_each_track_its_own_filter() -> None:
+    factory = BoxFilterFactory()
+    a, b = factory.new(np.array(box(100, 100))), factory.new(np.array(box(100, 100)))
+    a.predict(0.1)
+    a.update_box(np.array(box(110, 100)), BoxSource.RGB)
+    np.testing.assert_allclose(b.box(), box(100, 100))
+    assert a.kf is not b.kf and a.kf.P is not b.kf.P
+
+
+def test_depth_boxes_pull_the_state_less_than_rgb_boxes() -> None:
+    factory = BoxFilterFactory()
+    pulled = {}
+    for source in (BoxSource.RGB, BoxSource.DEPTH):
+        f = factory.new(np.array(box(100, 100)))
+        f.predict(1 / FPS)
+        f.update_box(np.array(box(110, 100)), source)
+        pulled[source] = centre(f.box())[0] - 100
+    assert 0 < pulled[BoxSource.DEPTH] < pulled[BoxSource.RGB]
+
+
+def test_process_noise_grows_with_dt() -> None:
+    cfg = KalmanConfig()
+    traces = [np.trace(process_noise(dt, 100.0, cfg)) for dt in (0.0, 0.033, 0.1, 1.0)]
+    assert traces[0] == 0 and traces == sorted(traces) and len(set(traces)) == 4
+
+
+def test_flow_updates_the_velocity_not_the_size() -> None:
+    f = BoxFilterFactory().new(np.array(box(100, 100)))
+    f.predict(1 / FPS)
+    f.update_flow((200.0, 0.0))
+    vx, vy = f.velocity_px_s()
+    assert vx > 100 and abs(vy) < 1e-9
+    np.testing.assert_allclose(f.kf.x[2:4, 0], [40, 100])
+
+
+# --- the assignment ---
+
+costs = hnp.arrays(
+    np.float64,
+    st.tuples(st.integers(0, 4), st.integers(0, 4)),
+    elements=st.one_of(
+        st.floats(0, 1, allow_nan=False),
+        st.just(np.inf),
+    ),
+)
+
+
+def brute_force(cost: FloatArray, thresh: float) -> float:
+    """Least sum(cost - thresh) over every partial matching of pairs with cost <= thresh."""
+    n, m = cost.shape
+    best = 0.0
+    for k in range(1, min(n, m) + 1):
+        for rows in itertools.combinations(range(n), k):
+            for cols in itertools.permutations(range(m), k):
+                pairs = [cost[r, c] for r, c in zip(rows, cols, strict=True)]
+                if all(p <= thresh for p in pairs):
+                    best = min(best, sum(p - thresh for p in pairs))
+    return best
+
+
+@settings(max_examples=300, deadline=None)
+@given(cost=costs, thresh=st.floats(0, 1))
+def test_assignment_never_matches_above_the_gate_and_is_one_to_one(
+    cost: FloatArray, thresh: float
+) -> None:
+    matches, rows, cols = linear_assignment(cost, thresh)
+    assert all(cost[r, c] <= thresh for r, c in matches)
+    assert len(set(matches[:, 0])) == len(matches) == len(set(matches[:, 1]))
+    assert sorted([*matches[:, 0], *rows]) == list(range(cost.shape[0]))
+    assert sorted([*matches[:, 1], *cols]) == list(range(cost.shape[1]))
+
+
+@settings(max_examples=300, deadline=None)
+@given(cost=costs, thresh=st.floats(0, 1))
+def test_assignment_is_optimal(cost: FloatArray, thresh: float) -> None:
+    matches, _, _ = linear_assignment(cost, thresh)
+    total = sum(cost[r, c] - thresh for r, c in matches)
+    assert total == pytest.approx(brute_force(cost, thresh), abs=1e-9)
