@@ -437,6 +437,25 @@ def convert_kitti(
 
 
 @convert_app.command(
+    "mot",
+    help=(
+        "Convert one MOTChallenge sequence folder (seqinfo.ini, img1/*.jpg, gt/gt.txt) into a "
+        "camera-only log: JPEG images as they are, class-1 pedestrians as ground truth, "
+        "distractors on .../pedestrians/truth_ignore."
+    ),
+)
+def convert_mot(
+    source: Annotated[Path, typer.Argument(metavar="DIR", help="MOTChallenge sequence folder.")],
+    output_path: Annotated[Path, typer.Argument(metavar="OUT", help="Output MCAP.")],
+    encoding: Annotated[Encoding, typer.Option(help="foxglove or ros2.")] = Encoding.foxglove,
+) -> None:
+    from mcaptools.convert.mot import convert_mot as convert
+
+    summary = _guarded(lambda: _atomic(output_path, lambda p: convert(source, p, encoding.value)))
+    _out().print(f"wrote {output_path}: {summary}", markup=False)
+
+
+@convert_app.command(
     "nuscenes",
     help=(
         "Convert nuScenes samples described by an mmdetection3d info file (.json) in DIR: six "
