@@ -31,6 +31,7 @@ posterior).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from filterpy.kalman import KalmanFilter  # type: ignore[import-untyped]
@@ -100,16 +101,18 @@ def z_to_xyxy(z: FloatArray) -> FloatArray:
     return np.hstack([c[:, :2] - half, c[:, :2] + half])
 
 
+@lru_cache(maxsize=8)
 def transition(dt_s: float) -> FloatArray:
-    """(8, 8) constant-velocity F(dt)."""
+    """(8, 8) constant-velocity F(dt) (cached: every track of a frame shares its dt; do not
+    modify the result)."""
     f = np.eye(STATE_DIM)
     f[:BOX_DIM, BOX_DIM:] = dt_s * np.eye(BOX_DIM)
     return f
 
 
-def process_noise(dt_s: float, height_px: float, config: KalmanConfig) -> FloatArray:
-    """(8, 8) Q(dt): continuous white-noise acceleration per axis, density (walk * h)^2."""
-    walk = np.array([config.centre_walk_h] * 2 + [config.size_walk_h] * 2) * height_px
+@lru_cache(maxsize=8)
+def _unit_process_noise(dt_s: float, config: KalmanConfig) -> FloatArray:
+    walk = np.array([config.centre_walk_h] * 2 + [config.size_walk_h] * 2)
     q = walk**2
     out = np.zeros((STATE_DIM, STATE_DIM))
     idx = np.arange(BOX_DIM)
@@ -117,6 +120,11 @@ def process_noise(dt_s: float, height_px: float, config: KalmanConfig) -> FloatA
     out[idx, idx + BOX_DIM] = out[idx + BOX_DIM, idx] = q * dt_s**2 / 2
     out[idx + BOX_DIM, idx + BOX_DIM] = q * dt_s
     return out
+
+
+def process_noise(dt_s: float, height_px: float, config: KalmanConfig) -> FloatArray:
+    """(8, 8) Q(dt): continuous white-noise acceleration per axis, density (walk * h)^2."""
+    return _unit_process_noise(dt_s, config) * height_px**2
 
 
 class BoxFilter:
@@ -134,7 +142,9 @@ class BoxFilter:
 
     def box(self) -> FloatArray:
         """(4,) xyxy of the current state (prior after `predict`, posterior after updates)."""
-        return z_to_xyxy(self.kf.x[:BOX_DIM, 0]).reshape(BOX_DIM)
+        cx, cy, w, h = self.kf.x[:BOX_DIM, 0]
+        half_w, half_h = max(w, 0.0) / 2, max(h, 0.0) / 2
+        return np.array([cx - half_w, cy - half_h, cx + half_w, cy + half_h])
 
     def velocity_px_s(self) -> tuple[float, float]:
         """(vcx, vcy) of the box centre in px/s."""
@@ -158,7 +168,8 @@ class BoxFilter:
 
     def update_box(self, xyxy: FloatArray, source: BoxSource) -> None:
         """Correct the state with one box (4,) xyxy seen by `source` (RGB or DEPTH)."""
-        z = xyxy_to_z(xyxy).reshape(BOX_DIM, 1)
+        x0, y0, x1, y1 = (float(v) for v in xyxy)
+        z = np.array([[(x0 + x1) / 2], [(y0 + y1) / 2], [x1 - x0], [y1 - y0]])
         self.kf.update(z, R=self.box_noise(source), H=H_BOX)
 
     def update_flow(self, velocity_px_s: tuple[float, float]) -> None:

@@ -53,13 +53,20 @@ class TrackerConfig:
     min_iou: float = 0.2
     """First round: a track and an RGB box are paired only if their IoU is at least this."""
     low_score_min_iou: float = 0.5
-    """Second round (low-score RGB boxes): the stricter IoU floor; 1.0 disables the round."""
+    """Second round (low-score RGB boxes): the stricter IoU floor; 1.0 disables the round
+    (MOT17-mini: the round gains 4 true positives, IDF1 0.607 vs 0.601)."""
     depth_min_iou: float = 0.2
     """A track and a depth box are paired only if their IoU is at least this."""
-    mahalanobis_gate: float = CHI2_4DOF_99
-    """Squared Mahalanobis distance above which a box cannot update a track (inf: no gate)."""
+    mahalanobis_gate: float = math.inf
+    """Squared Mahalanobis distance above which a box cannot update a track (inf: no gate;
+    `CHI2_4DOF_99` is the classic DeepSORT-like choice). Off by default: on MOT17-mini it
+    changed nothing, and it splits a track when occlusion halves its box (the box is within
+    the IoU floor but many sigmas away in height: the track coasts and a second id is born)."""
     min_hits: int = 2
-    """Frames with an update a track needs before it is reported."""
+    """Frames with an update a track needs before it is reported. 1 scores higher on
+    MOT17-mini (IDF1 0.68 vs 0.61: its 4-8 frame sequences make a track's first frame
+    12-25% of it), but on the full MOT17 detection files a one-hit track then coasts
+    `max_age` frames as PREDICTED: 2 costs one frame of latency and keeps those out."""
     min_rgb_hits: int = 1
     """Frames with an RGB update a track needs before it is reported: depth-only tracks stay
     tentative until the camera confirms them (a lone depth box is never a pedestrian)."""
@@ -67,9 +74,11 @@ class TrackerConfig:
     """If set, a track no RGB box ever updated is reported after this many depth updates
     (for night logs with a blind camera); None: never."""
     max_age: int = 30
-    """Missed frames a confirmed track coasts (reported PREDICTED) before it is deleted."""
-    tentative_max_age: int = 1
-    """Missed frames a track not yet confirmed survives."""
+    """Missed frames a confirmed track coasts (reported PREDICTED) before it is deleted:
+    ByteTrack's track buffer, 1 s at 30 Hz, 3 s at 10 Hz (not measurable on MOT17-mini)."""
+    tentative_max_age: int = 0
+    """Missed frames a track not yet confirmed survives (0, as ByteTrack: fewer short-lived
+    ids on the full MOT17 detection files, no change on MOT17-mini)."""
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
 
     def __post_init__(self) -> None:
@@ -185,15 +194,7 @@ class Tracker:
 
     def predict(self, stamp_ns: int) -> dict[int, FloatArray]:
         """Advance every live track to `stamp_ns` (idempotent per stamp); the predicted boxes."""
-        if self._stamp_ns is not None and stamp_ns < self._stamp_ns:
-            raise UsageError(
-                f"tracker: frame stamp {stamp_ns} ns is before the previous frame's "
-                f"{self._stamp_ns} ns; feed each camera's frames in stamp order"
-            )
-        dt_s = 0.0 if self._stamp_ns is None else (stamp_ns - self._stamp_ns) / NS_PER_S
-        for t in self._tracks:
-            t.filter.predict(dt_s)
-        self._stamp_ns = stamp_ns
+        self._predict(stamp_ns)
         return self.predicted_boxes()
 
     def predicted_boxes(self) -> dict[int, FloatArray]:
@@ -211,7 +212,7 @@ class Tracker:
         flow {track_id: (vx, vy) px/s}. Returns the confirmed tracks' boxes (track_id, xyxy,
         score, source FUSED/RGB/DEPTH/PREDICTED, range_m)."""
         cfg = self.config
-        self.predict(stamp_ns)
+        self._predict(stamp_ns)
         for t in self._tracks:
             t.seen_by = frozenset()
         self._apply_flow(stamp_ns, flow or {})
@@ -234,6 +235,17 @@ class Tracker:
         return self._report()
 
     # --- the steps ---
+
+    def _predict(self, stamp_ns: int) -> None:
+        if self._stamp_ns is not None and stamp_ns < self._stamp_ns:
+            raise UsageError(
+                f"tracker: frame stamp {stamp_ns} ns is before the previous frame's "
+                f"{self._stamp_ns} ns; feed each camera's frames in stamp order"
+            )
+        dt_s = 0.0 if self._stamp_ns is None else (stamp_ns - self._stamp_ns) / NS_PER_S
+        for t in self._tracks:
+            t.filter.predict(dt_s)
+        self._stamp_ns = stamp_ns
 
     def _apply_flow(self, stamp_ns: int, flow: Mapping[int, tuple[float, float]]) -> None:
         by_id = {t.track_id: t for t in self._tracks}
