@@ -16,7 +16,9 @@ are distractors (`ignore`). Similarity is the IoU of the boxes.
   otherwise maximises the IoU sum. An ID switch is a truth id matched to a track id other
   than the one it was last matched to (in any earlier frame); a fragmentation is a truth
   trajectory that resumes being tracked after an interruption.
-  MOTA = 1 - (FN + FP + IDSW) / truths, MOTP = mean IoU of the matches.
+  MOTA = 1 - (FN + FP + IDSW) / truths, MOTP = mean IoU of the matches. A frame with no
+  tracks interrupts every trajectory here; TrackEval skips such a frame without clearing
+  its previous-frame pairs, so its Frag (and, in rare ties, IDSW) can differ there.
 * **Identity** (Ristani et al. 2016): one global bipartite matching of truth trajectories
   to track trajectories maximising IDTP, the number of frames in which a matched pair's
   boxes overlap by IoU >= threshold (Hungarian assignment); IDFN = truth boxes - IDTP,
