@@ -212,6 +212,7 @@ def test_predict_is_idempotent_and_last_boxes_are_the_previous_estimates() -> No
     for k in range(5):
         tracker.update(k * FRAME_NS, rgb(walker(k)), NONE)
     before = tracker.last_boxes()
+    assert tracker.stamp_ns == 4 * FRAME_NS
     first = tracker.predict(5 * FRAME_NS)
     again = tracker.predict(5 * FRAME_NS)
     assert first.keys() == again.keys() == before.keys()

@@ -16,7 +16,14 @@ Call order for optical flow: `last_boxes()` (each live track's box in the previo
 where flow features are picked in the previous image) -> measure flow between the previous
 and the current image -> `update(stamp_ns, rgb, depth, flow)`. `predict(stamp_ns)` may be
 called first (it is idempotent per stamp) when the flow stage wants the predicted boxes of the
-current frame (`predicted_boxes()`), e.g. to search around them.
+current frame (`predicted_boxes()`), e.g. to search around them. With `track.flow.BoxFlow`:
+
+    boxes = tracker.last_boxes()                      # {track_id: (4,) xyxy}, previous frame
+    ids = list(boxes)
+    dt_s = (stamp_ns - tracker.stamp_ns) / 1e9        # tracker.stamp_ns: None on frame one
+    v, ok = box_flow.velocities(prev_rgb, rgb, np.array([boxes[i] for i in ids]), dt_s)
+    flow = {i: (v[k, 0], v[k, 1]) for k, i in enumerate(ids) if ok[k]}
+    tracks = tracker.update(stamp_ns, detections.rgb, detections.depth, flow)
 """
 
 from __future__ import annotations
@@ -187,6 +194,11 @@ class Tracker:
         self._stamp_ns: int | None = None
 
     # --- the public calls, in frame order ---
+
+    @property
+    def stamp_ns(self) -> int | None:
+        """The stamp of the latest frame (`predict` or `update`); None before the first."""
+        return self._stamp_ns
 
     def last_boxes(self) -> dict[int, FloatArray]:
         """Each live track's (4,) xyxy estimate at the previous frame (not yet predicted)."""
