@@ -22,7 +22,7 @@ from mcaptools.detect import Detector
 from mcaptools.detect.tiling import Tile, TileConfig, crop, from_tile, merge
 from mcaptools.types import Boxes, BoxSource, Float32Array, UInt8Array
 
-Fusion = Literal["rgb", "naive"]
+Fusion = Literal["rgb", "naive", "kalman"]
 Stack = Literal["vertical", "batch"]
 DepthDetector = Literal["image", "geometric"]
 DepthView = Literal["grey", "jet"]
@@ -32,14 +32,16 @@ DepthView = Literal["grey", "jet"]
 class FusionConfig:
     """How the detection stage runs.
 
-    `fusion`: rgb (camera boxes only, no LiDAR needed) or naive (RGB and depth boxes united,
-    overlaps above `naive_iou` suppressed, no filter). `stack`: vertical or batch (see the
-    module docstring). `depth_detector`: image (the detector sees x_s) or geometric (LiDAR
+    `fusion`: rgb (camera boxes only, no LiDAR needed), naive (RGB and depth boxes united,
+    overlaps above `naive_iou` suppressed, no filter) or kalman (both sets go to the tracker,
+    whose filters fuse them with optical flow; the detections channel holds both sets).
+    `stack`: vertical or batch (see the module docstring). `depth_detector`: image (the
+    detector sees x_s) or geometric (LiDAR
     clusters). `depth_view`: how x_s is drawn for the detector (grey or jet over
     0..`depth_view_range_m`, points thickened by `depth_dilate_px`).
     """
 
-    fusion: Fusion = "naive"
+    fusion: Fusion = "kalman"
     stack: Stack = "vertical"
     depth_detector: DepthDetector = "image"
     depth_view: DepthView = "grey"
@@ -161,6 +163,8 @@ def fuse(rgb: Boxes, depth_boxes: Boxes, config: FusionConfig) -> Boxes:
     """The frame's detections as the chosen fusion gives them."""
     if config.fusion == "rgb":
         return rgb
+    if config.fusion == "kalman":  # every detection of both sensors: the tracker fuses them
+        return Boxes.concat([rgb, depth_boxes])
     return naive_fusion(rgb, depth_boxes, config.naive_iou)
 
 

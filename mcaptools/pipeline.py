@@ -25,6 +25,9 @@ from mcaptools.io.decode import Decoded
 from mcaptools.io.read import LogReader, LogSurvey, RawMessage, ReorderConfig
 from mcaptools.io.sync import ScanMatcher, SyncConfig, SyncedPair, TransformTree
 from mcaptools.io.write import AnnotatedWriter, RunInfo, atomic_output
+from mcaptools.track.flow import BoxFlow, FlowConfig
+from mcaptools.track.position3d import VelocityEstimator, box_positions
+from mcaptools.track.tracker import Tracker, TrackerConfig
 from mcaptools.types import (
     Boxes,
     BoxSource,
@@ -34,6 +37,7 @@ from mcaptools.types import (
     FloatArray,
     ImageHeader,
     LidarScan,
+    UInt8Array,
 )
 
 ProgressFn = Callable[[int, int], None]
@@ -66,6 +70,8 @@ class PipelineConfig:
     person_class: int | None = None
     """Class index of people in the user's YOLO model; None = found by name in its metadata."""
     fusion: FusionConfig = field(default_factory=FusionConfig)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    flow: FlowConfig = field(default_factory=FlowConfig)
 
     @property
     def detects(self) -> bool:
@@ -231,6 +237,8 @@ class _Run:
         self.reader, self.survey, self.sensors, self.config = reader, survey, sensors, config
         self.writer, self.report, self.stages = writer, report, stages
         self.detector = detector
+        self.tracks = detector is not None and config.fusion.fusion == "kalman"
+        self.trackers: dict[str, _CameraTracking] = {}
         self.tree = TransformTree(survey.transforms)
         self.matcher: ScanMatcher[Frame] = ScanMatcher(config.sync)
         self.pixels = config.needs_pixels
@@ -245,6 +253,11 @@ class _Run:
             if detector is not None:
                 writer.add_channel(f"{camera}/pedestrians", protos.ImageAnnotations)
                 writer.add_channel(f"{camera}/pedestrians/detections", protos.PedestrianBoxes)
+            if self.tracks:
+                writer.add_channel(f"{camera}/pedestrians/tracks", protos.PedestrianBoxes)
+                self.trackers[camera] = _CameraTracking(config.tracker, config.flow)
+        if self.tracks and sensors.lidar is not None:
+            writer.add_channel(SCENE_TOPIC, protos.SceneUpdate)
         if sensors.lidar is not None:
             writer.add_channel(f"{sensors.lidar}/range_image", protos.RawImage)
 
@@ -326,7 +339,13 @@ class _Run:
         if self.detector is not None and isinstance(frame, CameraFrame):
             with self.stages("detect"):
                 found = self.detect(frame, x_s, pair.scan, lidar_to_camera)
-            self.write_detections(frame, found)
+            tracks = None
+            if self.tracks:
+                with self.stages("track"):
+                    tracks = self.trackers[frame.topic].track(frame, found)
+                    tracks, cubes = self.locate(frame, tracks, pair.scan, lidar_to_camera)
+                self.write_tracks(frame, tracks, cubes)
+            self.write_detections(frame, found, tracks)
 
     def calibration(self, frame: Frame) -> CameraCalibration:
         topic = self.sensors.cameras[frame.topic]
@@ -384,7 +403,65 @@ class _Run:
                 protos.rgb_image(color, frame.frame_id, frame.stamp_ns),
             )
 
-    def write_detections(self, frame: Frame, found: FrameDetections) -> None:
+    def locate(
+        self,
+        frame: CameraFrame,
+        tracks: Boxes,
+        scan: LidarScan | None,
+        lidar_to_camera: FloatArray | None,
+    ) -> tuple[Boxes, list[protos.Cube]]:
+        """Each track's range and 3D position from the LiDAR points in its box (the nearest
+        coherent cluster): the tracks with that range in place of the detector's, and cubes."""
+        if scan is None or lidar_to_camera is None or len(tracks) == 0:
+            return tracks, []
+        state = self.trackers[frame.topic]
+        positions = box_positions(
+            scan.points, lidar_to_camera, self.calibration(frame), tracks.xyxy
+        )
+        cubes = []
+        ranges = tracks.range_m.copy()
+        for i, position in enumerate(positions):
+            if position is None:
+                continue
+            track_id = int(tracks.track_id[i])
+            ranges[i] = position.range_m
+            speed = state.velocity(track_id, position.centroid_lidar, scan.stamp_ns)
+            label = f"id {track_id} {position.range_m:.1f} m" + (
+                f" {speed:.1f} m/s" if speed is not None else ""
+            )
+            cubes.append(
+                protos.Cube(
+                    entity_id=self.entity_id(frame.topic, track_id),
+                    frame_id=scan.frame_id,
+                    centre=tuple(float(v) for v in position.centroid_lidar),  # type: ignore[arg-type]
+                    size=PEDESTRIAN_SIZE_M,
+                    label=label,
+                )
+            )
+        state.forget_all_but(set(int(t) for t in tracks.track_id))
+        return tracks.with_columns(range_m=ranges), cubes
+
+    def entity_id(self, camera: str, track_id: int) -> str:
+        """The SceneUpdate entity of a track: its id (with the camera when there are several)."""
+        return str(track_id) if len(self.sensors.cameras) == 1 else f"{camera}#{track_id}"
+
+    def write_tracks(self, frame: Frame, tracks: Boxes, cubes: list[protos.Cube]) -> None:
+        with self.stages("write"):
+            self.writer.annotate(
+                f"{frame.topic}/pedestrians/tracks",
+                frame.log_time_ns,
+                protos.pedestrian_boxes(tracks, frame.frame_id, frame.stamp_ns),
+            )
+            if self.sensors.lidar is not None:
+                self.writer.annotate(
+                    SCENE_TOPIC,
+                    frame.log_time_ns,
+                    protos.scene_update(cubes, frame.stamp_ns, SCENE_LIFETIME_NS),
+                )
+
+    def write_detections(
+        self, frame: Frame, found: FrameDetections, tracks: Boxes | None = None
+    ) -> None:
         boxes = found.fused
         with self.stages("write"):
             self.writer.annotate(
@@ -393,11 +470,71 @@ class _Run:
                 protos.pedestrian_boxes(boxes, frame.frame_id, frame.stamp_ns),
             )
             labels = [_detection_label(boxes, i) for i in range(len(boxes))]
+            layers = [(boxes, protos.DETECTION_STYLE, labels)]
+            if tracks is not None:
+                layers.append(
+                    (
+                        tracks,
+                        protos.TRACK_STYLE,
+                        [_track_label(tracks, i) for i in range(len(tracks))],
+                    )
+                )
             self.writer.annotate(
                 f"{frame.topic}/pedestrians",
                 frame.log_time_ns,
-                protos.box_annotations([(boxes, protos.DETECTION_STYLE, labels)], frame.stamp_ns),
+                protos.box_annotations(layers, frame.stamp_ns),
             )
+
+
+SCENE_TOPIC = "/pedestrians/scene"
+SCENE_LIFETIME_NS = 300_000_000
+"""How long a track's cube stays in the 3D view unless renewed (3 frames at 10 Hz)."""
+PEDESTRIAN_SIZE_M = (0.6, 0.6, 1.75)
+"""The cube drawn for a pedestrian: 0.6 m x 0.6 m footprint, 1.75 m tall."""
+
+
+class _CameraTracking:
+    """The tracking state of one camera: its tracker, its optical flow, the previous image,
+    and a 3D velocity estimator per track."""
+
+    def __init__(self, tracker: TrackerConfig, flow: FlowConfig) -> None:
+        self.tracker = Tracker(tracker)
+        self.flow = BoxFlow(flow)
+        self.previous: UInt8Array | None = None
+        self.velocities: dict[int, VelocityEstimator] = {}
+
+    def track(self, frame: CameraFrame, found: FrameDetections) -> Boxes:
+        """Predict, measure optical flow in each track's previous box, update (RGB, depth)."""
+        flow: dict[int, tuple[float, float]] = {}
+        last = self.tracker.last_boxes()
+        previous_stamp = self.tracker.stamp_ns
+        same_size = self.previous is not None and self.previous.shape == frame.rgb.shape
+        if self.previous is not None and same_size and last and previous_stamp is not None:
+            dt_s = (frame.stamp_ns - previous_stamp) / 1e9
+            if dt_s > 0:
+                ids = list(last)
+                v, ok = self.flow.velocities(
+                    self.previous, frame.rgb, np.array([last[i] for i in ids]), dt_s
+                )
+                flow = {i: (float(v[k, 0]), float(v[k, 1])) for k, i in enumerate(ids) if ok[k]}
+        self.previous = frame.rgb
+        return self.tracker.update(frame.stamp_ns, found.rgb, found.depth, flow)
+
+    def velocity(self, track_id: int, position: FloatArray, stamp_ns: int) -> float | None:
+        """The track's 3D speed (m/s) once enough positions are known."""
+        estimator = self.velocities.setdefault(track_id, VelocityEstimator())
+        v = estimator.update(position, stamp_ns)
+        return None if v is None else float(np.linalg.norm(v))
+
+    def forget_all_but(self, live: set[int]) -> None:
+        for track_id in set(self.velocities) - live:
+            del self.velocities[track_id]
+
+
+def _track_label(tracks: Boxes, i: int) -> str:
+    """'id 3 8.4 m': the track id and its range when known."""
+    text = f"id {int(tracks.track_id[i])}"
+    return text + (f" {tracks.range_m[i]:.1f} m" if tracks.range_m[i] > 0 else "")
 
 
 def _detection_label(boxes: Boxes, i: int) -> str:

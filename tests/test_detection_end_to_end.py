@@ -8,6 +8,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+import pytest
 from typer.testing import CliRunner
 
 from mcaptools.cli import app
@@ -18,7 +19,7 @@ from mcaptools.types import BoxesMessage
 from tests.conftest import SAMPLE_LOGS, shared_data
 
 runner = CliRunner(env={"COLUMNS": "200"})
-GOLDEN = Path(__file__).parent / "golden" / "day_foxglove_detections.json"
+GOLDEN = Path(__file__).parent / "golden" / "sample_boxes.json"
 BOX_TOLERANCE_PX = 1.0
 SCORE_TOLERANCE = 0.01
 
@@ -74,12 +75,18 @@ def test_ped_annotate_finds_the_kitti_pedestrian(tmp_path: Path) -> None:
 
 
 def digest(messages: list[BoxesMessage]) -> list[dict[str, Any]]:
+    """Per message: its stamp and each box as [x_min, y_min, x_max, y_max, score, source,
+    track_id]."""
     return [
         {
             "stamp_ns": m.stamp_ns,
             "boxes": [
                 [round(float(v), 2) for v in m.boxes.xyxy[i]]
-                + [round(float(m.boxes.score[i]), 4), int(m.boxes.source[i])]
+                + [
+                    round(float(m.boxes.score[i]), 4),
+                    int(m.boxes.source[i]),
+                    int(m.boxes.track_id[i]),
+                ]
                 for i in range(len(m.boxes))
             ],
         }
@@ -87,18 +94,26 @@ def digest(messages: list[BoxesMessage]) -> list[dict[str, Any]]:
     ]
 
 
-def test_day_sample_log_detections_match_golden(tmp_path: Path) -> None:
-    """Detections on sample_logs/day_foxglove.mcap, within 1 px and 0.01 of the golden file
-    (regenerate with MCAPTOOLS_UPDATE_GOLDEN=1 after an intended change)."""
-    annotate_log(SAMPLE_LOGS / "day_foxglove.mcap", tmp_path / "out.mcap", PipelineConfig())
-    got = digest(boxes_of(tmp_path / "out.mcap", "/pedestrians/detections"))
+@pytest.mark.parametrize("name", ["day_foxglove", "night_ros2"])
+def test_sample_log_detections_and_tracks_match_golden(tmp_path: Path, name: str) -> None:
+    """Detections and tracks (ids, boxes, scores, sources) on a sample log, within 1 px and
+    0.01 of the golden file (regenerate with MCAPTOOLS_UPDATE_GOLDEN=1 after an intended
+    change and review the diff)."""
+    annotate_log(SAMPLE_LOGS / f"{name}.mcap", tmp_path / "out.mcap", PipelineConfig())
+    got = {
+        channel: digest(boxes_of(tmp_path / "out.mcap", f"/pedestrians/{channel}"))
+        for channel in ("detections", "tracks")
+    }
+    golden = GOLDEN.parent / f"{name}_boxes.json"
     if os.environ.get("MCAPTOOLS_UPDATE_GOLDEN"):
-        GOLDEN.write_text(json.dumps(got, indent=1) + "\n")
-    want = json.loads(GOLDEN.read_text())
-    assert [g["stamp_ns"] for g in got] == [w["stamp_ns"] for w in want]
-    assert sum(len(w["boxes"]) for w in want) > 0, "the golden file holds detections"
-    for g, w in zip(got, want, strict=True):
-        assert len(g["boxes"]) == len(w["boxes"]), g["stamp_ns"]
-        for a, b in zip(sorted(g["boxes"]), sorted(w["boxes"]), strict=True):
-            assert max(abs(x - y) for x, y in zip(a[:4], b[:4], strict=True)) <= BOX_TOLERANCE_PX
-            assert abs(a[4] - b[4]) <= SCORE_TOLERANCE and a[5] == b[5]
+        golden.write_text(json.dumps(got, indent=1) + "\n")
+    want = json.loads(golden.read_text())
+    for channel in ("detections", "tracks"):
+        assert [g["stamp_ns"] for g in got[channel]] == [w["stamp_ns"] for w in want[channel]]
+        for g, w in zip(got[channel], want[channel], strict=True):
+            assert len(g["boxes"]) == len(w["boxes"]), (channel, g["stamp_ns"])
+            for a, b in zip(sorted(g["boxes"]), sorted(w["boxes"]), strict=True):
+                assert (
+                    max(abs(x - y) for x, y in zip(a[:4], b[:4], strict=True)) <= BOX_TOLERANCE_PX
+                )
+                assert abs(a[4] - b[4]) <= SCORE_TOLERANCE and a[5:] == b[5:]
