@@ -113,6 +113,7 @@ class Device(str, Enum):
 class FusionChoice(str, Enum):
     rgb = "rgb"
     naive = "naive"
+    kalman = "kalman"
 
 
 class StackChoice(str, Enum):
@@ -259,10 +260,12 @@ def ped_annotate(
     fusion: Annotated[
         FusionChoice,
         typer.Option(
-            help="rgb: camera detections only (also for logs without LiDAR); naive: camera "
-            "and LiDAR depth detections united, overlaps suppressed (no filter)."
+            help="kalman: a Kalman filter per pedestrian fuses camera boxes, LiDAR depth boxes "
+            "and optical flow, and tracks it (C/pedestrians/tracks, /pedestrians/scene); naive: "
+            "camera and depth detections united, overlaps suppressed (no filter); rgb: camera "
+            "detections only. Logs without LiDAR are processed on the camera alone."
         ),
-    ] = FusionChoice.naive,
+    ] = FusionChoice.kalman,
     stack: Annotated[
         StackChoice,
         typer.Option(

@@ -86,8 +86,9 @@ class PipelineConfig:
 
     @property
     def needs_lidar(self) -> bool:
-        """Camera-only detection (`fusion` rgb) runs on logs without LiDAR; the rest needs one."""
-        return not (self.detects and self.fusion.fusion == "rgb")
+        """A run that detects also runs on a camera-only log (then on the camera alone);
+        a depth-only run (no detector) needs a LiDAR."""
+        return not self.detects
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -175,7 +176,8 @@ def select_sensors(
             raise InputError(f"{survey.path}: several LiDARs; choose one with --lidar ({found})")
         if not scans and lidar_required:
             raise InputError(
-                f"{survey.path}: no LiDAR ({found}); for camera-only detection use --fusion rgb"
+                f"{survey.path}: no LiDAR ({found}); a run without a detector makes depth "
+                "images only, and needs one"
             )
         lidar = scans[0] if scans else None
     return Sensors(chosen, lidar)

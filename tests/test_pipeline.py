@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.reader import make_reader
 
 from mcaptools.errors import InputError, UsageError
@@ -205,7 +206,8 @@ def test_depth_only_runs_skip_pixels_and_write_what_pixel_runs_write(
 def test_detections_are_written_with_their_source_and_range(tmp_path: Path) -> None:
     src = write_log(tmp_path / "in.mcap", blob=(20, 18, 30, 40))
     det = BlobDetector()
-    report = annotate_log(src, tmp_path / "out.mcap", PipelineConfig(), detector=det)
+    config = PipelineConfig(fusion=FusionConfig(fusion="naive"))
+    report = annotate_log(src, tmp_path / "out.mcap", config, detector=det)
     assert report.frames == 5
     assert len(det.calls) == 5, "one detector call per frame, for both sensors"
     assert det.calls[0] == [(2 * H, W)], "x = [x_r; x_s], small images are not tiled"
@@ -229,8 +231,8 @@ def test_detections_are_written_with_their_source_and_range(tmp_path: Path) -> N
 
 def test_camera_only_detection_runs_without_lidar(tmp_path: Path) -> None:
     src = write_log(tmp_path / "in.mcap", lidars=(), blob=(20, 18, 30, 40))
-    with pytest.raises(InputError, match=r"no LiDAR.*use --fusion rgb"):
-        annotate_log(src, tmp_path / "out.mcap", PipelineConfig(), detector=BlobDetector())
+    with pytest.raises(InputError, match=r"no LiDAR.*needs one"):
+        annotate_log(src, tmp_path / "out.mcap", PipelineConfig(detector="none"))
     config = PipelineConfig(fusion=FusionConfig(fusion="rgb"))
     report = annotate_log(src, tmp_path / "out.mcap", config, detector=BlobDetector())
     assert report.cameras["/camera/front/image"].frames == 5
@@ -248,3 +250,34 @@ def report_topics(path: Path) -> set[str]:
         summary = make_reader(f).get_summary()
     assert summary is not None
     return {c.topic for c in summary.channels.values()}
+
+
+def test_kalman_fusion_tracks_a_pedestrian_in_2d_and_3d(tmp_path: Path) -> None:
+    """A blob the camera sees in every frame in front of the LiDAR's wall: one confirmed track
+    with one id, its range from the LiDAR points in its box, a cyan box and a 3D cube."""
+    src = write_log(tmp_path / "in.mcap", frames=8, blob=(20, 18, 30, 40))
+    out = tmp_path / "out.mcap"
+    annotate_log(src, out, PipelineConfig(), detector=BlobDetector())
+    tracks = [
+        PedestrianBoxes.FromString(d).boxes
+        for _, d in messages(out, "/camera/front/image/pedestrians/tracks")
+    ]
+    assert len(tracks) == 8
+    assert [len(t) for t in tracks[:1]] == [0], "a track is confirmed after two hits"
+    confirmed = [b for t in tracks[1:] for b in t]
+    assert len(confirmed) == 7 and {b.track_id for b in confirmed} == {1}
+    assert all(b.source == PedestrianBox.RGB for b in confirmed)
+    assert all(b.range_m == pytest.approx(WALL_M, abs=0.05) for b in confirmed)
+    last = confirmed[-1]
+    assert (last.x_min, last.y_min, last.x_max, last.y_max) == pytest.approx(
+        (20, 18, 30, 40), abs=0.5
+    )
+    drawn = ImageAnnotations.FromString(messages(out, "/camera/front/image/pedestrians")[-1][1])
+    cyan = [p for p in drawn.points if p.outline_color.b == 1.0 and p.outline_color.g == 1.0]
+    assert len(cyan) == 1 and any(t.text.startswith("id 1 10.0 m") for t in drawn.texts)
+    scenes = [SceneUpdate.FromString(d) for _, d in messages(out, "/pedestrians/scene")]
+    assert len(scenes) == 8
+    (entity,) = scenes[-1].entities
+    assert entity.id == "1" and entity.frame_id == "lidar_top"
+    assert entity.cubes[0].pose.position.x == pytest.approx(WALL_M, abs=0.05)
+    assert entity.lifetime.nanos > 0
