@@ -170,9 +170,10 @@ def speed_rows(log: Path, detector_spec: str, work: Path) -> list[str]:
     alternate, SPEED_REPEATS times, and the median of each is reported."""
     detector = load_detector(detector_spec, DetectorConfig(min_score=0.3, device="cpu"))
     variants = {
-        "default (naive, depth image, vertical, --tile auto)": FusionConfig(),
+        "default: --fusion kalman (tracking, flow, 3D)": FusionConfig(),
+        "--fusion naive": FusionConfig(fusion="naive"),
         "--fusion rgb": FusionConfig(fusion="rgb"),
-        "default with --tile none": FusionConfig(tile=TileConfig(tile_px=None)),
+        "--fusion kalman --tile none": FusionConfig(tile=TileConfig(tile_px=None)),
     }
     seconds: dict[str, list[float]] = {name: [] for name in variants}
     frames = 0

@@ -91,7 +91,7 @@ def walker(k: int) -> list[float]:
 
 
 def test_pedestrian_unseen_for_fewer_than_max_age_frames_keeps_its_id() -> None:
-    cfg = TrackerConfig(max_age=10)
+    cfg = TrackerConfig(max_age=10, max_reported_misses=None)
     gap = range(20, 28)  # 8 < max_age missed frames
     tracker = Tracker(cfg)
     outs = run(tracker, iter((NONE if k in gap else rgb(walker(k)), NONE) for k in range(40)))
@@ -102,8 +102,16 @@ def test_pedestrian_unseen_for_fewer_than_max_age_frames_keeps_its_id() -> None:
     assert list(outs[30].source) == [BoxSource.RGB]
 
 
+def test_a_coasting_track_is_reported_only_a_few_frames_but_keeps_its_id() -> None:
+    cfg = TrackerConfig(max_age=10, max_reported_misses=3)
+    gap = range(20, 28)
+    outs = run(Tracker(cfg), iter((NONE if k in gap else rgb(walker(k)), NONE) for k in range(40)))
+    assert [len(outs[k]) for k in gap] == [1, 1, 1, 0, 0, 0, 0, 0]
+    assert ids(outs[28]) == ids(outs[39]) == {1}, "seen again: the same id"
+
+
 def test_pedestrian_unseen_for_longer_than_max_age_gets_a_new_id() -> None:
-    cfg = TrackerConfig(max_age=5)
+    cfg = TrackerConfig(max_age=5, max_reported_misses=None)
     gap = range(20, 27)  # 7 > max_age missed frames
     outs = run(Tracker(cfg), iter((NONE if k in gap else rgb(walker(k)), NONE) for k in range(40)))
     assert ids(outs[19]) == {1}
@@ -146,7 +154,8 @@ def test_both_sensors_update_the_filter_and_the_track_is_fused() -> None:
 
 
 def test_flow_moves_a_coasting_box_in_the_direction_of_the_flow() -> None:
-    tracker, still = Tracker(), Tracker()
+    coast = TrackerConfig(max_reported_misses=None)
+    tracker, still = Tracker(coast), Tracker(coast)
     for k in range(10):  # a standing pedestrian
         for t in (tracker, still):
             t.update(k * FRAME_NS, rgb(box(300, 300)), NONE)

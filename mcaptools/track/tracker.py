@@ -83,6 +83,12 @@ class TrackerConfig:
     max_age: int = 30
     """Missed frames a confirmed track coasts (reported PREDICTED) before it is deleted:
     ByteTrack's track buffer, 1 s at 30 Hz, 3 s at 10 Hz (not measurable on MOT17-mini)."""
+    max_reported_misses: int | None = 3
+    """A coasting track is reported (PREDICTED) for at most this many consecutive missed
+    frames, and kept alive (for re-association) up to `max_age`; None: reported throughout.
+    Measured (benchmarks/track.py data): on the simulated day/night logs, whose detections are
+    sparse, reporting throughout gave 266 false positives and MOTA -0.332, 3 gives 35 and
+    0.007 (HOTA 0.069 -> 0.102); MOT17-mini is unchanged (IDF1 0.607 -> 0.605)."""
     tentative_max_age: int = 0
     """Missed frames a track not yet confirmed survives (0, as ByteTrack: fewer short-lived
     ids on the full MOT17 detection files, no change on MOT17-mini)."""
@@ -323,7 +329,8 @@ class Tracker:
         ]
 
     def _report(self) -> Boxes:
-        shown = [t for t in self._tracks if t.confirmed]
+        limit = self.config.max_reported_misses
+        shown = [t for t in self._tracks if t.confirmed and (limit is None or t.misses <= limit)]
         return Boxes.create(
             np.array([t.last_box for t in shown]).reshape(-1, 4),
             score=[t.score for t in shown],
