@@ -435,8 +435,7 @@ def convert_kitti(
 ) -> None:
     from mcaptools.convert.kitti import convert_kitti as convert
 
-    summary = _guarded(lambda: _atomic(output_path, lambda p: convert(source, p, encoding.value)))
-    _out().print(f"wrote {output_path}: {summary}", markup=False)
+    _convert(convert, source, output_path, encoding)
 
 
 @convert_app.command(
@@ -454,8 +453,7 @@ def convert_mot(
 ) -> None:
     from mcaptools.convert.mot import convert_mot as convert
 
-    summary = _guarded(lambda: _atomic(output_path, lambda p: convert(source, p, encoding.value)))
-    _out().print(f"wrote {output_path}: {summary}", markup=False)
+    _convert(convert, source, output_path, encoding)
 
 
 @convert_app.command(
@@ -472,6 +470,16 @@ def convert_nuscenes(
 ) -> None:
     from mcaptools.convert.nuscenes import convert_nuscenes as convert
 
+    _convert(convert, source, output_path, encoding)
+
+
+def _convert(
+    convert: Callable[[Path, Path, str], object],
+    source: Path,
+    output_path: Path,
+    encoding: Encoding,
+) -> None:
+    """Runs a dataset converter onto OUT atomically and says what it wrote."""
     summary = _guarded(lambda: _atomic(output_path, lambda p: convert(source, p, encoding.value)))
     _out().print(f"wrote {output_path}: {summary}", markup=False)
 
