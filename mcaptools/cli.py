@@ -140,7 +140,10 @@ DeviceOpt = Annotated[
     Device, typer.Option(help="Where the detector runs: auto (CUDA when available), cpu, cuda.")
 ]
 MinScoreOpt = Annotated[
-    float, typer.Option(min=0.0, max=1.0, help="Detections scored below this are dropped.")
+    float,
+    typer.Option(
+        metavar="SCORE", min=0.0, max=1.0, help="Detections scored below this are dropped."
+    ),
 ]
 PersonClassOpt = Annotated[
     int | None,
@@ -155,8 +158,9 @@ TileOpt = Annotated[
     typer.Option(
         metavar="none|auto|PIXELS",
         help="none: the whole image resized to the detector input (as the original graph "
-        "does); auto: square overlapping tiles of the image's height for wide images, plus the "
-        "whole image, in one batched pass; PIXELS: tiles of that side.",
+        "does); auto: square overlapping tiles of the image's height for wide images (at most "
+        "600 px for big images), plus the whole image, in one batched pass; PIXELS: tiles of "
+        "that side.",
     ),
 ]
 
@@ -186,8 +190,11 @@ annotate_app = typer.Typer(
     help=(
         "Annotate a drive log with pedestrians. Reads IN (MCAP with camera images, their "
         "calibration, LiDAR scans and transforms), writes OUT: every record of IN unchanged plus "
-        "LiDAR depth images projected into each camera (C/depth, C/depth_color) and the spherical "
-        "range image of each scan (L/range_image). OUT is written atomically."
+        "LiDAR depth images projected into each camera (C/depth, C/depth_color), the spherical "
+        "range image of each scan (L/range_image), the pedestrians detected on both sensors by "
+        "one detector call (C/pedestrians/detections) and their Kalman tracks "
+        "(C/pedestrians/tracks; drawn on C/pedestrians; 3D cubes on /pedestrians/scene). OUT is "
+        "written atomically; exit 0 done, 2 bad usage or input, 3 part of IN unreadable."
     )
 )
 def ped_annotate(
