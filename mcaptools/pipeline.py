@@ -25,9 +25,10 @@ from mcaptools.io.decode import Decoded
 from mcaptools.io.read import LogReader, LogSurvey, RawMessage, ReorderConfig
 from mcaptools.io.sync import ScanMatcher, SyncConfig, SyncedPair, TransformTree
 from mcaptools.io.write import AnnotatedWriter, RunInfo, atomic_output
-from mcaptools.track.flow import BoxFlow, FlowConfig
-from mcaptools.track.position3d import VelocityEstimator, box_positions
-from mcaptools.track.tracker import Tracker, TrackerConfig
+from mcaptools.track.camera import CameraTracking
+from mcaptools.track.flow import FlowConfig
+from mcaptools.track.position3d import box_positions
+from mcaptools.track.tracker import TrackerConfig
 from mcaptools.types import (
     Boxes,
     BoxSource,
@@ -37,7 +38,6 @@ from mcaptools.types import (
     FloatArray,
     ImageHeader,
     LidarScan,
-    UInt8Array,
 )
 
 ProgressFn = Callable[[int, int], None]
@@ -240,7 +240,7 @@ class _Run:
         self.writer, self.report, self.stages = writer, report, stages
         self.detector = detector
         self.tracks = detector is not None and config.fusion.fusion == "kalman"
-        self.trackers: dict[str, _CameraTracking] = {}
+        self.trackers: dict[str, CameraTracking] = {}
         self.tree = TransformTree(survey.transforms)
         self.matcher: ScanMatcher[Frame] = ScanMatcher(config.sync)
         self.pixels = config.needs_pixels
@@ -257,7 +257,7 @@ class _Run:
                 writer.add_channel(f"{camera}/pedestrians/detections", protos.PedestrianBoxes)
             if self.tracks:
                 writer.add_channel(f"{camera}/pedestrians/tracks", protos.PedestrianBoxes)
-                self.trackers[camera] = _CameraTracking(config.tracker, config.flow)
+                self.trackers[camera] = CameraTracking(config.tracker, config.flow)
         if self.tracks and sensors.lidar is not None:
             writer.add_channel(SCENE_TOPIC, protos.SceneUpdate)
         if sensors.lidar is not None:
@@ -493,44 +493,6 @@ SCENE_LIFETIME_NS = 300_000_000
 """How long a track's cube stays in the 3D view unless renewed (3 frames at 10 Hz)."""
 PEDESTRIAN_SIZE_M = (0.6, 0.6, 1.75)
 """The cube drawn for a pedestrian: 0.6 m x 0.6 m footprint, 1.75 m tall."""
-
-
-class _CameraTracking:
-    """The tracking state of one camera: its tracker, its optical flow, the previous image,
-    and a 3D velocity estimator per track."""
-
-    def __init__(self, tracker: TrackerConfig, flow: FlowConfig) -> None:
-        self.tracker = Tracker(tracker)
-        self.flow = BoxFlow(flow)
-        self.previous: UInt8Array | None = None
-        self.velocities: dict[int, VelocityEstimator] = {}
-
-    def track(self, frame: CameraFrame, found: FrameDetections) -> Boxes:
-        """Predict, measure optical flow in each track's previous box, update (RGB, depth)."""
-        flow: dict[int, tuple[float, float]] = {}
-        last = self.tracker.last_boxes()
-        previous_stamp = self.tracker.stamp_ns
-        same_size = self.previous is not None and self.previous.shape == frame.rgb.shape
-        if self.previous is not None and same_size and last and previous_stamp is not None:
-            dt_s = (frame.stamp_ns - previous_stamp) / 1e9
-            if dt_s > 0:
-                ids = list(last)
-                v, ok = self.flow.velocities(
-                    self.previous, frame.rgb, np.array([last[i] for i in ids]), dt_s
-                )
-                flow = {i: (float(v[k, 0]), float(v[k, 1])) for k, i in enumerate(ids) if ok[k]}
-        self.previous = frame.rgb
-        return self.tracker.update(frame.stamp_ns, found.rgb, found.depth, flow)
-
-    def velocity(self, track_id: int, position: FloatArray, stamp_ns: int) -> float | None:
-        """The track's 3D speed (m/s) once enough positions are known."""
-        estimator = self.velocities.setdefault(track_id, VelocityEstimator())
-        v = estimator.update(position, stamp_ns)
-        return None if v is None else float(np.linalg.norm(v))
-
-    def forget_all_but(self, live: set[int]) -> None:
-        for track_id in set(self.velocities) - live:
-            del self.velocities[track_id]
 
 
 def _track_label(tracks: Boxes, i: int) -> str:
