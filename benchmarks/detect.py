@@ -33,14 +33,13 @@ from mcaptools.detect import DetectorConfig
 from mcaptools.detect.loader import load_detector
 from mcaptools.detect.tiling import TileConfig, detect_tiled
 from mcaptools.eval.matching import Counts, FrameMatch, count, match_frame
+from mcaptools.eval.truth import ignored
 from mcaptools.fuse import FusionConfig
 from mcaptools.io.read import LogReader, RawMessage
 from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.types import Boxes, BoxesMessage
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-MIN_HEIGHT_PX = 25.0
-MIN_VISIBILITY = 0.5
 MOT_EVALUATED_CLASS = 1
 TILINGS = {"none": TileConfig(tile_px=None), "auto": TileConfig(tile_px=0)} | {
     str(px): TileConfig(tile_px=px) for px in (300, 450, 600, 750)
@@ -66,12 +65,6 @@ HEADER = (
     "| data | variant | images | pedestrians | TP | FP | FN | recall | precision | "
     "ms/frame |\n|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"
 )
-
-
-def ignored(truth: Boxes) -> np.ndarray:
-    height = truth.xyxy[:, 3] - truth.xyxy[:, 1]
-    low_vis = (truth.visibility > 0) & (truth.visibility < MIN_VISIBILITY)
-    return np.asarray((height < MIN_HEIGHT_PX) | low_vis)
 
 
 # --- 1. tiling on image datasets ------------------------------------------------------------

@@ -572,6 +572,66 @@ def info(
         _out().print(line, markup=False)
 
 
+class EvalChannel(str, Enum):
+    detections = "detections"
+    tracks = "tracks"
+
+
+@app.command(
+    name="eval",
+    help=(
+        "Compare an annotated log's detections or tracks with its ground truth "
+        "(C/pedestrians/truth): TP, FP, FN, accuracy, precision, recall at IoU 0.5, MR-FPPI "
+        "and LAMR, and for tracks MOTA, IDF1 and HOTA; per camera and overall."
+    ),
+)
+def eval_(
+    input_path: Annotated[Path, typer.Argument(metavar="OUT", help="Annotated MCAP log.")],
+    truth_topic: Annotated[
+        str,
+        typer.Option(
+            metavar="SUFFIX", help="Topic suffix of the truth channels, after the camera topic."
+        ),
+    ] = "/pedestrians/truth",
+    channel: Annotated[
+        EvalChannel, typer.Option(help="Which boxes: C/pedestrians/detections or .../tracks.")
+    ] = EvalChannel.detections,
+    report: Annotated[
+        Path | None,
+        typer.Option(metavar="DIR", help="Also write DIR/metrics.json and DIR/summary.md."),
+    ] = None,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print the metrics as JSON instead of a table.")
+    ] = False,
+) -> None:
+    import json
+
+    from mcaptools.eval.report import (
+        EvalConfig,
+        evaluate_log,
+        report_dict,
+        table_rows,
+        write_report,
+    )
+
+    config = EvalConfig(truth_suffix=truth_topic, channel=channel.value)
+    result = _guarded(lambda: evaluate_log(input_path, config))
+    if report is not None:
+        out_dir = report
+        _guarded(lambda: write_report(result, out_dir))
+    if as_json:
+        print(json.dumps(report_dict(result), indent=1))
+        return
+    header, rows = table_rows(result)
+    lighting = f", lighting {result.lighting}" if result.lighting else ""
+    table = Table(title=f"{input_path}: {channel.value} against truth{lighting}")
+    for i, col in enumerate(header):
+        table.add_column(col, justify="left" if i == 0 else "right")
+    for row in rows:
+        table.add_row(*row)
+    _out().print(table)
+
+
 @app.callback(invoke_without_command=True)
 def _main(
     version: Annotated[bool, typer.Option("--version", help="Print the version.")] = False,

@@ -1,0 +1,254 @@
+"""`mcaptools eval`: an annotated log's detections or tracks against its ground truth.
+
+Cameras are the topics C with a `C/pedestrians/truth` channel (`EvalConfig.truth_suffix`);
+the evaluated channel is `C/pedestrians/detections` or `C/pedestrians/tracks`. The images
+evaluated are the truth messages' stamps (an image without a truth message is not
+annotated, so it is not counted); boxes of the evaluated channel are taken at the same stamp.
+Truth outside the reasonable subset (`mcaptools.eval.truth.ignored`) and the distractors of
+`C/pedestrians/truth_ignore` are ignored. Per camera and overall:
+
+* TP, FP, FN, accuracy, precision, recall at IoU 0.5 (`mcaptools.eval.matching`);
+* the MR-FPPI curve and LAMR from the boxes' scores (`mcaptools.eval.mrfppi`);
+* for tracks, MOTA, IDF1 and HOTA (`mcaptools.eval.mot`; cameras are separate sequences,
+  combined as TrackEval combines sequences).
+
+A simulated log's `mcaptools.simulate` metadata names its lighting; the figures are then
+also given under that lighting (one log has one lighting; combine several logs' JSON for
+the day/night comparison).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from mcaptools.errors import InputError, OutputError
+from mcaptools.eval.matching import IGNORED, IOU_THRESHOLD, Counts, FrameMatch, match_frame
+from mcaptools.eval.mot import MotMetrics, TrackFrame, combine, evaluate, metrics_dict
+from mcaptools.eval.mrfppi import MrFppiCurve, curve_from_scores, reference_fppi
+from mcaptools.eval.truth import IGNORE_SUFFIX, TRUTH_SUFFIX, ignored, read_boxes
+from mcaptools.types import BoolArray, Boxes, FloatArray
+
+SIM_METADATA = "mcaptools.simulate"
+Channel = Literal["detections", "tracks"]
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    truth_suffix: str = TRUTH_SUFFIX
+    channel: Channel = "detections"
+    iou_threshold: float = IOU_THRESHOLD
+
+
+@dataclass(frozen=True)
+class Result:
+    """One camera's (or all cameras') figures: counts, the scored boxes behind the curve
+    (ignored ones dropped) and, for tracks, the tracking metrics."""
+
+    counts: Counts
+    scores: FloatArray
+    is_tp: BoolArray
+    mot: MotMetrics | None
+
+    @property
+    def curve(self) -> MrFppiCurve:
+        c = self.counts
+        return curve_from_scores(self.scores, self.is_tp, c.tp + c.fn, c.images)
+
+
+@dataclass(frozen=True)
+class EvalReport:
+    path: Path
+    channel: Channel
+    cameras: dict[str, Result]
+    overall: Result
+    lighting: str | None
+
+
+def _frames(
+    truth: dict[int, Boxes], found: dict[int, Boxes], distractors: dict[int, Boxes]
+) -> list[tuple[Boxes, Boxes, BoolArray]]:
+    """(boxes, truth with distractors appended, ignore mask) at each truth stamp, in order."""
+    out = []
+    for stamp in sorted(truth):
+        t, d = truth[stamp], distractors.get(stamp, Boxes.empty())
+        mask = np.concatenate([ignored(t), np.ones(len(d), bool)])
+        out.append((found.get(stamp, Boxes.empty()), Boxes.concat([t, d]), mask))
+    return out
+
+
+def _camera(frames: list[tuple[Boxes, Boxes, BoolArray]], config: EvalConfig) -> Result:
+    matches: list[FrameMatch] = []
+    for boxes, truth, mask in frames:
+        matches.append(match_frame(boxes, truth, config.iou_threshold, mask))
+    kept = [m.truth_of != IGNORED for m in matches]
+    scores = [f[0].score[k] for f, k in zip(frames, kept, strict=True)]
+    flags = [m.truth_of[k] >= 0 for m, k in zip(matches, kept, strict=True)]
+    mot = None
+    if config.channel == "tracks":
+        mot = evaluate([TrackFrame(t, b, mask) for b, t, mask in frames])
+    return Result(
+        Counts(
+            tp=sum(m.tp for m in matches),
+            fp=sum(m.fp for m in matches),
+            fn=sum(m.fn for m in matches),
+            images=len(matches),
+        ),
+        np.concatenate([np.zeros(0), *scores]),
+        np.concatenate([np.zeros(0, bool), *flags]),
+        mot,
+    )
+
+
+def _overall(parts: list[Result]) -> Result:
+    c = [p.counts for p in parts]
+    mots = [p.mot for p in parts if p.mot is not None]
+    return Result(
+        Counts(
+            sum(x.tp for x in c),
+            sum(x.fp for x in c),
+            sum(x.fn for x in c),
+            sum(x.images for x in c),
+        ),
+        np.concatenate([p.scores for p in parts]),
+        np.concatenate([p.is_tp for p in parts]),
+        combine(mots) if mots else None,
+    )
+
+
+def evaluate_log(path: Path, config: EvalConfig | None = None) -> EvalReport:
+    """The figures of `path` (see the module docstring); InputError when it has no truth."""
+    config = config or EvalConfig()
+    channel_suffix = f"/pedestrians/{config.channel}"
+    suffixes = (config.truth_suffix, IGNORE_SUFFIX, channel_suffix)
+    boxes = read_boxes(path, suffixes)
+    truth = boxes.channels[config.truth_suffix]
+    if not truth:
+        raise InputError(
+            f"{path}: no truth channel (no topic ends with {config.truth_suffix!r}); evaluate "
+            "a simulated or converted log after ped-annotate, or name the truth with "
+            "--truth-topic"
+        )
+    found = boxes.channels[channel_suffix]
+    if not found:
+        raise InputError(
+            f"{path}: no {channel_suffix} channel beside the truth; run ped-annotate on the log "
+            "first and evaluate its output"
+        )
+    distractors = boxes.channels[IGNORE_SUFFIX]
+    cameras = {
+        camera: _camera(_frames(t, found.get(camera, {}), distractors.get(camera, {})), config)
+        for camera, t in sorted(truth.items())
+    }
+    lighting = boxes.metadata.get(SIM_METADATA, {}).get("lighting")
+    return EvalReport(path, config.channel, cameras, _overall(list(cameras.values())), lighting)
+
+
+# -- output -------------------------------------------------------------------------------
+
+
+def _finite(value: float) -> float | None:
+    return value if math.isfinite(value) else None
+
+
+def result_dict(r: Result) -> dict[str, Any]:
+    c, curve = r.counts, r.curve
+    out: dict[str, Any] = {
+        "images": c.images,
+        "truths": c.tp + c.fn,
+        "TP": c.tp,
+        "FP": c.fp,
+        "FN": c.fn,
+        "accuracy": c.accuracy,
+        "precision": c.precision,
+        "recall": c.recall,
+        "LAMR": _finite(curve.lamr),
+        "MR_at_reference_FPPI": {
+            f"{f:.4g}": float(m)
+            for f, m in zip(reference_fppi(), curve.miss_rate_at(reference_fppi()), strict=True)
+        },
+        "MR_FPPI": {
+            "threshold": curve.thresholds.tolist(),
+            "fppi": curve.fppi.tolist(),
+            "miss_rate": curve.miss_rate.tolist(),
+        },
+    }
+    if r.mot is not None:
+        out["tracking"] = metrics_dict(r.mot)
+    return out
+
+
+def report_dict(report: EvalReport) -> dict[str, Any]:
+    overall = result_dict(report.overall)
+    return {
+        "log": str(report.path),
+        "channel": report.channel,
+        "iou_threshold": IOU_THRESHOLD,
+        "lighting": report.lighting,
+        "cameras": {name: result_dict(r) for name, r in report.cameras.items()},
+        "overall": overall,
+        "by_lighting": {report.lighting: overall} if report.lighting else {},
+    }
+
+
+COLUMNS = ("images", "truths", "TP", "FP", "FN", "accuracy", "precision", "recall", "LAMR")
+TRACK_COLUMNS = ("MOTA", "IDF1", "HOTA", "IDSW")
+
+
+def table_rows(report: EvalReport) -> tuple[list[str], list[list[str]]]:
+    """Header and rows (one per camera, then "overall") of the printed table."""
+    columns = list(COLUMNS) + (list(TRACK_COLUMNS) if report.channel == "tracks" else [])
+    rows = []
+    named = [*report.cameras.items(), ("overall", report.overall)]
+    for name, r in named:
+        d = result_dict(r)
+        flat = {**d, **d.get("tracking", {})}
+        rows.append([name, *(_cell(flat.get(col)) for col in columns)])
+    return ["camera", *columns], rows
+
+
+def _cell(value: object) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float) and not value.is_integer():
+        return f"{value:.3f}"
+    if isinstance(value, float):
+        return str(int(value))
+    return str(value)
+
+
+def summary_markdown(report: EvalReport) -> str:
+    header, rows = table_rows(report)
+    lines = [
+        f"# Evaluation of `{report.path.name}`: {report.channel}",
+        "",
+        f"IoU {IOU_THRESHOLD}; truth: the reasonable subset (height >= 25 px, visibility >= 0.5 "
+        "where given), distractors ignored; LAMR over nine FPPI points in [1e-2, 1e0]."
+        + (f" Lighting: {report.lighting}." if report.lighting else ""),
+        "",
+        "| " + " | ".join(header) + " |",
+        "|" + "---|" * len(header),
+        *("| " + " | ".join(row) + " |" for row in rows),
+        "",
+        "The MR-FPPI curves are in metrics.json (no plot: matplotlib is not a dependency).",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def write_report(report: EvalReport, out: Path) -> list[Path]:
+    """`out`/metrics.json and `out`/summary.md; returns the paths written."""
+    metrics, summary = out / "metrics.json", out / "summary.md"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        metrics.write_text(json.dumps(report_dict(report), indent=1) + "\n")
+        summary.write_text(summary_markdown(report))
+    except OSError as err:
+        raise OutputError(
+            f"{out}: cannot write the report ({err}); choose a writable folder"
+        ) from err
+    return [metrics, summary]

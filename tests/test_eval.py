@@ -1,0 +1,156 @@
+"""`mcaptools eval` end to end: a log made here (figures by hand) and the day sample log
+after ped-annotate (figures against the counts computed directly from the log's boxes)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from mcaptools.cli import app
+from mcaptools.eval.matching import count, match_frame
+from mcaptools.eval.mot import TrackFrame, evaluate
+from mcaptools.eval.truth import ignored
+from mcaptools.io.logwriter import SensorLogWriter
+from mcaptools.pipeline import PipelineConfig, annotate_log
+from mcaptools.types import Boxes, BoxesMessage, CameraFrame, LidarScan, Transform
+from tests.conftest import SAMPLE_LOGS
+from tests.doubles import BlobDetector
+from tests.logs import MS, OPTICAL, H, W, calibration, wall_points, write_log
+from tests.test_detection_end_to_end import boxes_of
+
+runner = CliRunner(env={"COLUMNS": "200"})
+CAM = "/camera/front/image"
+FRAMES = 6
+BLOBS = [(5, 5, 20, 40), (30, 5, 38, 40), (45, 5, 60, 40)]
+"""A person the truth has, a false positive, and a box on a distractor."""
+TRUTH = np.array([[5.0, 5, 20, 40], [22, 8, 28, 44], [50, 42, 56, 47]])
+"""The person found, one missed, one too small to count (5 px tall)."""
+DISTRACTOR = np.array([[45.0, 5, 60, 40]])
+LIFT = np.array([0.0, 0, 1.8])
+
+
+def write_input(path: Path) -> Path:
+    static = [
+        Transform("base_link", "lidar_top", 0, LIFT, np.array([0.0, 0, 0, 1]), True),
+        Transform("base_link", "camera_front", 0, LIFT, OPTICAL, True),
+    ]
+    with SensorLogWriter(path, "foxglove") as w:
+        w.add_metadata("mcaptools.simulate", {"lighting": "night"})
+        w.write_transforms("/tf_static", static, 0)
+        w.write_calibration("/camera/front/camera_info", calibration(), 0, 0)
+        for i in range(FRAMES):
+            t = 1_000 * MS + i * 100 * MS
+            w.write_scan(LidarScan("/lidar/top/points", "lidar_top", t, t, wall_points(seed=i)))
+            rgb = np.full((H, W, 3), 10, np.uint8)
+            for x0, y0, x1, y1 in BLOBS:
+                rgb[y0:y1, x0:x1] = 255
+            s = t + 3 * MS
+            w.write_image(CameraFrame(CAM, "camera_front", s, s, rgb))
+            truth = Boxes.create(TRUTH, track_id=[1, 2, 3])
+            w.write_truth(BoxesMessage(f"{CAM}/pedestrians/truth", "camera_front", s, s, truth))
+            d = Boxes.create(DISTRACTOR, track_id=[9])
+            w.write_truth(BoxesMessage(f"{CAM}/pedestrians/truth_ignore", "camera_front", s, s, d))
+    return path
+
+
+@pytest.fixture(scope="module")
+def blob_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    work = tmp_path_factory.mktemp("eval")
+    out = work / "out.mcap"
+    annotate_log(write_input(work / "in.mcap"), out, PipelineConfig(), detector=BlobDetector())
+    return out
+
+
+def run_json(*args: str) -> dict[str, Any]:
+    result = runner.invoke(app, ["eval", *args, "--json"])
+    assert result.exit_code == 0, result.output
+    found: dict[str, Any] = json.loads(result.output)
+    return found
+
+
+def test_detections_by_hand(blob_log: Path) -> None:
+    m = run_json(str(blob_log))
+    # per frame: the person is a TP, the second blob a FP, the blob on the distractor and
+    # the 5 px person are ignored, the person without a blob a FN
+    o = m["overall"]
+    assert (o["images"], o["truths"], o["TP"], o["FP"], o["FN"]) == (6, 12, 6, 6, 6)
+    assert math.isclose(o["accuracy"], 6 / 18) and math.isclose(o["precision"], 0.5)
+    assert math.isclose(o["recall"], 0.5)
+    # every score ties: one curve point at FPPI 1, MR 0.5; below it MR 1
+    assert o["MR_FPPI"]["fppi"] == [1.0] and o["MR_FPPI"]["miss_rate"] == [0.5]
+    assert math.isclose(o["LAMR"], 0.5 ** (1 / 9))
+    assert m["cameras"][CAM] == o
+    assert m["lighting"] == "night" and m["by_lighting"] == {"night": o}
+
+
+def test_tracks_by_hand(blob_log: Path) -> None:
+    m = run_json(str(blob_log), "--channel", "tracks")
+    t = m["overall"]["tracking"]
+    # tracks are confirmed from the second frame: 5 TP on person 1, 5 FP on the second
+    # blob, the track on the distractor removed; FN = 2 (first frame) + 5 (person 2)
+    assert (t["TP"], t["FP"], t["FN"], t["IDSW"]) == (5, 5, 7, 0)
+    assert math.isclose(t["MOTA"], 1 - (7 + 5) / 12)
+    assert math.isclose(t["IDF1"], 2 * 5 / (2 * 5 + 5 + 7))
+    assert 0 < t["HOTA"] < 1
+
+
+def test_report_folder_and_table(blob_log: Path, tmp_path: Path) -> None:
+    result = runner.invoke(app, ["eval", str(blob_log), "--report", str(tmp_path / "r")])
+    assert result.exit_code == 0, result.output
+    assert CAM in result.output and "overall" in result.output and "night" in result.output
+    metrics = json.loads((tmp_path / "r" / "metrics.json").read_text())
+    assert metrics["overall"]["TP"] == 6
+    summary = (tmp_path / "r" / "summary.md").read_text()
+    assert f"| {CAM} | 6 | 12 | 6 | 6 | 6 |" in summary
+
+
+def test_unusable_inputs_fail_in_one_line(tmp_path: Path) -> None:
+    not_mcap = tmp_path / "x.mcap"
+    not_mcap.write_text("hello")
+    no_truth = write_log(tmp_path / "plain.mcap", frames=2)
+    not_annotated = write_input(tmp_path / "in.mcap")
+    for path, words in (
+        (not_mcap, "not an MCAP"),
+        (no_truth, "no truth channel"),
+        (not_annotated, "run ped-annotate"),
+    ):
+        result = runner.invoke(app, ["eval", str(path)])
+        assert result.exit_code == 2, result.output
+        assert result.output.count("\n") == 1 and words in result.output, result.output
+
+
+def test_day_sample_log_figures_match_direct_counts(tmp_path: Path) -> None:
+    out = tmp_path / "day.mcap"
+    annotate_log(SAMPLE_LOGS / "day_foxglove.mcap", out, PipelineConfig())
+    truth = {m.stamp_ns: m.boxes for m in boxes_of(out, "/pedestrians/truth")}
+    for channel in ("detections", "tracks"):
+        found = {m.stamp_ns: m.boxes for m in boxes_of(out, f"/pedestrians/{channel}")}
+        frames = [(found.get(s, Boxes.empty()), truth[s]) for s in sorted(truth)]
+        direct = count([match_frame(b, t, ignore=ignored(t)) for b, t in frames])
+        m = run_json(str(out), "--channel", channel)
+        o = m["overall"]
+        assert (o["images"], o["TP"], o["FP"], o["FN"]) == (
+            direct.images, direct.tp, direct.fp, direct.fn,
+        )  # fmt: skip
+        assert math.isclose(o["recall"], direct.recall)
+        curve = o["MR_FPPI"]["miss_rate"]
+        assert (1 - curve[-1] if curve else 0.0) == pytest.approx(direct.recall)
+        assert m["lighting"] == "day"
+    tracks = {m.stamp_ns: m.boxes for m in boxes_of(out, "/pedestrians/tracks")}
+    mot = evaluate(
+        [
+            TrackFrame(truth[s], tracks.get(s, Boxes.empty()), ignored(truth[s]))
+            for s in sorted(truth)
+        ]
+    )
+    got = run_json(str(out), "--channel", "tracks")["overall"]["tracking"]
+    assert math.isclose(got["MOTA"], mot.clear.mota) and math.isclose(
+        got["IDF1"], mot.identity.idf1
+    )
+    assert math.isclose(got["HOTA"], mot.hota.hota)
