@@ -125,6 +125,17 @@ def test_unusable_inputs_fail_in_one_line(tmp_path: Path) -> None:
         assert result.output.count("\n") == 1 and words in result.output, result.output
 
 
+def test_tracks_against_truth_without_ids_fail_in_one_line(tmp_path: Path) -> None:
+    work = tmp_path / "in.mcap"
+    with SensorLogWriter(work, "foxglove") as w:
+        for channel, boxes in (("truth", Boxes.create(TRUTH)), ("tracks", Boxes.create(TRUTH))):
+            message = BoxesMessage(f"{CAM}/pedestrians/{channel}", "camera_front", 1, 1, boxes)
+            w.write_truth(message)
+    result = runner.invoke(app, ["eval", str(work), "--channel", "tracks"])
+    assert result.exit_code == 2, result.output
+    assert result.output.count("\n") == 1 and f"camera {CAM}" in result.output, result.output
+
+
 def test_day_sample_log_figures_match_direct_counts(tmp_path: Path) -> None:
     out = tmp_path / "day.mcap"
     annotate_log(SAMPLE_LOGS / "day_foxglove.mcap", out, PipelineConfig())

@@ -27,7 +27,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from mcaptools.errors import InputError, OutputError
+from mcaptools.errors import InputError, OutputError, UsageError
 from mcaptools.eval.matching import IGNORED, IOU_THRESHOLD, Counts, FrameMatch, match_frame
 from mcaptools.eval.mot import MotMetrics, TrackFrame, combine, evaluate, metrics_dict
 from mcaptools.eval.mrfppi import MrFppiCurve, curve_from_scores, reference_fppi
@@ -141,10 +141,13 @@ def evaluate_log(path: Path, config: EvalConfig | None = None) -> EvalReport:
             "first and evaluate its output"
         )
     distractors = boxes.channels[IGNORE_SUFFIX]
-    cameras = {
-        camera: _camera(_frames(t, found.get(camera, {}), distractors.get(camera, {})), config)
-        for camera, t in sorted(truth.items())
-    }
+    cameras = {}
+    for camera, t in sorted(truth.items()):
+        frames = _frames(t, found.get(camera, {}), distractors.get(camera, {}))
+        try:
+            cameras[camera] = _camera(frames, config)
+        except UsageError as err:  # tracks against truth without ids
+            raise InputError(f"{path}: camera {camera}: {err}") from err
     lighting = boxes.metadata.get(SIM_METADATA, {}).get("lighting")
     return EvalReport(path, config.channel, cameras, _overall(list(cameras.values())), lighting)
 
