@@ -632,6 +632,53 @@ def eval_(
     _out().print(table)
 
 
+class ExportFormat(str, Enum):
+    mot = "mot"
+    coco = "coco"
+
+
+class ExportChannel(str, Enum):
+    tracks = "tracks"
+    detections = "detections"
+    truth = "truth"
+
+
+@app.command(
+    help=(
+        "Export a boxes channel (C/pedestrians/tracks, detections or truth) of a log as "
+        "MOTChallenge txt (frame,id,x,y,w,h,conf,-1,-1,-1; frames and pixels from 1; one file "
+        "per camera) or COCO json (bbox [x, y, w, h] from 0; all cameras in one file)."
+    )
+)
+def export(
+    input_path: Annotated[Path, typer.Argument(metavar="OUT", help="Annotated MCAP log.")],
+    fmt: Annotated[ExportFormat, typer.Option("--format", help="mot or coco.")],
+    channel: Annotated[
+        ExportChannel, typer.Option(help="Which boxes: tracks, detections or truth.")
+    ] = ExportChannel.tracks,
+    camera: Annotated[
+        list[str] | None,
+        typer.Option(
+            metavar="TOPIC", help="Camera image topic (repeatable). Default: every camera."
+        ),
+    ] = None,
+    output: Annotated[
+        Path | None,
+        typer.Option(
+            metavar="PATH",
+            help="File to write (a folder for mot with several cameras). Default: beside OUT, "
+            "OUT_<channel>.txt, OUT_<channel>.json or OUT_<channel>_mot/.",
+        ),
+    ] = None,
+) -> None:
+    from mcaptools.export import export_log
+
+    summary = _guarded(
+        lambda: export_log(input_path, fmt.value, channel.value, tuple(camera or ()), output)
+    )
+    _out().print(f"wrote {summary}", markup=False, soft_wrap=True)
+
+
 @app.callback(invoke_without_command=True)
 def _main(
     version: Annotated[bool, typer.Option("--version", help="Print the version.")] = False,
