@@ -3,18 +3,26 @@ after ped-annotate (figures against the counts computed directly from the log's 
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from mcaptools.cli import app
+from mcaptools.eval.frames import FrameConfig, choose_frames
 from mcaptools.eval.matching import count, match_frame
 from mcaptools.eval.mot import TrackFrame, evaluate
+from mcaptools.eval.mrfppi import curve_from_scores
+from mcaptools.eval.plots import PlotConfig, plot_mr_fppi
+from mcaptools.eval.report import FRAMES_DIR, PLOT_NAME, evaluate_log, write_report
 from mcaptools.eval.truth import ignored
 from mcaptools.io.logwriter import SensorLogWriter
 from mcaptools.pipeline import PipelineConfig, annotate_log
@@ -165,3 +173,89 @@ def test_day_sample_log_figures_match_direct_counts(tmp_path: Path) -> None:
         got["IDF1"], mot.identity.idf1
     )
     assert math.isclose(got["HOTA"], mot.hota.hota)
+
+
+# -- the report's pictures ------------------------------------------------------------------
+
+GREEN, CYAN, YELLOW = (0, 255, 0), (0, 255, 255), (255, 255, 0)
+
+
+def rgb_at(path: Path) -> np.ndarray:
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    assert bgr is not None, f"{path} is not a readable PNG"
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    return np.asarray(bgr[:, :, ::-1])
+
+
+def test_report_frames_show_boxes_above_depth(blob_log: Path, tmp_path: Path) -> None:
+    result = runner.invoke(app, ["eval", str(blob_log), "--report", str(tmp_path / "r")])
+    assert result.exit_code == 0, result.output
+    frames = sorted((tmp_path / "r" / FRAMES_DIR).glob("*.png"))
+    # six frames with two counted truths each, picks >= min_gap frames apart: first and last
+    report = evaluate_log(blob_log)
+    stamps = sorted(report.truth[CAM])
+    assert [p.name for p in frames] == [f"camera_front_image_{s}.png" for s in stamps[::5]]
+    summary = (tmp_path / "r" / "summary.md").read_text()
+    first, last = (rgb_at(p) for p in frames)
+    for image, path in ((first, frames[0]), (last, frames[1])):
+        assert image.shape == (2 * H, W, 3)
+        assert f"]({FRAMES_DIR}/{path.name})" in summary
+        # the missed person: truth only (thin yellow); the depth image of the wall below
+        assert tuple(image[25, 22]) == YELLOW
+        assert image[H:].any() and not image[H:].any(axis=2).all()
+    # the false positive blob: a detection in the first frame, a confirmed track in the last
+    assert tuple(first[25, 30]) == GREEN
+    assert tuple(last[25, 30]) == CYAN
+
+
+def test_report_plot_and_its_curve(blob_log: Path, tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib", reason="the MR-FPPI plot needs the eval extra")
+    out = tmp_path / "r"
+    result = runner.invoke(app, ["eval", str(blob_log), "--report", str(out)])
+    assert result.exit_code == 0, result.output
+    config = PlotConfig()
+    size = (round(config.height_in * config.dpi), round(config.width_in * config.dpi))
+    assert rgb_at(out / PLOT_NAME).shape[:2] == size
+    assert f"![MR-FPPI]({PLOT_NAME})" in (out / "summary.md").read_text()
+    # another curve, another picture; the same curve, the same picture
+    good = curve_from_scores(np.array([0.9, 0.8, 0.1]), np.array([True, True, False]), 3, 10)
+    bad = curve_from_scores(np.array([0.9, 0.8, 0.1]), np.array([False, True, False]), 3, 10)
+    paths = [plot_mr_fppi({"x": c}, tmp_path / f"{i}.png") for i, c in enumerate([good, bad, good])]
+    a, b, c = (rgb_at(p) for p in paths)
+    assert (a != b).any() and (a == c).all()
+
+
+def test_report_without_matplotlib_says_how_to_get_the_plot(
+    blob_log: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    note = "no MR-FPPI plot: matplotlib is not installed (pip install 'mcaptools[eval]')"
+    for module in ("mcaptools.eval.report", "mcaptools.eval.plots"):
+        monkeypatch.setattr(f"{module}.plot_unavailable", lambda: note)
+    written = write_report(evaluate_log(blob_log), tmp_path / "r")
+    assert not (tmp_path / "r" / PLOT_NAME).exists()
+    assert (tmp_path / "r" / FRAMES_DIR).is_dir() and len(written) == 2 + 2
+    assert note in (tmp_path / "r" / "summary.md").read_text()
+
+
+@given(
+    st.lists(st.integers(0, 4), min_size=0, max_size=30),
+    st.integers(1, 5),
+    st.integers(1, 6),
+)
+def test_chosen_frames_have_the_most_truth_and_are_apart(
+    counts: list[int], per_camera: int, min_gap: int
+) -> None:
+    box = np.array([[0.0, 0.0, 10.0, 40.0]])
+    truth = {10 * i: Boxes.create(np.repeat(box, n, axis=0)) for i, n in enumerate(counts)}
+    config = FrameConfig(per_camera=per_camera, min_gap=min_gap)
+    picks = choose_frames({CAM: truth}, config)[CAM]
+    assert picks == sorted(picks) and len(picks) <= per_camera
+    index = [s // 10 for s in picks]
+    assert all(b - a >= min_gap for a, b in itertools.pairwise(index))
+    assert all(counts[i] > 0 for i in index)
+    if any(counts):
+        assert max(counts[i] for i in index) == max(counts)
+    # a frame left out is too close to a pick with at least as much truth, or picks are full
+    for i, n in enumerate(counts):
+        if i not in index and n > 0 and len(picks) < per_camera:
+            assert any(abs(i - j) < min_gap and counts[j] >= n for j in index)

@@ -21,17 +21,20 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
 from mcaptools.errors import InputError, OutputError, UsageError
+from mcaptools.eval.frames import FrameConfig, choose_frames, render_frames
 from mcaptools.eval.matching import IGNORED, IOU_THRESHOLD, Counts, FrameMatch, match_frame
 from mcaptools.eval.mot import MotMetrics, TrackFrame, combine, evaluate, metrics_dict
 from mcaptools.eval.mrfppi import MrFppiCurve, curve_from_scores, reference_fppi
-from mcaptools.eval.truth import IGNORE_SUFFIX, TRUTH_SUFFIX, ignored, read_boxes
+from mcaptools.eval.plots import plot_mr_fppi, plot_unavailable
+from mcaptools.eval.truth import IGNORE_SUFFIX, TRUTH_SUFFIX, ByStamp, ignored, read_boxes
 from mcaptools.types import BoolArray, Boxes, FloatArray
 
 SIM_METADATA = "mcaptools.simulate"
@@ -68,6 +71,12 @@ class EvalReport:
     cameras: dict[str, Result]
     overall: Result
     lighting: str | None
+    truth: dict[str, ByStamp] = field(default_factory=dict)
+    """The truth boxes per camera and stamp (to pick the example frames)."""
+
+
+PLOT_NAME = "mr_fppi.png"
+FRAMES_DIR = "frames"
 
 
 def _frames(
@@ -149,7 +158,8 @@ def evaluate_log(path: Path, config: EvalConfig | None = None) -> EvalReport:
         except UsageError as err:  # tracks against truth without ids
             raise InputError(f"{path}: camera {camera}: {err}") from err
     lighting = boxes.metadata.get(SIM_METADATA, {}).get("lighting")
-    return EvalReport(path, config.channel, cameras, _overall(list(cameras.values())), lighting)
+    overall = _overall(list(cameras.values()))
+    return EvalReport(path, config.channel, cameras, overall, lighting, dict(truth))
 
 
 # -- output -------------------------------------------------------------------------------
@@ -225,7 +235,14 @@ def _cell(value: object) -> str:
     return str(value)
 
 
-def summary_markdown(report: EvalReport) -> str:
+def summary_markdown(
+    report: EvalReport,
+    plot: Path | None = None,
+    frames: Sequence[Path] = (),
+    out: Path | None = None,
+) -> str:
+    """The table, then the plot and example frames (paths relative to `out`) where given,
+    or the note saying why there is no plot."""
     header, rows = table_rows(report)
     lines = [
         f"# Evaluation of `{report.path.name}`: {report.channel}",
@@ -238,20 +255,62 @@ def summary_markdown(report: EvalReport) -> str:
         "|" + "---|" * len(header),
         *("| " + " | ".join(row) + " |" for row in rows),
         "",
-        "The MR-FPPI curves are in metrics.json (no plot: matplotlib is not a dependency).",
+        "The MR-FPPI curves' points are in metrics.json.",
+        "",
+        *_pictures(plot, frames, out),
     ]
     return "\n".join(lines) + "\n"
 
 
-def write_report(report: EvalReport, out: Path) -> list[Path]:
-    """`out`/metrics.json and `out`/summary.md; returns the paths written."""
+def _pictures(plot: Path | None, frames: Sequence[Path], out: Path | None) -> list[str]:
+    def rel(p: Path) -> str:
+        return p.relative_to(out).as_posix() if out is not None else p.as_posix()
+
+    note = plot_unavailable()
+    lines = [f"![MR-FPPI]({rel(plot)})" if plot is not None else f"Note: {note}.", ""]
+    if frames:
+        lines += [
+            "## Example frames",
+            "",
+            "Detections green, tracks cyan (id, range), truth thin yellow (dark: ignored); "
+            "below, the LiDAR depth image (jet: near red, far blue).",
+            "",
+        ]
+        lines += [f"![{p.stem}]({rel(p)})" for p in frames]
+    return lines
+
+
+def plot_curves(report: EvalReport) -> dict[str, MrFppiCurve]:
+    """The curves of the plot: each camera, then "overall" (only when there are several)."""
+    curves = {name: r.curve for name, r in report.cameras.items()}
+    if len(curves) > 1:
+        curves["overall"] = report.overall.curve
+    return curves
+
+
+def write_report(
+    report: EvalReport, out: Path, frame_config: FrameConfig | None = None
+) -> list[Path]:
+    """`out`/metrics.json, summary.md, the MR-FPPI plot (when matplotlib is installed: see
+    `mcaptools.eval.plots.plot_unavailable`) and the example frames under `out`/frames;
+    returns the paths written."""
     metrics, summary = out / "metrics.json", out / "summary.md"
     try:
         out.mkdir(parents=True, exist_ok=True)
         metrics.write_text(json.dumps(report_dict(report), indent=1) + "\n")
-        summary.write_text(summary_markdown(report))
     except OSError as err:
         raise OutputError(
             f"{out}: cannot write the report ({err}); choose a writable folder"
         ) from err
-    return [metrics, summary]
+    plot = None
+    if plot_unavailable() is None:
+        plot = plot_mr_fppi(plot_curves(report), out / PLOT_NAME)
+    picks = choose_frames(report.truth, frame_config)
+    frames = render_frames(report.path, picks, out / FRAMES_DIR, frame_config)
+    try:
+        summary.write_text(summary_markdown(report, plot, frames, out))
+    except OSError as err:
+        raise OutputError(
+            f"{out}: cannot write the report ({err}); choose a writable folder"
+        ) from err
+    return [metrics, summary, *([plot] if plot else []), *frames]
