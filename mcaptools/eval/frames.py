@@ -18,6 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from google.protobuf.message import DecodeError as ProtobufDecodeError
 
 from mcaptools.depth import depth_to_jet
 from mcaptools.errors import InputError, OutputError
@@ -207,7 +208,7 @@ def _depth(data: bytes) -> tuple[int, Float32Array | None]:
     msg = RawImage()
     try:
         msg.ParseFromString(data)
-    except Exception:  # a damaged message: no depth for this frame, not a failure
+    except ProtobufDecodeError:  # a damaged message: no depth for this frame, not a failure
         return -1, None
     stamp = int(msg.timestamp.seconds) * 1_000_000_000 + int(msg.timestamp.nanos)
     if (
