@@ -598,7 +598,11 @@ def eval_(
     ] = EvalChannel.detections,
     report: Annotated[
         Path | None,
-        typer.Option(metavar="DIR", help="Also write DIR/metrics.json and DIR/summary.md."),
+        typer.Option(
+            metavar="DIR",
+            help="Also write DIR/metrics.json, DIR/summary.md, the MR-FPPI plot "
+            "(DIR/mr_fppi.png, needs the eval extra) and example frames (DIR/frames/*.png).",
+        ),
     ] = None,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print the metrics as JSON instead of a table.")
@@ -617,8 +621,13 @@ def eval_(
     config = EvalConfig(truth_suffix=truth_topic, channel=channel.value)
     result = _guarded(lambda: evaluate_log(input_path, config))
     if report is not None:
+        from mcaptools.eval.plots import plot_unavailable
+
         out_dir = report
         _guarded(lambda: write_report(result, out_dir))
+        note = plot_unavailable()
+        if note:
+            _err().print(f"note: {note}", markup=False)
     if as_json:
         print(json.dumps(report_dict(result), indent=1))
         return
