@@ -1,0 +1,258 @@
+"""The paper's experiment (its Table I, MR-FPPI and FPS) in one run: RGB only, naive fusion and
+Kalman fusion on the same data.
+
+    python benchmarks/paper_table.py [--seeds 5] [--frames 60] [--plot /tmp/paper_mr_fppi.png]
+
+Data: simulated day and night logs (`--seeds` seeds x `--frames` frames per lighting), the
+converted real frames of ../shared/data (KITTI object, nuScenes) and, for tracking only, the
+MOT17-mini sequences (camera only). Each log goes through `annotate_log` once per variant with
+the detector loaded once:
+
+* RGB only (`--fusion rgb`) and naive fusion (`--fusion naive`): their detections channel;
+* Kalman fusion (`--fusion kalman`, the default): its tracks channel, each track box scored as
+  a detection (what the paper's Fused-YOLO row counts), and on MOT17-mini MOTA/IDF1/HOTA.
+
+Matching, counts and LAMR are `mcaptools.eval` (IoU 0.5, the reasonable subset, Caltech
+LAMR over nine FPPI points in [1e-2, 1e0]). FPS = frames / wall seconds of `annotate_log`.
+Progress goes to stderr, the tables (Markdown) to stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import platform
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from mcaptools.detect import Detector, DetectorConfig
+from mcaptools.detect.loader import load_detector
+from mcaptools.eval.report import (
+    EvalConfig,
+    Result,
+    _camera,
+    _frames,
+    _overall,
+    evaluate_log,
+)
+from mcaptools.eval.truth import IGNORE_SUFFIX, TRUTH_SUFFIX, read_boxes
+from mcaptools.fuse import FusionConfig
+from mcaptools.pipeline import PipelineConfig, annotate_log
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+LIGHTINGS = ("day", "night")
+FIRST_SEED = 100
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str
+    fusion: FusionConfig
+    channel: str
+    """Suffix of the channel scored as detections."""
+
+
+DETECTIONS, TRACKS = "/pedestrians/detections", "/pedestrians/tracks"
+VARIANTS = (
+    Variant("RGB only (--fusion rgb)", FusionConfig(fusion="rgb"), DETECTIONS),
+    Variant("naive fusion (--fusion naive)", FusionConfig(fusion="naive"), DETECTIONS),
+    Variant("Kalman fusion (--fusion kalman)", FusionConfig(fusion="kalman"), TRACKS),
+)
+
+PAPER_ROWS = (
+    "| paper (Waymo, 456 img.) | YOLOv5 | 12 | 105 | 75 | 0.546 | 0.897 | 0.583 | 41.9% | 30 |",
+    "| paper (Waymo, 456 img.) | naive fusion | - | - | - | - | - | - | 38.6% | - |",
+    "| paper (Waymo, 456 img.) | Fused-YOLO | 12 | 117 | 63 | 0.609 | 0.900 | 0.650 | 33.4% | 28 |",
+)  # fmt: skip
+HEADER = (
+    "| data | method | FP | TP | FN | accuracy | precision | recall | MR (LAMR) | FPS |\n"
+    "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"
+)
+
+
+def log(message: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {message}", file=sys.stderr, flush=True)
+
+
+@dataclass
+class Cell:
+    """One (data set, variant): the per-log results and the annotate_log time."""
+
+    results: list[Result]
+    frames: int = 0
+    seconds: float = 0.0
+
+    def row(self, data: str, method: str) -> str:
+        r = _overall(self.results)
+        c = r.counts
+        lamr = r.curve.lamr
+        fps = self.frames / self.seconds if self.seconds else 0.0
+        return (
+            f"| {data} | {method} | {c.fp} | {c.tp} | {c.fn} | {c.accuracy:.3f} | "
+            f"{c.precision:.3f} | {c.recall:.3f} | {100 * lamr:.1f}% | {fps:.1f} |"
+        )
+
+
+def score_channel(path: Path, suffix: str) -> Result:
+    """`suffix`'s boxes (detections or tracks) scored as detections against the truth, all
+    cameras of the log together (`mcaptools.eval.report`'s matching and ignore rules)."""
+    boxes = read_boxes(path, (TRUTH_SUFFIX, IGNORE_SUFFIX, suffix))
+    found, distractors = boxes.channels[suffix], boxes.channels[IGNORE_SUFFIX]
+    detections = EvalConfig(channel="detections")
+    parts = [
+        _camera(_frames(t, found.get(cam, {}), distractors.get(cam, {})), detections)
+        for cam, t in sorted(boxes.channels[TRUTH_SUFFIX].items())
+    ]
+    return _overall(parts)
+
+
+def simulated_logs(work: Path, seeds: int, frames: int) -> dict[str, list[Path]]:
+    from mcaptools.sim import SimConfig, write_simulated_log
+
+    out: dict[str, list[Path]] = {}
+    for lighting in LIGHTINGS:
+        out[lighting] = []
+        for seed in range(FIRST_SEED, FIRST_SEED + seeds):
+            path = work / f"sim_{lighting}_{seed}.mcap"
+            start = time.perf_counter()
+            config = SimConfig(seed=seed, frames=frames, lighting=lighting)  # type: ignore[arg-type]
+            write_simulated_log(path, config)
+            log(f"simulated {path.name} ({time.perf_counter() - start:.1f} s)")
+            out[lighting].append(path)
+    return out
+
+
+def real_logs(work: Path) -> list[Path]:
+    from mcaptools.convert.kitti import convert_kitti
+    from mcaptools.convert.nuscenes import convert_nuscenes
+
+    out = []
+    if (DATA / "kitti-object").exists():
+        convert_kitti(DATA / "kitti-object", work / "kitti_object.mcap")
+        out.append(work / "kitti_object.mcap")
+    if (DATA / "nuscenes-demo").exists():
+        convert_nuscenes(DATA / "nuscenes-demo", work / "nuscenes.mcap")
+        out.append(work / "nuscenes.mcap")
+    log(f"converted {[p.name for p in out]}")
+    return out
+
+
+def mot_logs(work: Path) -> list[Path]:
+    from mcaptools.convert.mot import convert_mot
+
+    out = []
+    for seq in sorted((DATA / "mot17-mini").glob("MOT17-*")):
+        convert_mot(seq, work / f"{seq.name}.mcap")
+        out.append(work / f"{seq.name}.mcap")
+    log(f"converted {len(out)} MOT17-mini sequences")
+    return out
+
+
+def run_variant(logs: list[Path], variant: Variant, detector: Detector, work: Path) -> Cell:
+    cell = Cell([])
+    for path in logs:
+        out = work / f"{path.stem}.annotated.mcap"
+        report = annotate_log(path, out, PipelineConfig(fusion=variant.fusion), detector=detector)
+        cell.frames += report.frames
+        cell.seconds += report.wall_s
+        cell.results.append(score_channel(out, variant.channel))
+        out.unlink()
+    log(f"{variant.name}: {len(logs)} logs, {cell.frames} frames, {cell.seconds:.1f} s")
+    return cell
+
+
+def tracking_rows(logs: list[Path], detector: Detector, work: Path) -> list[str]:
+    """MOTA/IDF1/HOTA of the Kalman tracks on each MOT17-mini sequence and over all."""
+    rows, parts = [], []
+    for path in logs:
+        out = work / f"{path.stem}.annotated.mcap"
+        annotate_log(path, out, PipelineConfig(), detector=detector)
+        result = evaluate_log(out, EvalConfig(channel="tracks")).overall
+        out.unlink()
+        parts.append(result)
+        rows.append(_tracking_row(path.stem, result))
+    rows.append(_tracking_row("**all**", _overall(parts)))
+    log(f"tracked {len(logs)} MOT17-mini sequences")
+    return rows
+
+
+def _tracking_row(name: str, r: Result) -> str:
+    assert r.mot is not None
+    s = r.mot.summary()
+    return (
+        f"| {name} | {int(s['frames'])} | {s['MOTA']:.3f} | {s['IDF1']:.3f} | {s['HOTA']:.3f} | "
+        f"{s['DetA']:.3f} | {s['AssA']:.3f} | {int(s['IDSW'])} | {int(s['FP'])} | {int(s['FN'])} |"
+    )
+
+
+def plot(curves: dict[str, Result], path: Path) -> None:
+    """The three MR-FPPI curves (overall) with mcaptools.eval.plots.plot_mr_fppi, if it exists."""
+    try:
+        plots = importlib.import_module("mcaptools.eval.plots")
+    except ImportError:
+        log("mcaptools.eval.plots not found: no plot")
+        return
+    plot_mr_fppi: Callable[..., object] | None = getattr(plots, "plot_mr_fppi", None)
+    if plot_mr_fppi is None:
+        log("mcaptools.eval.plots has no plot_mr_fppi: no plot")
+        return
+    drawn = {name: r.curve for name, r in curves.items() if len(r.curve.fppi)}
+    if len(drawn) < len(curves):
+        log(f"no scored boxes, not drawn: {sorted(set(curves) - set(drawn))}")
+    plot_mr_fppi(drawn, path)
+    log(f"plot written to {path}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=5, help="simulated logs per lighting")
+    parser.add_argument("--frames", type=int, default=60, help="frames per simulated log")
+    parser.add_argument("--plot", type=Path, default=Path("/tmp/paper_mr_fppi.png"))
+    parser.add_argument("--skip-mot", action="store_true")
+    args = parser.parse_args()
+    if not DATA.exists():
+        sys.exit(f"real data not found at {DATA}")
+    started = time.perf_counter()
+    detector = load_detector("ssdlite", DetectorConfig(device="cpu"))
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        datasets = simulated_logs(work, args.seeds, args.frames)
+        datasets["real (KITTI object + nuScenes)"] = real_logs(work)
+        cells = {
+            (data, v.name): run_variant(logs, v, detector, work)
+            for data, logs in datasets.items()
+            for v in VARIANTS
+        }
+        track = [] if args.skip_mot else tracking_rows(mot_logs(work), detector, work)
+    print(
+        f"Machine: {platform.machine()}, {platform.processor() or 'CPU'}, Python "
+        f"{platform.python_version()}, {time.strftime('%Y-%m-%d')}, bundled SSDLite on CPU, "
+        f"{args.seeds} seeds x {args.frames} frames per lighting\n\n{HEADER}"
+    )
+    for data in datasets:
+        for v in VARIANTS:
+            print(cells[(data, v.name)].row(data, v.name))
+    overall = {v.name: Cell([]) for v in VARIANTS}
+    for (_, name), cell in cells.items():
+        overall[name].results.extend(cell.results)
+        overall[name].frames += cell.frames
+        overall[name].seconds += cell.seconds
+    for name, cell in overall.items():
+        print(cell.row("**overall**", name))
+    print("\n".join(PAPER_ROWS))
+    if track:
+        print(
+            "\nKalman tracks on MOT17-mini (camera only):\n\n"
+            "| sequence | frames | MOTA | IDF1 | HOTA | DetA | AssA | IDSW | FP | FN |\n"
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n" + "\n".join(track)
+        )
+    plot({name: _overall(cell.results) for name, cell in overall.items()}, args.plot)
+    log(f"done in {time.perf_counter() - started:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
