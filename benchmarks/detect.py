@@ -33,11 +33,10 @@ from mcaptools.detect import DetectorConfig
 from mcaptools.detect.loader import load_detector
 from mcaptools.detect.tiling import TileConfig, detect_tiled
 from mcaptools.eval.matching import Counts, FrameMatch, count, match_frame
-from mcaptools.eval.truth import ignored
+from mcaptools.eval.truth import ignored, read_boxes
 from mcaptools.fuse import FusionConfig
-from mcaptools.io.read import LogReader, RawMessage
 from mcaptools.pipeline import PipelineConfig, annotate_log
-from mcaptools.types import Boxes, BoxesMessage
+from mcaptools.types import Boxes
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 MOT_EVALUATED_CLASS = 1
@@ -103,29 +102,15 @@ def tiling_rows(detector_spec: str) -> list[Row]:
 # --- 2. fusion through the pipeline on converted logs ---------------------------------------
 
 
-def boxes_by_stamp(path: Path, suffix: str) -> dict[tuple[str, int], Boxes]:
-    """(camera topic, stamp) -> boxes of every channel whose topic ends with `suffix`."""
-    reader = LogReader(path)
-    reader.survey()
-    out: dict[tuple[str, int], Boxes] = {}
-    for item in reader.stream():
-        if not isinstance(item, RawMessage):
-            continue
-        channel = reader.channel(item.channel_id)
-        if channel is None or not channel.topic.endswith(suffix):
-            continue
-        decoded = reader.decode(item)
-        if isinstance(decoded, BoxesMessage):
-            camera = channel.topic[: -len(suffix)]
-            out[(camera, decoded.stamp_ns)] = decoded.boxes
-    return out
+TRUTH, DETECTIONS = "/pedestrians/truth", "/pedestrians/detections"
 
 
 def evaluate_log(path: Path) -> Counts:
     """Counts over the frames with truth; a log without truth (KITTI raw: no pedestrians in
     view) counts every detection as a false positive."""
-    truth = boxes_by_stamp(path, "/pedestrians/truth")
-    found = boxes_by_stamp(path, "/pedestrians/detections")
+    logs = read_boxes(path, (TRUTH, DETECTIONS)).channels
+    truth = {(c, t): b for c, by in logs[TRUTH].items() for t, b in by.items()}
+    found = {(c, t): b for c, by in logs[DETECTIONS].items() for t, b in by.items()}
     matches = []
     for key in truth.keys() if truth else found.keys():
         t = truth.get(key, Boxes.empty())

@@ -32,11 +32,11 @@ from pathlib import Path
 
 import numpy as np
 
-from mcaptools.convert.mot import IGNORE_TOPIC, TRUTH_TOPIC, convert_mot, read_detections
+from mcaptools.convert.mot import CAMERA_TOPIC, convert_mot, read_detections
 from mcaptools.eval.mot import MotMetrics, TrackFrame, combine, evaluate, pair_by_stamp
-from mcaptools.io.read import LogReader, RawMessage
+from mcaptools.eval.truth import read_boxes
 from mcaptools.track.tracker import Tracker, TrackerConfig
-from mcaptools.types import Boxes, BoxesMessage, BoxSource
+from mcaptools.types import Boxes, BoxSource
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 MOT_SEQUENCES = ("MOT17-02-FRCNN", "MOT17-04-FRCNN", "MOT17-05-FRCNN", "MOT17-10-FRCNN",
@@ -101,22 +101,6 @@ def score(case: Case, tracks: dict[int, Boxes]) -> MotMetrics:
 # -- cases --------------------------------------------------------------------------------
 
 
-def read_boxes(path: Path, topics: tuple[str, ...]) -> dict[str, dict[int, Boxes]]:
-    reader = LogReader(path)
-    reader.survey()
-    out: dict[str, dict[int, Boxes]] = {t: {} for t in topics}
-    for item in reader.stream():
-        if not isinstance(item, RawMessage):
-            continue
-        channel = reader.channel(item.channel_id)
-        if channel is None or channel.topic not in out:
-            continue
-        msg = reader.decode(item)
-        if isinstance(msg, BoxesMessage):
-            out[channel.topic][msg.stamp_ns] = msg.boxes
-    return out
-
-
 def mot_cases(tmp: Path) -> Iterator[Case]:
     for name in MOT_SEQUENCES:
         seq = DATA / "mot17-mini" / name
@@ -124,7 +108,8 @@ def mot_cases(tmp: Path) -> Iterator[Case]:
             continue
         log = tmp / f"{name}.mcap"
         convert_mot(seq, log)
-        boxes = read_boxes(log, (TRUTH_TOPIC, IGNORE_TOPIC))
+        suffixes = ("/pedestrians/truth", "/pedestrians/truth_ignore")
+        boxes = read_boxes(log, suffixes).channels
         from mcaptools.convert.mot import find_sequence
 
         info = find_sequence(seq).info
@@ -134,7 +119,13 @@ def mot_cases(tmp: Path) -> Iterator[Case]:
             (info.stamp_ns(k), dets.get(k, Boxes.empty()).with_columns(source=BoxSource.RGB))
             for k in frames
         ]
-        yield Case(name, detections, boxes[TRUTH_TOPIC], boxes[IGNORE_TOPIC], info.frame_rate)
+        yield Case(
+            name,
+            detections,
+            boxes[suffixes[0]].get(CAMERA_TOPIC, {}),
+            boxes[suffixes[1]].get(CAMERA_TOPIC, {}),
+            info.frame_rate,
+        )
 
 
 def sim_cases(frames: int) -> Iterator[Case]:
