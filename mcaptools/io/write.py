@@ -19,7 +19,6 @@ complete, so a failed or interrupted run never leaves a partial OUT.
 from __future__ import annotations
 
 import heapq
-import json
 import os
 import tempfile
 from collections import deque
@@ -38,10 +37,10 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from mcaptools import __version__
 from mcaptools.errors import OutputError
 from mcaptools.io.read import LogSurvey, RawAttachment, RawMessage, RawMetadata, StreamItem
+from mcaptools.io.record import METADATA_NAME, run_record
 
 CHUNK_SIZE = 1 << 20
 LIBRARY = f"mcaptools {__version__}"
-METADATA_NAME = "ped-annotate"
 MAX_PENDING_BYTES = 4 * CHUNK_SIZE
 """Message bytes handed to the writer thread and not yet written, at most (then the caller
 waits): enough to keep it compressing while the pipeline works on the next frame."""
@@ -107,12 +106,7 @@ class RunInfo:
     config: dict[str, Any]
 
     def record(self) -> dict[str, str]:
-        return {
-            "version": __version__,
-            "input": self.input_path.name,
-            "input_size": str(self.input_size),
-            "config": json.dumps(self.config, sort_keys=True),
-        }
+        return run_record(self.input_path, self.input_size, self.config)
 
 
 class AnnotatedWriter:
