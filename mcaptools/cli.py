@@ -7,13 +7,14 @@ Exit codes (DESIGN.md): 0 done; 2 bad usage or unusable input (one line, no trac
 from __future__ import annotations
 
 import os
+import signal
 import sys
+import threading
 import traceback
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from enum import Enum
 from pathlib import Path
-from statistics import median
 from typing import TYPE_CHECKING, Annotated, NoReturn, TypeVar
 
 import typer
@@ -75,6 +76,24 @@ def _guarded(work: Callable[[], T]) -> T:
             "(set MCAPTOOLS_DEBUG=1 for the traceback and report it)",
             EXIT_FAILED,
         )
+
+
+@contextmanager
+def _sigterm_interrupts() -> Iterator[None]:
+    """SIGTERM (kill, a scheduler stopping the job) interrupts like Ctrl-C, so the run cleans
+    up (no OUT, no temporary file) and exits 1 with one line, instead of dying mid-write."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signal handlers can only be set from the main thread
+        return
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 @contextmanager
@@ -315,7 +334,7 @@ def ped_annotate(
         range_cols=range_cols,
         only_annotations=only_annotations,
     )
-    with _progress(quiet, "ped-annotate") as progress:
+    with _progress(quiet, "ped-annotate") as progress, _sigterm_interrupts():
         report = _guarded(lambda: annotate_log(input_path, output_path, config, progress))
     if not quiet:
         _print_report(report)
@@ -347,14 +366,14 @@ def _print_report(report: object) -> None:
     for col in ("frames", "paired", "unpaired", "median skew ms", "worst skew ms"):
         table.add_column(col, justify="right")
     for topic, stats in report.cameras.items():
-        skews = [abs(s) / 1e6 for s in stats.skews_ns]
+        median_ns, worst_ns = stats.skew.median_ns, stats.skew.worst_ns
         table.add_row(
             topic,
             str(stats.frames),
             str(stats.paired),
             str(stats.unpaired),
-            f"{median(skews):.1f}" if skews else "-",
-            f"{max(skews):.1f}" if skews else "-",
+            f"{median_ns / 1e6:.1f}" if median_ns is not None else "-",
+            f"{worst_ns / 1e6:.1f}" if worst_ns is not None else "-",
         )
     _out().print(table)
     stages = Table(title="time per stage")

@@ -25,6 +25,7 @@ from mcaptools.io.decode import Decoded
 from mcaptools.io.read import LogReader, LogSurvey, RawMessage, ReorderConfig
 from mcaptools.io.sync import ScanMatcher, SyncConfig, SyncedPair, TransformTree
 from mcaptools.io.write import AnnotatedWriter, RunInfo, atomic_output
+from mcaptools.stats import SkewStats
 from mcaptools.track.camera import CameraTracking
 from mcaptools.track.flow import FlowConfig
 from mcaptools.track.position3d import box_positions
@@ -108,7 +109,8 @@ class CameraStats:
     frames: int = 0
     paired: int = 0
     unpaired: int = 0
-    skews_ns: list[int] = field(default_factory=list)
+    skew: SkewStats = field(default_factory=SkewStats)
+    """Skews of the paired frames, in memory that does not grow with the log."""
 
 
 @dataclass
@@ -330,7 +332,7 @@ class _Run:
             stats.unpaired += int(self.sensors.lidar is not None)
         else:
             stats.paired += 1
-            stats.skews_ns.append(pair.skew_ns)
+            stats.skew.add(pair.skew_ns)
             calib = self.calibration(frame)
             with self.stages("depth"):
                 lidar_to_camera = self.tree.lookup(
@@ -619,10 +621,10 @@ class LogInfo:
         lidar = self.sensors.lidar
         out.append(f"LiDAR {lidar}: {self.scans} scans" if lidar else "LiDAR: none (camera only)")
         for topic, stats in self.cameras.items():
-            skews = sorted(abs(s) / 1e6 for s in stats.skews_ns)
+            median, worst = stats.skew.median_ns, stats.skew.worst_ns
             skew = (
-                f"median skew {skews[len(skews) // 2]:.1f} ms, worst {skews[-1]:.1f} ms"
-                if skews
+                f"median skew {median / 1e6:.1f} ms, worst {worst / 1e6:.1f} ms"
+                if median is not None and worst is not None
                 else "no pairs"
             )
             out.append(
@@ -644,7 +646,6 @@ def inspect_log(in_path: Path, sync: SyncConfig) -> LogInfo:
     log = LogInfo(survey, sensors, None)
     log.cameras = {c: CameraStats() for c in sensors.cameras}
     matcher: ScanMatcher[Frame] = ScanMatcher(sync)
-    pairs: list[SyncedPair[Frame]] = []
     for item in reader.stream():
         if not isinstance(item, RawMessage):
             continue
@@ -656,15 +657,20 @@ def inspect_log(in_path: Path, sync: SyncConfig) -> LogInfo:
         decoded = _decode(reader, item, channel.kind, pixels=False)
         if isinstance(decoded, (CameraFrame, ImageHeader)):
             log.cameras[channel.topic].frames += 1
-            pairs += matcher.add_camera(decoded)
+            _count_pairs(log, matcher.add_camera(decoded))
         elif isinstance(decoded, LidarScan):
             log.scans += 1
-            pairs += matcher.add_scan(decoded)
-    for pair in pairs + matcher.finish():
+            _count_pairs(log, matcher.add_scan(decoded))
+    _count_pairs(log, matcher.finish())
+    return log
+
+
+def _count_pairs(log: LogInfo, pairs: list[SyncedPair[Frame]]) -> None:
+    """Counts resolved pairs as they come (holding them would hold every scan of the log)."""
+    for pair in pairs:
         stats = log.cameras[pair.camera.topic]
         if pair.skew_ns is None:
             stats.unpaired += 1
         else:
             stats.paired += 1
-            stats.skews_ns.append(pair.skew_ns)
-    return log
+            stats.skew.add(pair.skew_ns)

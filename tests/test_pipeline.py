@@ -36,7 +36,7 @@ def test_depth_channels_are_written(tmp_path: Path, encoding: str) -> None:
     assert report.frames == 5 and report.scans == 5
     stats = report.cameras["/camera/front/image"]
     assert (stats.paired, stats.unpaired) == (5, 0)
-    assert all(s == -3 * MS for s in stats.skews_ns)
+    assert (stats.skew.count, stats.skew.min_ns, stats.skew.max_ns) == (5, -3 * MS, -3 * MS)
     depth = messages(out, "/camera/front/image/depth")
     images = messages(out, "/camera/front/image")
     assert [t for t, _ in depth] == [t for t, _ in images], "depth has the image's log time"

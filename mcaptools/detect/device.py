@@ -25,3 +25,10 @@ def resolve_device(spec: str) -> torch.device:
     if spec == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     return torch.device(spec)
+
+
+def limit_threads(threads: int) -> None:
+    """Caps torch's intra-op threads (batch workers share the machine's cores)."""
+    import torch
+
+    torch.set_num_threads(max(1, threads))

@@ -60,12 +60,15 @@ class ReorderConfig:
     """Bounds of the window that puts an unordered input back into log-time order.
 
     A message is released once a message `window_ns` newer has been read, or once
-    `max_messages` are held; inputs disordered by more than that stay disordered. In an
-    indexed file it is also released once no chunk still to be read starts before it.
+    `max_messages` or `max_bytes` of message data are held; inputs disordered by more than
+    that stay disordered. In an indexed file it is also released once no chunk still to be
+    read starts before it.
     """
 
     window_ns: int = 2_000_000_000
     max_messages: int = 4096
+    max_bytes: int = 512 << 20
+    """Message data held at most (2 s of four raw 1080p cameras at 30 Hz would be 1.5 GB)."""
 
 
 @dataclass(frozen=True)
@@ -259,9 +262,16 @@ class LogReader:
             known = {(t.parent_frame, t.child_frame) for t in survey.transforms}
             for t in decoded:
                 edge = (t.parent_frame, t.child_frame)
-                if static or edge not in known:
+                if edge not in known:
                     survey.transforms.append(_with_static(t, static))
                     known.add(edge)
+                elif static:  # a log that repeats /tf_static: the latest, not one more
+                    at = next(
+                        i
+                        for i, old in enumerate(survey.transforms)
+                        if (old.parent_frame, old.child_frame) == edge
+                    )
+                    survey.transforms[at] = _with_static(t, static)
 
     def _add_schema(self, schema: Schema) -> None:
         if schema.id not in self._schemas:
@@ -299,19 +309,24 @@ class LogReader:
         held: list[tuple[int, int, RawMessage]] = []
         counter = 0
         newest = 0
+        held_bytes = 0
         for item, floor_ns in self._linear():
             if not isinstance(item, RawMessage):
                 yield item
                 continue
             heapq.heappush(held, (item.log_time_ns, counter, item))
             counter += 1
+            held_bytes += len(item.data)
             newest = max(newest, item.log_time_ns)
             while held and (
                 held[0][0] <= newest - self.reorder.window_ns
                 or len(held) > self.reorder.max_messages
+                or held_bytes > self.reorder.max_bytes
                 or (floor_ns is not None and held[0][0] <= floor_ns)
             ):
-                yield heapq.heappop(held)[2]
+                released = heapq.heappop(held)[2]
+                held_bytes -= len(released.data)
+                yield released
         while held:
             yield heapq.heappop(held)[2]
 
