@@ -136,9 +136,16 @@ def test_jpeg_header_skips_app_segments_and_fill_bytes() -> None:
     assert cv2.imdecode(np.frombuffer(padded, np.uint8), cv2.IMREAD_COLOR).shape == (17, 29, 3)
 
 
-def test_other_formats_opencv_reads_are_decoded_in_full_for_their_size() -> None:
+def test_other_formats_opencv_reads_are_refused_not_decoded_for_their_size() -> None:
+    """OpenCV's BMP/PNM/... readers reserve what a header claims before reading the data."""
     bmp = encoded((6, 11, 3), ".bmp")
-    assert compressed_size(bmp, "bmp") == (11, 6)
+    assert cv2.imdecode(np.frombuffer(bmp, np.uint8), cv2.IMREAD_COLOR).shape == (6, 11, 3)
+    for encoding in ("foxglove", "ros2"):
+        decoder, message = compressed(encoding, "bmp", bmp)
+        assert decoder.header is not None
+        for fn in (decoder.header, decoder.decode):
+            with pytest.raises(DecodeError, match="not a PNG, JPEG or WebP image"):
+                fn(message, TOPIC, LOG_TIME)
 
 
 @pytest.mark.parametrize(

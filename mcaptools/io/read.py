@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import heapq
+import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +36,7 @@ from mcap.records import (
 from mcap.stream_reader import StreamReader
 
 from mcaptools.errors import DecodeError, InputError
+from mcaptools.io.bounded import bounded
 from mcaptools.io.decode import Decoded, Decoder, decoder_for
 from mcaptools.types import (
     CameraCalibration,
@@ -45,8 +47,14 @@ from mcaptools.types import (
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 STATIC_TRANSFORM_TOPICS = frozenset({"/tf_static"})
 
-# What a broken file can raise from inside the mcap library (truncation, bad lengths, bad CRCs).
-READ_ERRORS: tuple[type[BaseException], ...] = (McapError, EOFError, ValueError, OSError)
+# What a broken file can raise from inside the mcap library (truncation, bad lengths, bad CRCs;
+# found by tests/test_fuzz.py): a record cut short (struct.error), a length too large to
+# allocate or index (MemoryError, OverflowError), a chunk index naming a channel the summary
+# lacks (LookupError), a corrupt lz4 chunk (lz4.frame raises RuntimeError).
+READ_ERRORS: tuple[type[BaseException], ...] = (
+    McapError, EOFError, ValueError, OSError, struct.error, MemoryError, OverflowError,
+    LookupError, RuntimeError,
+)  # fmt: skip
 try:  # zstandard raises its own error on a corrupt chunk
     import zstandard
 
@@ -196,7 +204,7 @@ class LogReader:
         self._chunk_floors = summary.chunk_floors
         # a broken file stops the survey early; the streaming pass reports the damage
         with self.path.open("rb") as f, contextlib.suppress(*READ_ERRORS):
-            self._survey_seeking(survey, SeekingReader(f))
+            self._survey_seeking(survey, SeekingReader(bounded(f)))
         survey.decode_errors = dict(self.decode_errors)
         self.decode_errors.clear()
         return survey
@@ -222,7 +230,7 @@ class LogReader:
         counts: dict[int, int] = {}
         with self.path.open("rb") as f:
             try:
-                for record in StreamReader(f).records:
+                for record in StreamReader(bounded(f)).records:
                     if isinstance(record, Header):
                         survey.profile = record.profile
                     elif isinstance(record, Schema):
@@ -335,7 +343,7 @@ class LogReader:
         (from the chunk index; None when unknown)."""
         floors = self._chunk_floors
         with self.path.open("rb") as f:
-            records = StreamReader(f).records
+            records = StreamReader(bounded(f)).records
             while True:
                 try:
                     record = next(records)
@@ -439,7 +447,7 @@ class _Summary:
 def _read_summary(f: BinaryIO) -> _Summary | None:
     """The summary of an indexed file with statistics, or None (then a linear survey runs)."""
     try:
-        reader = SeekingReader(f)
+        reader = SeekingReader(bounded(f))
         header = reader.get_header()
         summary = reader.get_summary()
     except READ_ERRORS:

@@ -87,33 +87,64 @@ def _to_rgb(pixels: UInt8Array, encoding: str) -> UInt8Array:
     return np.array(rgb, dtype=np.uint8, order="C", copy=True)
 
 
+MAX_COMPRESSED_PIXELS = 1 << 26
+"""Largest compressed image decoded (67 Mpx, 200 MB as RGB): a header that claims more is a
+damaged or hostile message, not a camera, and OpenCV would reserve the memory it claims
+before finding out that the data is not there."""
+IMREAD_FLAGS = cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION
+"""Colour, and the stored pixel grid: an EXIF orientation tag must not rotate the image away
+from its calibration (and from the size in its header)."""
+
+
 def decode_compressed(data: Buffer, fmt: str) -> UInt8Array:
-    """(H, W, 3) RGB uint8 from JPEG or PNG bytes."""
-    if len(data) == 0:
-        raise DecodeError(f"compressed image ({fmt!r}) has no data")
-    bgr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    """(H, W, 3) RGB uint8 from PNG, JPEG or WebP bytes, of the size their header declares."""
+    width, height = compressed_size(data, fmt)
+    try:
+        bgr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), IMREAD_FLAGS)
+    except cv2.error as err:
+        raise DecodeError(f"{len(data)} bytes of format {fmt!r}: OpenCV failed ({err})") from err
     if bgr is None or bgr.ndim != 3 or bgr.shape[2] != 3:
-        raise DecodeError(f"{len(data)} bytes of format {fmt!r} are not a decodable JPEG/PNG image")
+        raise DecodeError(f"{len(data)} bytes of format {fmt!r} are not a decodable image")
+    if bgr.shape[:2] != (height, width):
+        raise DecodeError(
+            f"{fmt!r} header declares {width}x{height} pixels but the image decodes to "
+            f"{bgr.shape[1]}x{bgr.shape[0]}"
+        )
     return np.ascontiguousarray(bgr[:, :, ::-1], dtype=np.uint8)
 
 
 def compressed_size(data: Buffer, fmt: str) -> tuple[int, int]:
-    """(width, height) of JPEG or PNG bytes, read from the header alone.
+    """(width, height) of PNG, JPEG or WebP bytes, read from the header alone.
 
-    Only the header is read: a PNG or JPEG whose body is damaged passes here (and fails
-    `decode_compressed`). Bytes that are neither (another format OpenCV reads, or a header
-    this reader does not follow) are decoded in full, so both functions accept the same
-    formats.
+    Only the header is read: an image whose body is damaged passes here (and fails
+    `decode_compressed`). Other formats are refused rather than decoded to learn their size:
+    OpenCV's readers of BMP, PNM, PFM, HDR... reserve whatever size a header claims
+    (gigabytes from a 20-byte message) before they find the data missing. Sizes above
+    `MAX_COMPRESSED_PIXELS` are refused too.
     """
     if len(data) == 0:
         raise DecodeError(f"compressed image ({fmt!r}) has no data")
-    head = bytes(data[: len(PNG_SIGNATURE) + PNG_IHDR_BYTES])
-    size = _png_size(head) if head.startswith(PNG_SIGNATURE) else None
-    if size is None and head.startswith(JPEG_SOI):
+    head = bytes(data[:HEADER_PREFIX_BYTES])
+    size = None
+    if head.startswith(PNG_SIGNATURE):
+        size = _png_size(head)
+    elif head.startswith(JPEG_SOI):
         size = _jpeg_size(data)
+    elif head.startswith(RIFF) and head[8:12] == WEBP:
+        size = _webp_size(head)
+    else:
+        raise DecodeError(
+            f"{len(data)} bytes labelled {fmt!r} are not a PNG, JPEG or WebP image "
+            f"(they start with {head[:8]!r})"
+        )
     if size is None:
-        height, width = decode_compressed(data, fmt).shape[:2]
-        return width, height
+        raise DecodeError(f"{len(data)} bytes labelled {fmt!r}: the image header is unreadable")
+    width, height = size
+    if width * height > MAX_COMPRESSED_PIXELS:
+        raise DecodeError(
+            f"{fmt!r} header declares {width}x{height} pixels, more than the "
+            f"{MAX_COMPRESSED_PIXELS} this reader decodes"
+        )
     return size
 
 
@@ -127,6 +158,32 @@ JPEG_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
 """Start-of-frame markers (SOF0..SOF15 less DHT, JPG and DAC); they hold the image size."""
 JPEG_SCAN_MARKERS = frozenset({0xDA, 0xD9})
 """Start of scan and end of image: no frame header can follow."""
+RIFF, WEBP = b"RIFF", b"WEBP"
+WEBP_HEADER_BYTES = 30
+"""RIFF header (12), chunk header (8) and the first 10 bytes of the VP8/VP8L/VP8X payload."""
+WEBP_VP8_START_CODE = b"\x9d\x01\x2a"
+WEBP_VP8L_SIGNATURE = 0x2F
+WEBP_14_BITS = 0x3FFF
+HEADER_PREFIX_BYTES = max(len(PNG_SIGNATURE) + PNG_IHDR_BYTES, WEBP_HEADER_BYTES)
+
+
+def _webp_size(head: bytes) -> tuple[int, int] | None:
+    """The size in a WebP's first chunk (lossy VP8, lossless VP8L or extended VP8X)."""
+    if len(head) < WEBP_HEADER_BYTES:
+        return None
+    chunk, payload = head[12:16], head[20:]
+    if chunk == b"VP8 " and payload[3:6] == WEBP_VP8_START_CODE:
+        width = int.from_bytes(payload[6:8], "little") & WEBP_14_BITS
+        height = int.from_bytes(payload[8:10], "little") & WEBP_14_BITS
+    elif chunk == b"VP8L" and payload[0] == WEBP_VP8L_SIGNATURE:
+        bits = int.from_bytes(payload[1:5], "little")
+        width, height = (bits & WEBP_14_BITS) + 1, ((bits >> 14) & WEBP_14_BITS) + 1
+    elif chunk == b"VP8X":
+        width = int.from_bytes(payload[4:7], "little") + 1
+        height = int.from_bytes(payload[7:10], "little") + 1
+    else:
+        return None
+    return (width, height) if width > 0 and height > 0 else None
 
 
 def _png_size(head: bytes) -> tuple[int, int] | None:
@@ -276,15 +333,17 @@ def apply_pose(
     """
     if not (np.isfinite(position).all() and np.isfinite(rotation_xyzw).all()):
         raise DecodeError(f"pose is not finite: {position}, {rotation_xyzw}")
-    norm = float(np.linalg.norm(rotation_xyzw))
-    rotated = norm > 0 and not np.allclose(rotation_xyzw / norm, (0.0, 0.0, 0.0, 1.0))
-    if not rotated and not position.any():
-        return points
-    out = points.astype(np.float64)
-    if rotated:
-        out = out @ quaternion_matrix(rotation_xyzw / norm).T
-    out = out + position
-    with np.errstate(over="ignore", invalid="ignore"):
+    with np.errstate(over="ignore", invalid="ignore"):  # huge values: inf, refused or dropped
+        norm = float(np.linalg.norm(rotation_xyzw))
+        if not np.isfinite(norm):
+            raise DecodeError(f"pose rotation {rotation_xyzw} has no finite norm")
+        rotated = norm > 0 and not np.allclose(rotation_xyzw / norm, (0.0, 0.0, 0.0, 1.0))
+        if not rotated and not position.any():
+            return points
+        out = points.astype(np.float64)
+        if rotated:
+            out = out @ quaternion_matrix(rotation_xyzw / norm).T
+        out = out + position
         result: Float32Array = out.astype(np.float32)
     return result
 
@@ -303,8 +362,17 @@ def quaternion_matrix(q: FloatArray) -> FloatArray:
 
 def unit_quaternion(q: FloatArray) -> FloatArray:
     """`q` normalised; DecodeError for a zero or non-finite quaternion."""
-    norm = float(np.linalg.norm(q))
+    with np.errstate(over="ignore", invalid="ignore"):  # a huge component: an inf norm, refused
+        norm = float(np.linalg.norm(q))
     if not np.isfinite(norm) or norm == 0.0:
         raise DecodeError(f"rotation quaternion {q.tolist()} is zero or not finite")
     result: FloatArray = q / norm
     return result
+
+
+def finite_matrices(**matrices: FloatArray) -> None:
+    """DecodeError naming the first calibration matrix (K, P, R) with a NaN or an inf: a
+    projection through it would put every point at a meaningless pixel."""
+    for name, m in matrices.items():
+        if not np.isfinite(m).all():
+            raise DecodeError(f"calibration {name} is not finite: {m.ravel().tolist()}")

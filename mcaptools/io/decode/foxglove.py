@@ -23,6 +23,7 @@ from mcaptools.io.decode.common import (
     compressed_size,
     decode_compressed,
     extract_points,
+    finite_matrices,
     finite_rows,
     guarded,
     pixels_to_rgb,
@@ -130,13 +131,17 @@ def _matrix(values: Any, size: int, shape: tuple[int, int], name: str, default: 
 def decode_calibration(data: bytes, topic: str, log_time_ns: int) -> CameraCalibration:
     """foxglove.CameraCalibration -> CameraCalibration (empty R = identity, empty P = zeros)."""
     msg = _parse(PbCalibration, data)
+    K = _matrix(msg.K, K_SIZE, (3, 3), "K", None)
+    P = _matrix(msg.P, P_SIZE, (3, 4), "P", np.zeros((3, 4)))
+    R = _matrix(msg.R, R_SIZE, (3, 3), "R", np.eye(3))
+    finite_matrices(K=K, P=P, R=R)
     return CameraCalibration(
         frame_id=msg.frame_id,
         width=msg.width,
         height=msg.height,
-        K=_matrix(msg.K, K_SIZE, (3, 3), "K", None),
-        P=_matrix(msg.P, P_SIZE, (3, 4), "P", np.zeros((3, 4))),
-        R=_matrix(msg.R, R_SIZE, (3, 3), "R", np.eye(3)),
+        K=K,
+        P=P,
+        R=R,
         D=np.array(msg.D, dtype=np.float64),
         distortion_model=msg.distortion_model,
     )

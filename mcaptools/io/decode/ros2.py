@@ -25,6 +25,7 @@ from mcaptools.io.decode.common import (
     compressed_size,
     decode_compressed,
     extract_points,
+    finite_matrices,
     guarded,
     pixels_to_rgb,
     unit_quaternion,
@@ -156,6 +157,7 @@ def decode_camera_info(data: bytes, topic: str, log_time_ns: int) -> CameraCalib
     for _ in range(ROI_UINT32_FIELDS):
         r.uint32()
     r.uint8()  # roi.do_rectify
+    finite_matrices(K=K, P=P, R=R)
     return CameraCalibration(frame_id, width, height, K, P, R, D, distortion_model)
 
 
