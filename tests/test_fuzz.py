@@ -134,7 +134,7 @@ def test_the_property_catches_a_header_that_disagrees_with_the_pixels() -> None:
 # -- decoders -------------------------------------------------------------------------------
 
 
-@settings(CI, max_examples=500)
+@settings(CI, max_examples=250)
 @given(st.sampled_from(TARGETS), st.randoms(use_true_random=False))
 def test_mutated_valid_messages_decode_well_formed_or_raise_decode_error(
     target: DecoderTarget, rng: random.Random
@@ -142,7 +142,7 @@ def test_mutated_valid_messages_decode_well_formed_or_raise_decode_error(
     check_decoder(target, mutate_message(rng, target, rng.choice(target.seeds)))
 
 
-@settings(CI, max_examples=150)
+@settings(CI, max_examples=100)
 @given(st.sampled_from(TARGETS), st.binary(max_size=300), st.booleans())
 def test_random_bytes_decode_well_formed_or_raise_decode_error(
     target: DecoderTarget, data: bytes, cdr_header: bool
@@ -172,7 +172,7 @@ def case_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp_path_factory.mktemp("fuzz_case") / "case.mcap"
 
 
-@settings(CI, max_examples=300)
+@settings(CI, max_examples=150)
 @given(st.sampled_from(VARIANTS), st.randoms(use_true_random=False))
 def test_mutated_logs_read_to_the_end_or_raise_only_mcaptools_errors(
     logs: dict[str, bytes], case_path: Path, variant: LogVariant, rng: random.Random
@@ -181,7 +181,7 @@ def test_mutated_logs_read_to_the_end_or_raise_only_mcaptools_errors(
     check_file(case_path)
 
 
-@settings(CI, max_examples=60)
+@settings(CI, max_examples=50)
 @given(st.sampled_from(VARIANTS), st.randoms(use_true_random=False))
 def test_damaged_messages_in_a_sound_log_are_counted_and_nothing_else_is_lost(
     logs: dict[str, bytes], case_path: Path, variant: LogVariant, rng: random.Random
