@@ -205,9 +205,7 @@ def run_one(
         return _failed(job, f"internal error: {type(err).__name__}: {err}", start)
     message = ""
     if report.partial:
-        lost = [f"file {report.truncated}"] if report.truncated else []
-        lost += [f"{n} undecodable on {t}" for t, n in sorted(report.decode_errors.items())]
-        message = "; ".join(lost)
+        message = "; ".join(report.lost())
     return LogResult(
         job.input_path,
         job.output_path,

@@ -344,16 +344,10 @@ def ped_annotate(
                 "which `ros2 bag play` refuses; --only-annotations writes a sidecar instead",
                 markup=False,
             )
+    for warning in report.warnings:
+        _err().print(f"warning: {warning}", markup=False)
     if report.partial:
-        lost = []
-        if report.truncated:
-            lost.append(f"the file is {report.truncated}; frames before the break were processed")
-        if report.decode_errors:
-            lost.append(
-                "undecodable messages skipped: "
-                + ", ".join(f"{n} on {t}" for t, n in sorted(report.decode_errors.items()))
-            )
-        _err().print(f"warning: {input_path}: " + "; ".join(lost), markup=False)
+        _err().print(f"warning: {input_path}: " + "; ".join(report.lost()), markup=False)
         raise typer.Exit(EXIT_PARTIAL)
 
 

@@ -126,7 +126,13 @@ class RunReport:
     cameras: dict[str, CameraStats] = field(default_factory=dict)
     stage_s: dict[str, float] = field(default_factory=dict)
     decode_errors: dict[str, int] = field(default_factory=dict)
+    decode_reasons: dict[str, str] = field(default_factory=dict)
+    """The first decode error of each topic with errors."""
     truncated: str | None = None
+    damage: list[str] = field(default_factory=list)
+    """Damaged chunks and the like (`LogReader.damage`), a phrase each."""
+    warnings: list[str] = field(default_factory=list)
+    """What the run could not do though the input was read (no depth for a camera, ...)."""
     input_bytes: int = 0
     output_bytes: int = 0
     wall_s: float = 0.0
@@ -138,7 +144,26 @@ class RunReport:
     @property
     def partial(self) -> bool:
         """Part of the input was unreadable (exit 3)."""
-        return self.truncated is not None or bool(self.decode_errors)
+        return self.truncated is not None or bool(self.decode_errors) or bool(self.damage)
+
+    def lost(self, processed: bool = True) -> list[str]:
+        """What part of the input was unreadable, a phrase each (for the exit-3 warning;
+        `processed`: say that the frames before a break were processed)."""
+        out = []
+        if self.truncated:
+            done = "; frames before the break were processed" if processed else ""
+            out.append(f"the file is {self.truncated}{done}")
+        out += self.damage
+        if self.decode_errors:
+            out.append(
+                "undecodable messages skipped: "
+                + ", ".join(
+                    f"{n} on {t}"
+                    + (f" (first: {self.decode_reasons[t]})" if t in self.decode_reasons else "")
+                    for t, n in sorted(self.decode_errors.items())
+                )
+            )
+        return out
 
 
 def select_sensors(
@@ -147,7 +172,8 @@ def select_sensors(
     """The camera and LiDAR topics to process; InputError listing what was found otherwise.
 
     Without `lidar_required` a log with no LiDAR is fine, and so are uncalibrated cameras
-    when the log has no LiDAR to project."""
+    when the log has no LiDAR to project, or when no camera has a calibration (then they are
+    processed on the camera alone)."""
     images = survey.topics_of_kind("image")
     calibrations = survey.topics_of_kind("calibration")
     scans = survey.topics_of_kind("scan")
@@ -164,8 +190,12 @@ def select_sensors(
         calib = _calibration_topic(topic, images, calibrations)
         if calib is not None or camera_only:
             chosen[topic] = calib
-        elif cameras:
+        elif cameras and lidar_required:
             raise InputError(f"{survey.path}: camera {topic} has no calibration topic ({found})")
+        elif cameras:
+            chosen[topic] = None
+    if not chosen and not lidar_required:
+        chosen = dict.fromkeys(images)
     if not chosen:
         raise InputError(
             f"{survey.path}: no camera with a calibration ({found}); "
@@ -249,9 +279,17 @@ class _Run:
         self.calibrations: dict[str, CameraCalibration] = dict(survey.calibrations)
         self.range_config: depth.RangeImageConfig | None = None
         self.calib_to_camera = {c: cam for cam, c in sensors.cameras.items() if c is not None}
+        self.no_depth = {cam for cam, c in sensors.cameras.items() if c is None}
+        """Cameras processed without depth: no calibration, or no transform from the LiDAR."""
         for camera in sensors.cameras:
             report.cameras[camera] = CameraStats()
-            if sensors.lidar is not None:
+            if sensors.lidar is not None and sensors.cameras[camera] is None:
+                report.warnings.append(
+                    f"{survey.path}: camera {camera} has no calibration topic: detected on the "
+                    "camera alone, without LiDAR depth; add CameraInfo or "
+                    "foxglove.CameraCalibration beside its images"
+                )
+            elif sensors.lidar is not None:
                 writer.add_channel(f"{camera}/depth", protos.RawImage)
                 writer.add_channel(f"{camera}/depth_color", protos.RawImage)
             if detector is not None:
@@ -287,7 +325,7 @@ class _Run:
         with self.stages("sync"):
             if isinstance(decoded, (CameraFrame, ImageHeader)):
                 self.report.cameras[topic].frames += 1
-                if self.sensors.lidar is None:
+                if self.sensors.lidar is None or topic in self.no_depth:
                     return [SyncedPair(decoded, None, None)]
                 return self.matcher.add_camera(decoded)
             if isinstance(decoded, LidarScan):
@@ -328,16 +366,15 @@ class _Run:
         stats = self.report.cameras[frame.topic]
         x_s: Float32Array | None = None
         lidar_to_camera: FloatArray | None = None
-        if pair.scan is None or pair.skew_ns is None:
+        if pair.scan is not None and pair.skew_ns is not None:
+            calib = self.calibration(frame)
+            lidar_to_camera = self.lidar_to_camera(frame, calib, pair.scan)
+        if pair.scan is None or pair.skew_ns is None or lidar_to_camera is None:
             stats.unpaired += int(self.sensors.lidar is not None)
         else:
             stats.paired += 1
             stats.skew.add(pair.skew_ns)
-            calib = self.calibration(frame)
             with self.stages("depth"):
-                lidar_to_camera = self.tree.lookup(
-                    calib.frame_id or frame.frame_id, pair.scan.frame_id
-                )
                 x_s = depth.project_to_camera(pair.scan.points, lidar_to_camera, calib)
             self.write_depth(frame, x_s)
         if self.detector is not None and isinstance(frame, CameraFrame):
@@ -350,6 +387,28 @@ class _Run:
                     tracks, cubes = self.locate(frame, tracks, pair.scan, lidar_to_camera)
                 self.write_tracks(frame, tracks, cubes)
             self.write_detections(frame, found, tracks)
+
+    def lidar_to_camera(
+        self, frame: Frame, calib: CameraCalibration, scan: LidarScan
+    ) -> FloatArray | None:
+        """The LiDAR -> camera matrix; None (and a warning) for a run with a detector when the
+        log has no transform linking them; InputError for a run that makes depth alone."""
+        if frame.topic in self.no_depth:
+            return None
+        _check_size(self.survey.path, frame, calib, self.sensors.cameras[frame.topic])
+        try:
+            with self.stages("depth"):
+                return self.tree.lookup(calib.frame_id or frame.frame_id, scan.frame_id)
+        except InputError as err:
+            where = (
+                f"{self.survey.path}: camera {frame.topic} at log time "
+                f"{frame.log_time_ns / NS_PER_S:.3f} s: {err}"
+            )
+            if self.detector is None:
+                raise InputError(where) from err
+            self.no_depth.add(frame.topic)
+            self.report.warnings.append(f"{where}; detected on the camera alone, without depth")
+            return None
 
     def calibration(self, frame: Frame) -> CameraCalibration:
         topic = self.sensors.cameras[frame.topic]
@@ -509,6 +568,27 @@ def _detection_label(boxes: Boxes, i: int) -> str:
     return text + (f" {boxes.range_m[i]:.1f} m" if boxes.range_m[i] > 0 else "")
 
 
+NS_PER_S = 1e9
+
+
+def _check_size(
+    path: Path, frame: Frame, calib: CameraCalibration, calib_topic: str | None
+) -> None:
+    """InputError when a camera's images are not the size its calibration describes (a
+    calibration without a size, 0x0, fits any)."""
+    if isinstance(frame, CameraFrame):
+        height, width = frame.rgb.shape[:2]
+    else:
+        width, height = frame.width, frame.height
+    if calib.width <= 0 or calib.height <= 0 or (width, height) == (calib.width, calib.height):
+        return
+    raise InputError(
+        f"{path}: camera {frame.topic} at log time {frame.log_time_ns / NS_PER_S:.3f} s: "
+        f"images are {width}x{height} but its calibration {calib_topic} is "
+        f"{calib.width}x{calib.height}; record the calibration of these images"
+    )
+
+
 def _up_in(tree: TransformTree, frame: str) -> FloatArray:
     """The root frame's +z (up, by ROS convention for base_link and map) in `frame`."""
     root = tree.root_of(frame)
@@ -540,7 +620,12 @@ def annotate_log(
     reader = LogReader(in_path, config.reorder)
     with stages("read"):
         survey = reader.survey()
-    sensors = select_sensors(survey, config.cameras, config.lidar, config.needs_lidar)
+    try:
+        sensors = select_sensors(survey, config.cameras, config.lidar, config.needs_lidar)
+    except InputError as err:  # say what the survey could not read, if anything
+        if not reader.survey_damage:
+            raise
+        raise InputError(f"{err}; besides, {'; '.join(reader.survey_damage)}") from err
     if detector is None and config.detects:
         from mcaptools.detect.loader import load_detector
 
@@ -562,28 +647,51 @@ def annotate_log(
         ) as writer,
     ):
         run = _Run(reader, survey, sensors, config, writer, report, stages, detector)
-        done = 0
-        for item in stages.timed("read", reader.stream()):
-            with stages("write"):
-                writer.copy(item)
-            pairs = run.route(item) if isinstance(item, RawMessage) else []
-            for pair in pairs:
-                run.process(pair)
-            done += len(pairs)
-            if pairs and progress is not None:
-                progress(done, total)
-            with stages("write"):
-                writer.flush_before(run.matcher.pending_log_time_ns)
-        for pair in run.matcher.finish():
-            run.process(pair)
+        try:
+            _stream_through(run, progress, total)
+        except InputError as err:  # unusable after all: say what else was wrong with the file
+            lost = [f"the file is {reader.truncated}"] if reader.truncated else []
+            lost += reader.damage()
+            if not lost:
+                raise
+            raise InputError(f"{err}; besides, {'; '.join(lost)}") from err
+        report.decode_errors = _merge_counts(survey.decode_errors, reader.decode_errors)
+        report.decode_reasons = {t: reader.decode_reasons[t] for t in report.decode_errors}
+        report.truncated = reader.truncated
+        report.damage = reader.damage()
+        if report.partial and report.frames == 0:  # nothing usable: no OUT
+            raise InputError(
+                f"{in_path}: no camera frame could be read ({'; '.join(report.lost(False))}); "
+                "check that the file is complete, or copy it again from its source"
+            )
         with stages("write"):
             writer.finish()
-    report.decode_errors = _merge_counts(survey.decode_errors, reader.decode_errors)
-    report.truncated = reader.truncated
     report.stage_s = stages.seconds
     report.output_bytes = out_path.stat().st_size
     report.wall_s = time.perf_counter() - start
     return report
+
+
+def _stream_through(run: _Run, progress: ProgressFn | None, total: int) -> None:
+    """Every record of the input through the run: copied, routed, frames processed."""
+    stages, writer = run.stages, run.writer
+    done = 0
+    for item in stages.timed("read", run.reader.stream()):
+        with stages("write"):
+            writer.copy(item)
+        pairs = run.route(item) if isinstance(item, RawMessage) else []
+        for pair in pairs:
+            run.process(pair)
+        done += len(pairs)
+        if pairs and progress is not None:
+            progress(done, total)
+        with stages("write"):
+            writer.flush_before(run.matcher.pending_log_time_ns)
+    for pair in run.matcher.finish():
+        run.process(pair)
+        done += 1
+    if progress is not None:
+        progress(done, total)
 
 
 def _merge_counts(a: dict[str, int], b: dict[str, int]) -> dict[str, int]:
@@ -628,7 +736,7 @@ class LogInfo:
                 else "no pairs"
             )
             out.append(
-                f"camera {topic} (calibration {self.sensors.cameras[topic]}): "
+                f"camera {topic} (calibration {self.sensors.cameras[topic] or 'none'}): "
                 f"{stats.frames} frames, {stats.paired} paired, {stats.unpaired} "
                 f"unpaired; {skew}"
             )

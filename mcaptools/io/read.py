@@ -14,16 +14,26 @@ from __future__ import annotations
 import contextlib
 import heapq
 import struct
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from io import BytesIO
 from pathlib import Path
 from typing import BinaryIO
 
-from mcap.exceptions import McapError
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import (
+    EndOfFile,
+    McapError,
+    RecordLengthLimitExceeded,
+    UnsupportedCompressionError,
+)
+from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import (
     Attachment,
     Channel,
+    Chunk,
     ChunkIndex,
     DataEnd,
     Footer,
@@ -61,6 +71,7 @@ try:  # zstandard raises its own error on a corrupt chunk
     READ_ERRORS = (*READ_ERRORS, zstandard.ZstdError)
 except ImportError:  # pragma: no cover - zstandard is a dependency
     pass
+NS_PER_S = 1e9
 
 
 @dataclass(frozen=True)
@@ -181,6 +192,18 @@ class LogReader:
         self.truncated: str | None = None
         """Why the streaming pass stopped early (a broken file), or None."""
         self.decode_errors: dict[str, int] = {}
+        self.decode_reasons: dict[str, str] = {}
+        """The first decode error of each topic (both passes)."""
+        self.lost_chunks: list[_ChunkDamage] = []
+        """Chunks of the streaming pass that could not be decompressed: skipped."""
+        self.crc_failures: list[int] = []
+        """Offsets of chunks whose CRC check failed: their records were used as read."""
+        self.broken_chunks: list[_ChunkDamage] = []
+        """Chunks whose records break off inside: the records before the break were used."""
+        self.orphans = 0
+        """Messages on a channel the file never defines (its Channel record was lost)."""
+        self.survey_damage: list[str] = []
+        """What a linear survey could not read (`damage()` of that pass, with `truncated`)."""
 
     # --- survey ---------------------------------------------------------------------------
 
@@ -229,26 +252,25 @@ class LogReader:
         survey = LogSurvey(self.path, self.size_bytes, "", indexed=False)
         counts: dict[int, int] = {}
         with self.path.open("rb") as f:
-            try:
-                for record in StreamReader(bounded(f)).records:
-                    if isinstance(record, Header):
-                        survey.profile = record.profile
-                    elif isinstance(record, Schema):
-                        self._add_schema(record)
-                    elif isinstance(record, Channel):
-                        self._add_channel(record)
-                    elif isinstance(record, Message):
-                        counts[record.channel_id] = counts.get(record.channel_id, 0) + 1
-                        info = self._channels.get(record.channel_id)
-                        if info is not None and info.kind in ("calibration", "transforms"):
-                            self._survey_message(survey, record.channel_id, record)
-                    elif isinstance(record, DataEnd):
-                        break
-            except READ_ERRORS:
-                pass  # the streaming pass reports the damage
+            # damage ends or skips part of the pass; the streaming pass reports it again
+            for record, _ in self._records(f, note=True):
+                if isinstance(record, Header):
+                    survey.profile = record.profile
+                elif isinstance(record, Schema):
+                    self._add_schema(record)
+                elif isinstance(record, Channel):
+                    self._add_channel(record)
+                elif isinstance(record, Message):
+                    counts[record.channel_id] = counts.get(record.channel_id, 0) + 1
+                    info = self._channels.get(record.channel_id)
+                    if info is not None and info.kind in ("calibration", "transforms"):
+                        self._survey_message(survey, record.channel_id, record)
         survey.schemas = list(self._schemas.values())
         survey.channels = list(self._channels.values())
         survey.message_counts = counts
+        truncated = [f"the file is {self.truncated}"] if self.truncated else []
+        self.survey_damage = truncated + self.damage()
+        self.truncated, self.lost_chunks, self.crc_failures, self.broken_chunks = None, [], [], []
         survey.decode_errors = dict(self.decode_errors)
         self.decode_errors.clear()
         return survey
@@ -343,31 +365,114 @@ class LogReader:
         (from the chunk index; None when unknown)."""
         floors = self._chunk_floors
         with self.path.open("rb") as f:
-            records = StreamReader(bounded(f)).records
-            while True:
-                try:
-                    record = next(records)
-                except StopIteration:
-                    return
-                except READ_ERRORS as err:
-                    self.truncated = (
-                        f"unreadable after byte {f.tell()} of {self.size_bytes} ({_why(err)})"
-                    )
-                    return
+            for record, chunk_end in self._records(f, note=True):
                 item = self._item(record)
                 floor_ns = None
                 if floors is not None and isinstance(item, RawMessage):
-                    # the reader has just read the whole chunk this message came from
-                    floor_ns = floors.get(f.tell())
+                    # the whole chunk this message came from has been read
+                    floor_ns = floors.get(chunk_end) if chunk_end is not None else None
                     if floor_ns is None:  # a message the index does not know: stop trusting it
                         floors = None
                 if item is not None:
                     yield item, floor_ns
-                if isinstance(record, (DataEnd, Footer)):
-                    return
+
+    def _records(self, f: BinaryIO, note: bool) -> Iterator[tuple[object, int | None]]:
+        """Each record up to the data end, those of chunks broken out, with the end offset of
+        the chunk a record came from (None outside chunks).
+
+        A chunk that cannot be decompressed is skipped, one that fails its CRC check is used
+        as read, one whose records break off inside gives those before the break; a file
+        broken outside chunks ends the pass. With `note` each is recorded for `damage()`.
+        """
+        records = StreamReader(
+            bounded(f), emit_chunks=True, record_size_limit=self.size_bytes
+        ).records
+        while True:
+            start = f.tell()
+            try:
+                record = next(records)
+            except StopIteration:
+                return
+            except READ_ERRORS as err:
+                if note:
+                    lost = self.size_bytes - start
+                    what = (
+                        f"{lost} bytes lost: {_why(err)}"
+                        if lost
+                        else "it ends without its closing records: cut short?"
+                    )
+                    self.truncated = f"unreadable after byte {start} of {self.size_bytes} ({what})"
+                return
+            if isinstance(record, Chunk):
+                end = f.tell()
+                for inner in self._chunk_records(record, start, note):
+                    yield inner, end
+            else:
+                yield record, None
+            if isinstance(record, (DataEnd, Footer)):
+                return
+
+    def _chunk_records(self, chunk: Chunk, offset: int, note: bool) -> list[object]:
+        """The schema, channel and message records of a chunk, as far as they can be read."""
+        try:
+            data = _decompress(chunk)
+        except READ_ERRORS as err:
+            if note:
+                self.lost_chunks.append(_ChunkDamage.of(chunk, offset, _why(err)))
+            return []
+        if note and chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
+            self.crc_failures.append(offset)
+        records: list[object] = []
+        stream = ReadDataStream(BytesIO(data))
+        try:
+            while stream.count < len(data):
+                opcode = stream.read1()
+                length = stream.read8()
+                if opcode == Opcode.MESSAGE:
+                    records.append(Message.read(stream, length))
+                elif opcode == Opcode.CHANNEL:
+                    records.append(Channel.read(stream))
+                elif opcode == Opcode.SCHEMA:
+                    records.append(Schema.read(stream))
+                else:
+                    stream.read(length)
+        except READ_ERRORS as err:
+            if note:
+                why = f"after {len(records)} records: {_why(err)}"
+                self.broken_chunks.append(_ChunkDamage.of(chunk, offset, why))
+        return records
+
+    def damage(self) -> list[str]:
+        """What of the file the streaming pass could not read (besides `truncated` and
+        undecodable messages), a phrase each; empty for a sound file."""
+        notes = []
+        if self.lost_chunks:
+            first = self.lost_chunks[0]
+            notes.append(
+                f"{_plural(len(self.lost_chunks), 'damaged chunk')} skipped (the first {first})"
+            )
+        if self.crc_failures:
+            notes.append(
+                f"{_plural(len(self.crc_failures), 'chunk')} failed the CRC check (the first at "
+                f"byte {self.crc_failures[0]}); their messages were used as read"
+            )
+        if self.broken_chunks:
+            first = self.broken_chunks[0]
+            notes.append(
+                f"{_plural(len(self.broken_chunks), 'chunk')} broken inside (the first {first}); "
+                "the records before each break were used"
+            )
+        if self.orphans:
+            notes.append(
+                f"{_plural(self.orphans, 'message')} on channels the file never defines skipped"
+            )
+        return notes
 
     def _item(self, record: object) -> StreamItem | None:
         if isinstance(record, Message):
+            if record.channel_id not in self._channels:
+                self.orphans += 1  # its Channel record was in a chunk that was lost
+                return None
             return RawMessage(
                 record.channel_id,
                 record.log_time,
@@ -404,8 +509,8 @@ class LogReader:
         topic = self._channels[message.channel_id].topic
         try:
             return decoder.decode(message.data, topic, message.log_time_ns)
-        except DecodeError:
-            self.decode_errors[topic] = self.decode_errors.get(topic, 0) + 1
+        except DecodeError as err:
+            self._undecodable(topic, err)
             return None
 
     def decode_header(self, message: RawMessage) -> ImageHeader | None:
@@ -418,9 +523,13 @@ class LogReader:
         topic = self._channels[message.channel_id].topic
         try:
             return decoder.header(message.data, topic, message.log_time_ns)
-        except DecodeError:
-            self.decode_errors[topic] = self.decode_errors.get(topic, 0) + 1
+        except DecodeError as err:
+            self._undecodable(topic, err)
             return None
+
+    def _undecodable(self, topic: str, err: DecodeError) -> None:
+        self.decode_errors[topic] = self.decode_errors.get(topic, 0) + 1
+        self.decode_reasons.setdefault(topic, str(err).removeprefix(f"{topic} at ")[:200])
 
 
 def _with_static(t: Transform, static: bool) -> Transform:
@@ -430,8 +539,53 @@ def _with_static(t: Transform, static: bool) -> Transform:
 
 
 def _why(err: BaseException) -> str:
+    if isinstance(err, (EndOfFile, EOFError, struct.error, RecordLengthLimitExceeded)):
+        return "the file ends inside a record: cut short?"
     text = str(err).strip() or type(err).__name__
     return text.splitlines()[0][:120]
+
+
+def _plural(n: int, what: str) -> str:
+    return f"{n} {what}" if n == 1 else f"{n} {what}s"
+
+
+@dataclass(frozen=True)
+class _ChunkDamage:
+    offset: int
+    start_ns: int
+    end_ns: int
+    why: str
+
+    @staticmethod
+    def of(chunk: Chunk, offset: int, why: str) -> _ChunkDamage:
+        return _ChunkDamage(offset, chunk.message_start_time, chunk.message_end_time, why)
+
+    def __str__(self) -> str:
+        return (
+            f"at byte {self.offset}, log time {self.start_ns / NS_PER_S:.3f}-"
+            f"{self.end_ns / NS_PER_S:.3f} s: {self.why}"
+        )
+
+
+def _decompress(chunk: Chunk) -> bytes:
+    """A chunk's records; McapError for a compression we cannot read or a size mismatch."""
+    if chunk.compression == "zstd":
+        import zstandard
+
+        data = zstandard.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+    elif chunk.compression == "lz4":
+        import lz4.frame
+
+        data = lz4.frame.decompress(chunk.data)
+    elif chunk.compression == "":
+        data = chunk.data
+    else:
+        raise UnsupportedCompressionError(repr(chunk.compression))
+    if len(data) != chunk.uncompressed_size:
+        raise McapError(
+            f"chunk decompresses to {len(data)} bytes, its header says {chunk.uncompressed_size}"
+        )
+    return bytes(data)
 
 
 @dataclass
