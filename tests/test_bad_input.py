@@ -423,9 +423,36 @@ def test_a_bit_flip_in_a_compressed_chunk_loses_that_chunk_at_most(
         assert skipped
     else:
         assert skipped or "1 chunk failed the CRC check" in o.line
+    if skipped and summary:  # the chunk's message index says what it held
+        assert f"{damaged.images} on {CAMERA}" in o.line
     images, depths = readable([s for s in chunks if s != damaged or not skipped])
     assert images < FRAMES or not skipped
     assert o.topics()[CAMERA] == images
+    assert o.topics()[DEPTH] == depths
+
+
+@pytest.mark.parametrize("summary", [True, False])
+def test_a_bit_flip_in_a_record_length(tmp_path: Path, summary: bool) -> None:
+    """A chunk's record length made larger than the file: the records after it cannot be
+    found by reading on. An indexed file goes on at the next chunk its index knows (that chunk
+    lost); an unindexed one ends there, as if cut (the frames before it processed)."""
+    src = rewrite(good_log(tmp_path / "good.mcap"), tmp_path / "in.mcap", summary=summary)
+    spans = layout(src)
+    chunks = [s for s in spans if s.kind == "Chunk"]
+    damaged = [s for s in chunks[1:] if s.images][len(chunks) // 4]
+    flip(src, damaged.start + 8, bit=6)  # the top byte of the 8-byte length after the opcode
+    o = run(src)
+    assert o.code == 3, o.stderr
+    assert str(src) in o.line
+    if summary:
+        resume = next(s.start for s in chunks if s.start > damaged.start)
+        assert f"the first {damaged.start}-{resume}" in o.line, o.line
+        kept = [s for s in chunks if s != damaged]
+    else:
+        assert f"unreadable after byte {damaged.start}" in o.line, o.line
+        kept = [s for s in chunks if s.end <= damaged.start]
+    images, depths = readable(kept)
+    assert o.topics()[CAMERA] == images < FRAMES
     assert o.topics()[DEPTH] == depths
 
 
@@ -438,7 +465,8 @@ def test_a_damaged_first_chunk_loses_the_calibration(tmp_path: Path) -> None:
     o = run(src)
     assert o.code == 2, o.stderr
     assert str(src) in o.line and CAMERA in o.line and "calibration" in o.line
-    assert f"1 damaged chunk skipped (the first at byte {first.start}" in o.line
+    assert "1 damaged chunk skipped (" in o.line and f"the first at byte {first.start}," in o.line
+    assert "1 on /camera/front/camera_info" in o.line, "what the chunk held, from its index"
 
 
 def test_a_damaged_chunk_with_a_channel_definition(tmp_path: Path) -> None:

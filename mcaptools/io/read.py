@@ -38,7 +38,9 @@ from mcap.records import (
     DataEnd,
     Footer,
     Header,
+    McapRecord,
     Message,
+    MessageIndex,
     Metadata,
     Schema,
     Statistics,
@@ -188,6 +190,8 @@ class LogReader:
         self._channels: dict[int, ChannelInfo] = {}
         self._schemas: dict[int, SchemaInfo] = {}
         self._chunk_floors: dict[int, int] | None = None
+        self._chunk_starts: list[int] = []
+        """Offsets of the chunks the index knows, ascending: where to go on past damage."""
         """End offset of each indexed chunk -> the earliest log time in it or any later one."""
         self.truncated: str | None = None
         """Why the streaming pass stopped early (a broken file), or None."""
@@ -200,6 +204,8 @@ class LogReader:
         """Offsets of chunks whose CRC check failed: their records were used as read."""
         self.broken_chunks: list[_ChunkDamage] = []
         """Chunks whose records break off inside: the records before the break were used."""
+        self.skipped_spans: list[tuple[int, int, str]] = []
+        """(from, to, why): unreadable bytes between records, skipped to the next indexed chunk."""
         self.orphans = 0
         """Messages on a channel the file never defines (its Channel record was lost)."""
         self.survey_damage: list[str] = []
@@ -225,6 +231,7 @@ class LogReader:
         survey.channels = list(self._channels.values())
         survey.message_counts = dict(summary.message_counts)
         self._chunk_floors = summary.chunk_floors
+        self._chunk_starts = summary.chunk_starts
         # a broken file stops the survey early; the streaming pass reports the damage
         with self.path.open("rb") as f, contextlib.suppress(*READ_ERRORS):
             self._survey_seeking(survey, SeekingReader(bounded(f)))
@@ -271,6 +278,7 @@ class LogReader:
         truncated = [f"the file is {self.truncated}"] if self.truncated else []
         self.survey_damage = truncated + self.damage()
         self.truncated, self.lost_chunks, self.crc_failures, self.broken_chunks = None, [], [], []
+        self.skipped_spans = []
         survey.decode_errors = dict(self.decode_errors)
         self.decode_errors.clear()
         return survey
@@ -382,11 +390,11 @@ class LogReader:
 
         A chunk that cannot be decompressed is skipped, one that fails its CRC check is used
         as read, one whose records break off inside gives those before the break; a file
-        broken outside chunks ends the pass. With `note` each is recorded for `damage()`.
+        broken outside chunks goes on at the next chunk its index knows, or ends there (it is
+        cut short, or has no index). With `note` each is recorded for `damage()`.
         """
-        records = StreamReader(
-            bounded(f), emit_chunks=True, record_size_limit=self.size_bytes
-        ).records
+        skipped: _ChunkDamage | None = None  # its message index (if any) says what it held
+        records = self._reader(f, at_start=True)
         while True:
             start = f.tell()
             try:
@@ -394,6 +402,13 @@ class LogReader:
             except StopIteration:
                 return
             except READ_ERRORS as err:
+                resume = next((c for c in self._chunk_starts if c > start), None)
+                if resume is not None:  # the index knows where the next chunk is: go on there
+                    if note:
+                        self.skipped_spans.append((start, resume, _why(err)))
+                    f.seek(resume)
+                    records = self._reader(f, at_start=False)
+                    continue
                 if note:
                     lost = self.size_bytes - start
                     what = (
@@ -405,12 +420,27 @@ class LogReader:
                 return
             if isinstance(record, Chunk):
                 end = f.tell()
+                lost = len(self.lost_chunks)
                 for inner in self._chunk_records(record, start, note):
                     yield inner, end
+                skipped = self.lost_chunks[-1] if len(self.lost_chunks) > lost else None
+            elif isinstance(record, MessageIndex):  # the index of the chunk just read
+                if skipped is not None:
+                    skipped.messages[record.channel_id] = len(record.records)
             else:
+                skipped = None
                 yield record, None
             if isinstance(record, (DataEnd, Footer)):
                 return
+
+    def _reader(self, f: BinaryIO, at_start: bool) -> Iterator[McapRecord]:
+        """The records of `f` from where it is (the start of the file, or of a record)."""
+        return StreamReader(
+            bounded(f),
+            skip_magic=not at_start,
+            emit_chunks=True,
+            record_size_limit=self.size_bytes,
+        ).records
 
     def _chunk_records(self, chunk: Chunk, offset: int, note: bool) -> list[object]:
         """The schema, channel and message records of a chunk, as far as they can be read."""
@@ -447,9 +477,23 @@ class LogReader:
         undecodable messages), a phrase each; empty for a sound file."""
         notes = []
         if self.lost_chunks:
-            first = self.lost_chunks[0]
+            counts: dict[str, int] = {}
+            for chunk in self.lost_chunks:
+                for channel_id, n in chunk.messages.items():
+                    info = self._channels.get(channel_id)
+                    topic = info.topic if info else f"channel {channel_id}"
+                    counts[topic] = counts.get(topic, 0) + n
+            held = ", ".join(f"{n} on {t}" for t, n in sorted(counts.items()))
+            held = f"{_plural(sum(counts.values()), 'message')} lost: {held}; " if held else ""
             notes.append(
-                f"{_plural(len(self.lost_chunks), 'damaged chunk')} skipped (the first {first})"
+                f"{_plural(len(self.lost_chunks), 'damaged chunk')} skipped ({held}the first "
+                f"{self.lost_chunks[0]})"
+            )
+        if self.skipped_spans:
+            start, end, why = self.skipped_spans[0]
+            notes.append(
+                f"unreadable bytes skipped to the next chunk the index knows, "
+                f"{len(self.skipped_spans)}x (the first {start}-{end}: {why})"
             )
         if self.crc_failures:
             notes.append(
@@ -549,12 +593,14 @@ def _plural(n: int, what: str) -> str:
     return f"{n} {what}" if n == 1 else f"{n} {what}s"
 
 
-@dataclass(frozen=True)
+@dataclass
 class _ChunkDamage:
     offset: int
     start_ns: int
     end_ns: int
     why: str
+    messages: dict[int, int] = field(default_factory=dict)
+    """Messages per channel id it held, from its message index (empty when not indexed)."""
 
     @staticmethod
     def of(chunk: Chunk, offset: int, why: str) -> _ChunkDamage:
@@ -596,6 +642,7 @@ class _Summary:
     message_counts: dict[int, int]
     chunk_floors: dict[int, int] | None
     """End offset of each chunk -> the earliest log time in it or any chunk after it."""
+    chunk_starts: list[int]
 
 
 def _read_summary(f: BinaryIO) -> _Summary | None:
@@ -617,6 +664,7 @@ def _read_summary(f: BinaryIO) -> _Summary | None:
         dict(summary.channels),
         dict(stats.channel_message_counts),
         _chunk_floors(summary.chunk_indexes),
+        sorted(c.chunk_start_offset for c in summary.chunk_indexes),
     )
 
 
