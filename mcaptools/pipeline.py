@@ -111,6 +111,9 @@ class CameraStats:
     unpaired: int = 0
     skew: SkewStats = field(default_factory=SkewStats)
     """Skews of the paired frames, in memory that does not grow with the log."""
+    late: int = 0
+    """Frames stamped before the camera's previous one (input out of order beyond the reorder
+    window): detected, not tracked."""
 
 
 @dataclass
@@ -381,12 +384,21 @@ class _Run:
             with self.stages("detect"):
                 found = self.detect(frame, x_s, pair.scan, lidar_to_camera)
             tracks = None
-            if self.tracks:
+            if self.tracks and not self.late(frame, stats):
                 with self.stages("track"):
                     tracks = self.trackers[frame.topic].track(frame, found)
                     tracks, cubes = self.locate(frame, tracks, pair.scan, lidar_to_camera)
                 self.write_tracks(frame, tracks, cubes)
             self.write_detections(frame, found, tracks)
+
+    def late(self, frame: CameraFrame, stats: CameraStats) -> bool:
+        """Whether `frame` is stamped before the camera's last tracked frame (the input is out
+        of order beyond the reorder window): then it is counted, and not tracked."""
+        last = self.trackers[frame.topic].tracker.stamp_ns
+        if last is None or frame.stamp_ns >= last:
+            return False
+        stats.late += 1
+        return True
 
     def lidar_to_camera(
         self, frame: Frame, calib: CameraCalibration, scan: LidarScan
@@ -666,10 +678,21 @@ def annotate_log(
             )
         with stages("write"):
             writer.finish()
+    report.warnings += _late_warnings(report, config.reorder)
     report.stage_s = stages.seconds
     report.output_bytes = out_path.stat().st_size
     report.wall_s = time.perf_counter() - start
     return report
+
+
+def _late_warnings(report: RunReport, reorder: ReorderConfig) -> list[str]:
+    return [
+        f"{report.input_path}: camera {topic}: {stats.late} of {stats.frames} frames came "
+        f"stamped before the frame they follow (the log is out of order by more than the "
+        f"{reorder.window_ns / NS_PER_S:g} s reorder window): detected, not tracked"
+        for topic, stats in report.cameras.items()
+        if stats.late
+    ]
 
 
 def _stream_through(run: _Run, progress: ProgressFn | None, total: int) -> None:

@@ -34,6 +34,7 @@ from mcaptools.pipeline import PipelineConfig, annotate_log, inspect_log
 from mcaptools.stats import MAX_SKEW_BINS, SkewStats
 from mcaptools.types import CameraFrame, LidarScan, Transform
 from tests.conftest import SAMPLE_LOGS
+from tests.doubles import BlobDetector
 from tests.logs import MS, OPTICAL, H, W, calibration, wall_points, write_log
 
 PED_ANNOTATE = str(Path(sys.executable).parent / "ped-annotate")
@@ -402,6 +403,25 @@ def test_disorder_beyond_the_reorder_window_completes_within_its_bounds(
         assert times != sorted(times), "disordered beyond the window: it stays so, and completes"
     assert peaks[0] == peaks[1], "what is held does not grow with the log's length"
     assert 0 < peaks[1][1] < 60, "the writer holds a bounded window, not the log"
+
+
+def test_frames_out_of_order_beyond_the_window_are_detected_not_tracked(tmp_path: Path) -> None:
+    reorder = ReorderConfig(window_ns=300 * MS)
+    src = write_shuffled_log(tmp_path / "in.mcap", 40, 4, 2 * reorder.window_ns)
+    out = tmp_path / "out.mcap"
+    report = annotate_log(src, out, PipelineConfig(reorder=reorder), detector=BlobDetector())
+    stats = report.cameras["/camera/front/image"]
+    assert stats.frames == 40 and 0 < stats.late < 40
+    assert any("not tracked" in w for w in report.warnings)
+    with out.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None
+    counts = {
+        c.topic: summary.statistics.channel_message_counts.get(i, 0)
+        for i, c in summary.channels.items()
+    }
+    assert counts["/camera/front/image/pedestrians/detections"] == 40
+    assert counts["/camera/front/image/pedestrians/tracks"] == 40 - stats.late
 
 
 def test_the_reorder_window_holds_at_most_its_bytes(tmp_path: Path, spies: SimpleNamespace) -> None:
