@@ -156,7 +156,7 @@ class RangeImageConfig:
         robust elevation percentiles widened by half a row, columns ~ points per beam."""
         rows = detect_beams(points) or FALLBACK_ROWS
         elevation = _elevation_deg(points)
-        far = np.linalg.norm(points, axis=1) >= FIT_MIN_RANGE_M
+        far = np.linalg.norm(np.asarray(points, np.float64), axis=1) >= FIT_MIN_RANGE_M
         sample = elevation[far] if np.count_nonzero(far) >= rows else elevation
         if sample.size < 2:
             return replace(RangeImageConfig(), rows=rows, max_range_m=max_range_m)
@@ -227,8 +227,9 @@ def range_image_cells(
 ) -> tuple[IntArray, IntArray, Float32Array]:
     """Row, column and range of each point kept by `cfg` (points dropped are left out)."""
     p = np.asarray(points, dtype=np.float32).reshape(-1, 3)
-    r = np.sqrt(np.einsum("ij,ij->i", p, p))
-    with np.errstate(invalid="ignore", divide="ignore"):  # r = 0 is dropped below
+    # r = 0, and r = inf (a coordinate beyond 1.8e19 m squared in float32), are dropped below
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        r = np.sqrt(np.einsum("ij,ij->i", p, p))
         phi = np.arcsin(np.clip(p[:, 2] / r, -1.0, 1.0))
     top = math.radians(cfg.elevation_max_deg)
     row_f = (top - phi) * (cfg.rows / (top - math.radians(cfg.elevation_min_deg)))

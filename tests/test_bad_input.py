@@ -41,6 +41,7 @@ import resource
 import signal
 import subprocess
 import sys
+import tempfile
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -51,6 +52,8 @@ import numpy as np
 import pytest
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage as PbCompressedImage
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage as PbRawImage
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Footer, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
@@ -367,16 +370,31 @@ def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 def test_a_truncated_log_gives_the_frames_before_the_break(
     tmp_path: Path, logs: dict[str, Path], kind: str, where: str
 ) -> None:
-    whole = logs[kind].read_bytes()
     spans = layout(logs[kind])
-    cut = _cut(spans, where, len(whole))
-    src = tmp_path / "in.mcap"
-    src.write_bytes(whole[:cut])
+    check_cut(logs[kind], spans, _cut(spans, where, logs[kind].stat().st_size), tmp_path)
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning")
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(st.data())
+def test_a_log_cut_anywhere(logs: dict[str, Path], data: st.DataObject) -> None:
+    """Cuts at any byte (of the chunked and the unchunked log) keep the same contract."""
+    kind = data.draw(st.sampled_from(["chunked", "unchunked"]))
+    size = logs[kind].stat().st_size
+    cut = data.draw(st.integers(0, size - 1))
+    with tempfile.TemporaryDirectory() as d:
+        check_cut(logs[kind], layout(logs[kind]), cut, Path(d))
+
+
+def check_cut(log: Path, spans: list[Span], cut: int, folder: Path) -> None:
+    """`log` cut after `cut` bytes: the frames before the break, and the exit code for it."""
+    src = folder / "in.mcap"
+    src.write_bytes(log.read_bytes()[:cut])
     images, depths = readable([s for s in spans if s.end <= cut])
     data_end = next(s for s in spans if s.kind == "DataEnd")
     o = run(src)
     if cut < 8:
-        assert o.code == 2 and "not an MCAP" in o.line
+        assert o.code == 2 and ("not an MCAP" in o.line or "empty" in o.line)
     elif images == 0:
         assert o.code == 2, o.stderr
         assert str(src) in o.line
@@ -454,6 +472,29 @@ def test_a_bit_flip_in_a_record_length(tmp_path: Path, summary: bool) -> None:
     images, depths = readable(kept)
     assert o.topics()[CAMERA] == images < FRAMES
     assert o.topics()[DEPTH] == depths
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # an overflow is a bug too
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(st.data())
+def test_a_bit_flip_anywhere(logs: dict[str, Path], data: st.DataObject) -> None:
+    """One flipped bit anywhere in a log (chunked or not): never a crash or a traceback, OUT
+    only from a finished run, never more depth images than camera frames; a run that ends
+    with 0 processed every frame."""
+    kind = data.draw(st.sampled_from(["chunked", "unchunked"]))
+    good = logs[kind].read_bytes()
+    offset = data.draw(st.integers(0, len(good) - 1))
+    bit = data.draw(st.integers(0, 7))
+    with tempfile.TemporaryDirectory() as d:
+        src = Path(d) / "in.mcap"
+        src.write_bytes(good)
+        flip(src, offset, bit)
+        o = run(src)  # the checks every case shares
+        if o.code in (0, 3):
+            topics = o.topics()
+            assert topics[DEPTH] <= topics[CAMERA] <= FRAMES
+        if o.code == 0:
+            assert topics[CAMERA] == FRAMES
 
 
 def test_a_damaged_first_chunk_loses_the_calibration(tmp_path: Path) -> None:
@@ -799,8 +840,11 @@ def _depth_images(path: Path) -> list[np.ndarray]:
     return out
 
 
-def test_scans_with_no_points_or_nan_and_inf(tmp_path: Path) -> None:
-    """Empty scans (first and later) give empty depth images; NaN and inf points are left out."""
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # no overflow, not even a warning
+@pytest.mark.parametrize("first", ["empty", "huge"])
+def test_scans_with_no_points_or_nan_and_inf(tmp_path: Path, first: str) -> None:
+    """Empty scans (first and later) give empty depth images; NaN and inf points are left out,
+    and so are points too far to matter (3e38 m, the largest float32: found by a bit flip)."""
     wall = wall_points()
     bad = wall.copy()
     bad[::3, 0] = np.nan
@@ -808,7 +852,10 @@ def test_scans_with_no_points_or_nan_and_inf(tmp_path: Path) -> None:
     bad[2::7, 2] = -np.inf
     all_nan = np.full((100, 3), np.nan)
     empty = np.zeros((0, 3))
-    src = _scan_log(tmp_path / "in.mcap", [empty, wall, bad, all_nan, empty, wall])
+    huge = np.full((50, 3), 3e38)
+    huge[::2] *= -1
+    opening = empty if first == "empty" else huge
+    src = _scan_log(tmp_path / "in.mcap", [opening, wall, bad, all_nan, empty, wall])
     o = run(src)
     assert o.code == 0, o.stderr
     images = _depth_images(o.out)
