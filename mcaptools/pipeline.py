@@ -733,9 +733,11 @@ class LogInfo:
     problem: str | None
     cameras: dict[str, CameraStats] = field(default_factory=dict)
     scans: int = 0
+    damage: list[str] = field(default_factory=list)
+    """What of the file could not be read (`RunReport.lost` phrases)."""
 
     def lines(self) -> list[str]:
-        out = []
+        out = [f"damaged: {what}" for what in self.damage]
         for topic, calib in sorted(self.survey.calibrations.items()):
             fx, fy, cx, cy = calib.K[0, 0], calib.K[1, 1], calib.K[0, 2], calib.K[1, 2]
             out.append(
@@ -773,7 +775,7 @@ def inspect_log(in_path: Path, sync: SyncConfig) -> LogInfo:
     try:
         sensors = select_sensors(survey, (), None, lidar_required=False)
     except (InputError, UsageError) as err:
-        return LogInfo(survey, None, str(err).split(": ", 1)[-1])
+        return LogInfo(survey, None, str(err).split(": ", 1)[-1], damage=reader.survey_damage)
     log = LogInfo(survey, sensors, None)
     log.cameras = {c: CameraStats() for c in sensors.cameras}
     matcher: ScanMatcher[Frame] = ScanMatcher(sync)
@@ -793,6 +795,11 @@ def inspect_log(in_path: Path, sync: SyncConfig) -> LogInfo:
             log.scans += 1
             _count_pairs(log, matcher.add_scan(decoded))
     _count_pairs(log, matcher.finish())
+    lost = RunReport(in_path, in_path, sensors, truncated=reader.truncated)  # for its phrases
+    lost.damage = reader.damage()
+    lost.decode_errors = _merge_counts(survey.decode_errors, reader.decode_errors)
+    lost.decode_reasons = {t: reader.decode_reasons[t] for t in lost.decode_errors}
+    log.damage = lost.lost(processed=False)
     return log
 
 

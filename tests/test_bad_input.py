@@ -931,6 +931,24 @@ def test_a_full_disk_leaves_no_output(tmp_path: Path, monkeypatch: pytest.Monkey
     assert "No space left on device" in o.line and "out.mcap" in o.line
 
 
+def test_info_says_what_is_damaged(tmp_path: Path) -> None:
+    """`mcaptools info` on a damaged log says what is damaged (and still exits 0)."""
+    from mcaptools.cli import app
+
+    src = rewrite(good_log(tmp_path / "good.mcap"), tmp_path / "in.mcap")
+    damaged = [s for s in layout(src) if s.kind == "Chunk" and s.images][2]
+    flip(src, damaged.payload[0] + 1, bit=3)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(src.read_bytes()[:50])
+    for path, words in ((src, "1 damaged chunk skipped"), (cut, "unreadable after byte")):
+        before = sha256(path)
+        result = runner.invoke(app, ["info", str(path)])
+        assert result.exit_code == 0 and "Traceback" not in result.output
+        damage = [line for line in result.stdout.splitlines() if line.startswith("damaged: ")]
+        assert len(damage) == 1 and words in damage[0], result.stdout
+        assert sha256(path) == before
+
+
 # --- in a subprocess: what a user's shell sees ---------------------------------------------------
 
 
