@@ -662,15 +662,11 @@ def annotate_log(
         try:
             _stream_through(run, progress, total)
         except InputError as err:  # unusable after all: say what else was wrong with the file
-            lost = [f"the file is {reader.truncated}"] if reader.truncated else []
-            lost += reader.damage()
-            if not lost:
+            _record_losses(report, survey, reader)
+            if not report.partial:
                 raise
-            raise InputError(f"{err}; besides, {'; '.join(lost)}") from err
-        report.decode_errors = _merge_counts(survey.decode_errors, reader.decode_errors)
-        report.decode_reasons = {t: reader.decode_reasons[t] for t in report.decode_errors}
-        report.truncated = reader.truncated
-        report.damage = reader.damage()
+            raise InputError(f"{err}; besides, {'; '.join(report.lost(False))}") from err
+        _record_losses(report, survey, reader)
         if report.partial and report.frames == 0:  # nothing usable: no OUT
             raise InputError(
                 f"{in_path}: no camera frame could be read ({'; '.join(report.lost(False))}); "
@@ -693,6 +689,14 @@ def _late_warnings(report: RunReport, reorder: ReorderConfig) -> list[str]:
         for topic, stats in report.cameras.items()
         if stats.late
     ]
+
+
+def _record_losses(report: RunReport, survey: LogSurvey, reader: LogReader) -> None:
+    """What of the input the survey and the stream could not read, into `report`."""
+    report.decode_errors = _merge_counts(survey.decode_errors, reader.decode_errors)
+    report.decode_reasons = {t: reader.decode_reasons[t] for t in report.decode_errors}
+    report.truncated = reader.truncated
+    report.damage = reader.damage()
 
 
 def _stream_through(run: _Run, progress: ProgressFn | None, total: int) -> None:
@@ -795,10 +799,8 @@ def inspect_log(in_path: Path, sync: SyncConfig) -> LogInfo:
             log.scans += 1
             _count_pairs(log, matcher.add_scan(decoded))
     _count_pairs(log, matcher.finish())
-    lost = RunReport(in_path, in_path, sensors, truncated=reader.truncated)  # for its phrases
-    lost.damage = reader.damage()
-    lost.decode_errors = _merge_counts(survey.decode_errors, reader.decode_errors)
-    lost.decode_reasons = {t: reader.decode_reasons[t] for t in lost.decode_errors}
+    lost = RunReport(in_path, in_path, sensors)  # for its phrases
+    _record_losses(lost, survey, reader)
     log.damage = lost.lost(processed=False)
     return log
 

@@ -779,6 +779,20 @@ def test_a_camera_without_calibration_with_a_detector(
     assert topics[DEPTH] == 0
 
 
+def test_every_calibration_undecodable(tmp_path: Path) -> None:
+    """The calibration topic is there but none of its messages decodes: nothing can be
+    projected (exit 2), and the line says why."""
+
+    def garbage(topic: str, i: int, data: bytes) -> bytes:
+        return b"\xff\xfe not a calibration" if topic.endswith("camera_info") else data
+
+    src = rewrite(good_log(tmp_path / "good.mcap"), tmp_path / "in.mcap", edit=garbage)
+    o = run(src)
+    assert o.code == 2, o.stderr
+    assert str(src) in o.line and "no calibration message" in o.line
+    assert "1 on /camera/front/camera_info" in o.line and "undecodable" in o.line
+
+
 def test_a_lidar_without_a_transform_depth_only(tmp_path: Path) -> None:
     src = good_log(tmp_path / "in.mcap", with_transforms=False)
     o = run(src)
