@@ -612,6 +612,27 @@ def test_out_of_order_log_times_are_put_in_order(tmp_path: Path, chunked: bool) 
     assert depth_times == camera_times
 
 
+def test_a_frame_later_than_the_reorder_window(tmp_path: Path) -> None:
+    """One camera frame written 4.7 s after its log time (the reorder window holds 2 s): it is
+    still copied, but its scan has left the matcher by then, so it has no depth image and is
+    counted unpaired (memory stays bounded; exit 0: nothing was unreadable)."""
+    frames = 50
+    good = good_log(tmp_path / "good.mcap", frames=frames)
+
+    def late(messages: list[tuple[str, Message]]) -> list[tuple[str, Message]]:
+        k = [i for i, (topic, _) in enumerate(messages) if topic == CAMERA][3]
+        return [*messages[:k], *messages[k + 1 :], messages[k]]
+
+    src = rewrite(good, tmp_path / "in.mcap", order=late)
+    o = run(src)
+    assert o.code == 0, o.stderr
+    assert o.topics()[CAMERA] == frames and o.topics()[DEPTH] == frames - 1
+    shown = runner.invoke(annotate_app, [str(src), str(o.out), "--detector", "none"])
+    row = next(line for line in shown.stdout.splitlines() if CAMERA in line)
+    cells = [cell.strip() for cell in row.split("│")]
+    assert cells[2:5] == [str(frames), str(frames - 1), "1"], "frames, paired, unpaired"
+
+
 def _png_frames(w: Writer, topic: str, schema_name: str = "foxglove.CompressedImage") -> None:
     import cv2
 
