@@ -19,10 +19,12 @@ from typing import TYPE_CHECKING, Annotated, NoReturn, TypeVar
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
     Progress,
+    TaskID,
     TextColumn,
     TimeRemainingColumn,
 )
@@ -32,14 +34,16 @@ from mcaptools import __version__
 from mcaptools.errors import InputError, McapToolsError, OutputError, UsageError
 
 if TYPE_CHECKING:
+    from mcaptools.batch import BatchReport, LogResult
     from mcaptools.detect.tiling import TileConfig
+    from mcaptools.pipeline import PipelineConfig
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_PARTIAL = 0, 1, 2, 3
 T = TypeVar("T")
 
 
 def _err() -> Console:
-    return Console(stderr=True, highlight=False)
+    return Console(stderr=True, highlight=False, soft_wrap=True)
 
 
 PIPE_WIDTH = 160
@@ -205,6 +209,136 @@ annotate_app = typer.Typer(
 )
 
 
+CameraOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--camera",
+        metavar="TOPIC",
+        help="Camera image topic to process (repeatable). Default: every image "
+        "topic that has a calibration topic in its namespace.",
+    ),
+]
+LidarOpt = Annotated[
+    str | None,
+    typer.Option(
+        metavar="TOPIC",
+        help="LiDAR point-cloud topic. Default: the log's only point-cloud topic.",
+    ),
+]
+MaxSkewOpt = Annotated[
+    float,
+    typer.Option(
+        metavar="MS",
+        help="Pair a camera frame with the LiDAR scan nearest in header stamp only if they "
+        "are at most this far apart; frames with no scan that close are counted as unpaired.",
+        min=0.0,
+    ),
+]
+MaxRangeOpt = Annotated[
+    float,
+    typer.Option(
+        "--max-range",
+        metavar="M",
+        help="Range in metres at the far (blue) end of the jet scale of C/depth_color; "
+        "returns farther than this are left out of the range image.",
+        min=0.1,
+    ),
+]
+RangeRowsOpt = Annotated[
+    int | None,
+    typer.Option(
+        metavar="N",
+        help="Rows (elevation bins) of the range image. Default: fitted to the scanner.",
+        min=1,
+    ),
+]
+RangeColsOpt = Annotated[
+    int | None,
+    typer.Option(
+        metavar="N",
+        help="Columns (azimuth bins) of the range image. Default: fitted to the scanner.",
+        min=1,
+    ),
+]
+OnlyAnnotationsOpt = Annotated[
+    bool,
+    typer.Option(
+        "--only-annotations",
+        help="Write only the new channels (a sidecar to open beside IN in Foxglove); use it "
+        "for ROS 2 bags, which must not mix encodings.",
+    ),
+]
+FusionOpt = Annotated[
+    FusionChoice,
+    typer.Option(
+        help="kalman: a Kalman filter per pedestrian fuses camera boxes, LiDAR depth boxes "
+        "and optical flow, and tracks it (C/pedestrians/tracks, /pedestrians/scene); naive: "
+        "camera and depth detections united, overlaps suppressed (no filter); rgb: camera "
+        "detections only. Logs without LiDAR are processed on the camera alone."
+    ),
+]
+StackOpt = Annotated[
+    StackChoice,
+    typer.Option(
+        help="How one detector call sees both sensors: vertical (the paper's: the camera "
+        "image above the depth image, one image) or batch (the two as a batch of two)."
+    ),
+]
+DepthDetectorOpt = Annotated[
+    DepthDetectorChoice,
+    typer.Option(
+        help="image: the detector also sees the LiDAR depth image (the paper's); "
+        "geometric: LiDAR clusters shaped like a person, projected into the camera."
+    ),
+]
+QuietOpt = Annotated[
+    bool, typer.Option("--quiet", "-q", help="No progress bar and no summary table.")
+]
+
+
+def _pipeline_config(
+    camera: list[str] | None,
+    lidar: str | None,
+    max_skew_ms: float,
+    max_range: float,
+    range_rows: int | None,
+    range_cols: int | None,
+    only_annotations: bool,
+    detector: str,
+    device: Device,
+    min_score: float,
+    person_class: int | None,
+    tile: str,
+    fusion: FusionChoice,
+    stack: StackChoice,
+    depth_detector: DepthDetectorChoice,
+) -> PipelineConfig:
+    """The pipeline's options from those of the command line (ped-annotate and batch)."""
+    from mcaptools.detect import DetectorConfig
+    from mcaptools.fuse import FusionConfig
+    from mcaptools.io.sync import SyncConfig
+    from mcaptools.pipeline import PipelineConfig
+
+    return PipelineConfig(
+        detector=detector,
+        detector_config=DetectorConfig(min_score=min_score, device=device.value),
+        person_class=person_class,
+        fusion=FusionConfig(
+            fusion=fusion.value,
+            stack=stack.value,
+            depth_detector=depth_detector.value,
+            tile=_tile_config(tile),
+        ),
+        cameras=tuple(camera or ()),
+        lidar=lidar,
+        sync=SyncConfig(max_skew_ns=round(max_skew_ms * 1e6)),
+        depth_max_range_m=max_range,
+        range_rows=range_rows,
+        range_cols=range_cols,
+        only_annotations=only_annotations,
+    )
+
+
 @annotate_app.command(
     help=(
         "Annotate a drive log with pedestrians. Reads IN (MCAP with camera images, their "
@@ -219,120 +353,41 @@ annotate_app = typer.Typer(
 def ped_annotate(
     input_path: Annotated[Path, typer.Argument(metavar="IN", help="Input MCAP drive log.")],
     output_path: Annotated[Path, typer.Argument(metavar="OUT", help="Output MCAP (not IN).")],
-    camera: Annotated[
-        list[str] | None,
-        typer.Option(
-            "--camera",
-            metavar="TOPIC",
-            help="Camera image topic to process (repeatable). Default: every image "
-            "topic that has a calibration topic in its namespace.",
-        ),
-    ] = None,
-    lidar: Annotated[
-        str | None,
-        typer.Option(
-            metavar="TOPIC",
-            help="LiDAR point-cloud topic. Default: the log's only point-cloud topic.",
-        ),
-    ] = None,
-    max_skew_ms: Annotated[
-        float,
-        typer.Option(
-            metavar="MS",
-            help="Pair a camera frame with the LiDAR scan nearest in header stamp only if they "
-            "are at most this far apart; frames with no scan that close are counted as unpaired.",
-            min=0.0,
-        ),
-    ] = 50.0,
-    max_range: Annotated[
-        float,
-        typer.Option(
-            "--max-range",
-            metavar="M",
-            help="Range in metres at the far (blue) end of the jet scale of C/depth_color; "
-            "returns farther than this are left out of the range image.",
-            min=0.1,
-        ),
-    ] = 80.0,
-    range_rows: Annotated[
-        int | None,
-        typer.Option(
-            metavar="N",
-            help="Rows (elevation bins) of the range image. Default: fitted to the scanner.",
-            min=1,
-        ),
-    ] = None,
-    range_cols: Annotated[
-        int | None,
-        typer.Option(
-            metavar="N",
-            help="Columns (azimuth bins) of the range image. Default: fitted to the scanner.",
-            min=1,
-        ),
-    ] = None,
-    only_annotations: Annotated[
-        bool,
-        typer.Option(
-            "--only-annotations",
-            help="Write only the new channels (a sidecar to open beside IN in Foxglove); use it "
-            "for ROS 2 bags, which must not mix encodings.",
-        ),
-    ] = False,
+    camera: CameraOpt = None,
+    lidar: LidarOpt = None,
+    max_skew_ms: MaxSkewOpt = 50.0,
+    max_range: MaxRangeOpt = 80.0,
+    range_rows: RangeRowsOpt = None,
+    range_cols: RangeColsOpt = None,
+    only_annotations: OnlyAnnotationsOpt = False,
     detector: DetectorOpt = "ssdlite",
     device: DeviceOpt = Device.auto,
     min_score: MinScoreOpt = 0.3,
     person_class: PersonClassOpt = None,
     tile: TileOpt = "auto",
-    fusion: Annotated[
-        FusionChoice,
-        typer.Option(
-            help="kalman: a Kalman filter per pedestrian fuses camera boxes, LiDAR depth boxes "
-            "and optical flow, and tracks it (C/pedestrians/tracks, /pedestrians/scene); naive: "
-            "camera and depth detections united, overlaps suppressed (no filter); rgb: camera "
-            "detections only. Logs without LiDAR are processed on the camera alone."
-        ),
-    ] = FusionChoice.kalman,
-    stack: Annotated[
-        StackChoice,
-        typer.Option(
-            help="How one detector call sees both sensors: vertical (the paper's: the camera "
-            "image above the depth image, one image) or batch (the two as a batch of two)."
-        ),
-    ] = StackChoice.vertical,
-    depth_detector: Annotated[
-        DepthDetectorChoice,
-        typer.Option(
-            help="image: the detector also sees the LiDAR depth image (the paper's); "
-            "geometric: LiDAR clusters shaped like a person, projected into the camera."
-        ),
-    ] = DepthDetectorChoice.image,
-    quiet: Annotated[
-        bool, typer.Option("--quiet", "-q", help="No progress bar and no summary table.")
-    ] = False,
+    fusion: FusionOpt = FusionChoice.kalman,
+    stack: StackOpt = StackChoice.vertical,
+    depth_detector: DepthDetectorOpt = DepthDetectorChoice.image,
+    quiet: QuietOpt = False,
 ) -> None:
-    from mcaptools.detect import DetectorConfig
-    from mcaptools.fuse import FusionConfig
-    from mcaptools.io.sync import SyncConfig
-    from mcaptools.pipeline import PipelineConfig, annotate_log
+    from mcaptools.pipeline import annotate_log
 
-    tiles = _tile_config(tile)
-    config = PipelineConfig(
-        detector=detector,
-        detector_config=DetectorConfig(min_score=min_score, device=device.value),
-        person_class=person_class,
-        fusion=FusionConfig(
-            fusion=fusion.value,
-            stack=stack.value,
-            depth_detector=depth_detector.value,
-            tile=tiles,
-        ),
-        cameras=tuple(camera or ()),
-        lidar=lidar,
-        sync=SyncConfig(max_skew_ns=round(max_skew_ms * 1e6)),
-        depth_max_range_m=max_range,
-        range_rows=range_rows,
-        range_cols=range_cols,
-        only_annotations=only_annotations,
+    config = _pipeline_config(
+        camera,
+        lidar,
+        max_skew_ms,
+        max_range,
+        range_rows,
+        range_cols,
+        only_annotations,
+        detector,
+        device,
+        min_score,
+        person_class,
+        tile,
+        fusion,
+        stack,
+        depth_detector,
     )
     with _progress(quiet, "ped-annotate") as progress, _sigterm_interrupts():
         report = _guarded(lambda: annotate_log(input_path, output_path, config, progress))
@@ -699,6 +754,188 @@ def export(
         lambda: export_log(input_path, fmt.value, channel.value, tuple(camera or ()), output)
     )
     _out().print(f"wrote {summary}", markup=False, soft_wrap=True)
+
+
+@app.command(
+    help="Annotate many logs: each of INPUTS through the ped-annotate pipeline (same options), "
+    "its output of the same name in --out-dir. Local worker processes (--workers) or a Ray "
+    "cluster (--ray). A log whose output already exists from the same input, options and "
+    "version is skipped (--force redoes it), so rerunning after a crash or Ctrl-C does only "
+    "what is left; a log that fails is reported and the others go on. Exit 0 all done or "
+    "skipped, 3 some logs partly unreadable, 1 some logs failed or interrupted, 2 bad usage."
+)
+def batch(
+    inputs: Annotated[
+        list[str],
+        typer.Argument(
+            metavar="INPUTS...",
+            help="Logs, folders (their *.mcap files) or globs such as 'logs/**/*.mcap' "
+            "(quoted, so that the shell leaves ** to mcaptools).",
+        ),
+    ],
+    out_dir: Annotated[
+        Path,
+        typer.Option(
+            "--out-dir", metavar="DIR", help="Folder of the outputs (created if missing)."
+        ),
+    ],
+    workers: Annotated[
+        int | None,
+        typer.Option(
+            metavar="N",
+            min=1,
+            help="Logs processed at once: local worker processes, or Ray tasks for --ray "
+            "local. Default: the machine's cores, fewer if its free memory would not hold "
+            "them (about 1 GB a worker with a detector, 0.5 GB without).",
+        ),
+    ] = None,
+    ray: Annotated[
+        str | None,
+        typer.Option(
+            "--ray",
+            metavar="ADDRESS",
+            help="Run on a Ray cluster: its head's address (host:port, or auto on a node of "
+            "the cluster), or local to start a private Ray on this machine. One task per log "
+            "(1 CPU, and 1 GPU with --device cuda); the logs and DIR must be on storage every "
+            "node sees. Needs pip install 'mcaptools[cluster]'.",
+        ),
+    ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Redo logs whose output is already up to date.")
+    ] = False,
+    camera: CameraOpt = None,
+    lidar: LidarOpt = None,
+    max_skew_ms: MaxSkewOpt = 50.0,
+    max_range: MaxRangeOpt = 80.0,
+    range_rows: RangeRowsOpt = None,
+    range_cols: RangeColsOpt = None,
+    only_annotations: OnlyAnnotationsOpt = False,
+    detector: DetectorOpt = "ssdlite",
+    device: DeviceOpt = Device.auto,
+    min_score: MinScoreOpt = 0.3,
+    person_class: PersonClassOpt = None,
+    tile: TileOpt = "auto",
+    fusion: FusionOpt = FusionChoice.kalman,
+    stack: StackOpt = StackChoice.vertical,
+    depth_detector: DepthDetectorOpt = DepthDetectorChoice.image,
+    quiet: QuietOpt = False,
+) -> None:
+    from mcaptools.batch import expand_inputs, plan_jobs, run_batch
+
+    config = _pipeline_config(
+        camera,
+        lidar,
+        max_skew_ms,
+        max_range,
+        range_rows,
+        range_cols,
+        only_annotations,
+        detector,
+        device,
+        min_score,
+        person_class,
+        tile,
+        fusion,
+        stack,
+        depth_detector,
+    )
+    jobs = _guarded(lambda: plan_jobs(expand_inputs(inputs), out_dir))
+    with (
+        _batch_progress(quiet, [j.input_path.name for j in jobs]) as (on_frames, on_result),
+        _sigterm_interrupts(),
+    ):
+        report = _guarded(
+            lambda: run_batch(
+                jobs,
+                config,
+                workers=workers,
+                ray_address=ray,
+                force=force,
+                on_frames=on_frames,
+                on_result=on_result,
+            )
+        )
+    if not quiet:
+        _print_batch(report, out_dir)
+    for result in report.results:
+        if result.status in ("failed", "partial"):
+            what = "error" if result.status == "failed" else "warning"
+            where = (
+                ""
+                if result.message.startswith(str(result.input_path))
+                else (f"{result.input_path}: ")
+            )
+            _err().print(f"{what}: {where}{result.message}", markup=False, soft_wrap=True)
+    if report.interrupted:
+        _fail(
+            f"interrupted after {len(report.results)} of {len(jobs)} logs; no partial output "
+            "was written; rerun the same command to do the rest",
+            EXIT_FAILED,
+        )
+    if report.count("failed"):
+        raise typer.Exit(EXIT_FAILED)
+    if report.count("partial"):
+        raise typer.Exit(EXIT_PARTIAL)
+
+
+@contextmanager
+def _batch_progress(
+    quiet: bool, names: list[str]
+) -> Iterator[tuple[Callable[[int, int, int], None], Callable[[int, LogResult], None]]]:
+    """Bars over logs and each running log's frames on a terminal; else a line per log."""
+    if quiet:
+        yield (lambda i, d, t: None), (lambda i, r: None)
+        return
+    if not _err().is_terminal:
+
+        def line(index: int, result: LogResult) -> None:
+            if result.status == "skipped":
+                how = "up to date"
+            elif result.status == "failed":
+                how = f"{result.seconds:.1f} s"
+            else:
+                how = f"{result.frames} frames, {result.seconds:.1f} s"
+            _err().print(f"{result.status}: {result.input_path} ({how})", markup=False)
+
+        yield (lambda i, d, t: None), line
+        return
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, console=_err(), transient=True) as bar:
+        overall = bar.add_task("[bold]logs", total=len(names))
+        running: dict[int, TaskID] = {}
+
+        def frames(index: int, done: int, total: int) -> None:
+            if index not in running:
+                running[index] = bar.add_task(f"  {escape(names[index])}", total=total)
+            bar.update(running[index], completed=done, total=max(total, done))
+
+        def finished(index: int, result: LogResult) -> None:
+            if index in running:
+                bar.remove_task(running.pop(index))
+            bar.advance(overall)
+
+        yield frames, finished
+
+
+def _print_batch(report: BatchReport, out_dir: Path) -> None:
+    table = Table(title=f"mcaptools batch -> {out_dir}")
+    columns = ("done", "partial", "skipped", "failed", "frames", "time s", "logs/min")
+    for col in columns:
+        table.add_column(col, justify="right")
+    worked = len(report.results) - report.count("skipped")
+    per_min = 60 * worked / report.wall_s if report.wall_s > 0 else 0.0
+    table.add_row(
+        *(str(report.count(s)) for s in ("done", "partial", "skipped", "failed")),
+        str(report.frames),
+        f"{report.wall_s:.1f}",
+        f"{per_min:.1f}",
+    )
+    _out().print(table)
 
 
 @app.callback(invoke_without_command=True)

@@ -1,0 +1,245 @@
+"""`mcaptools batch`: many logs, local workers or Ray; skips what is done, survives failures."""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+from typer.testing import CliRunner
+
+from mcaptools.batch import (
+    BatchReport,
+    Job,
+    LogResult,
+    expand_inputs,
+    is_up_to_date,
+    plan_jobs,
+    run_batch,
+)
+from mcaptools.cli import annotate_app, app
+from mcaptools.errors import UsageError
+from mcaptools.pipeline import PipelineConfig
+from tests.logs import write_log
+
+runner = CliRunner(env={"COLUMNS": "200"})
+MCAPTOOLS = Path(sys.executable).parent / "mcaptools"
+DEPTH_ONLY = PipelineConfig(detector="none")
+
+
+def _logs(folder: Path, frames: tuple[int, ...] = (3, 4, 5)) -> list[Path]:
+    folder.mkdir(parents=True, exist_ok=True)
+    return [write_log(folder / f"log{i}.mcap", frames=n) for i, n in enumerate(frames)]
+
+
+def _batch(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [str(MCAPTOOLS), "batch", *args], capture_output=True, text=True, check=False
+    )
+
+
+def _statuses(report: BatchReport) -> list[str]:
+    return [r.status for r in report.results]
+
+
+def test_expand_inputs_takes_paths_folders_and_globs_once_each(tmp_path: Path) -> None:
+    a, b, c = _logs(tmp_path / "day", (2, 2, 2))
+    (tmp_path / "day" / "notes.txt").write_text("not a log")
+    deep = _logs(tmp_path / "day" / "sub", (2,))[0]
+    assert expand_inputs([str(tmp_path / "day")]) == [a, b, c]
+    assert expand_inputs([str(tmp_path / "day" / "**" / "*.mcap")]) == [a, b, c, deep]
+    assert expand_inputs([str(b), str(tmp_path / "day" / "log*.mcap")]) == [b, a, c]
+    with pytest.raises(UsageError, match="matches no file"):
+        expand_inputs([str(tmp_path / "*.bag")])
+    with pytest.raises(UsageError, match="no such file"):
+        expand_inputs([str(tmp_path / "missing.mcap")])
+
+
+def test_plan_names_outputs_after_inputs_and_refuses_clashes(tmp_path: Path) -> None:
+    (tmp_path / "x").mkdir()
+    (tmp_path / "y").mkdir()
+    a = write_log(tmp_path / "x" / "drive.mcap")
+    b = write_log(tmp_path / "y" / "drive.mcap")
+    jobs = plan_jobs([a], tmp_path / "out" / "new")
+    assert jobs == [Job(a, tmp_path / "out" / "new" / "drive.mcap")]
+    assert (tmp_path / "out" / "new").is_dir()
+    with pytest.raises(UsageError, match="would both write"):
+        plan_jobs([a, b], tmp_path / "out")
+    with pytest.raises(UsageError, match="own folder"):
+        plan_jobs([a], tmp_path / "x")
+
+
+def test_local_workers_annotate_like_ped_annotate_and_skip_what_is_done(
+    tmp_path: Path,
+) -> None:
+    logs = _logs(tmp_path / "in")
+    out = tmp_path / "out"
+    first = _batch(*map(str, logs), "--out-dir", str(out), "--workers", "2", "--detector", "none")
+    assert first.returncode == 0, first.stderr
+    assert "Traceback" not in first.stderr
+    for log in logs:
+        single = tmp_path / f"single_{log.name}"
+        result = runner.invoke(annotate_app, [str(log), str(single), "-q", "--detector", "none"])
+        assert result.exit_code == 0, result.output
+        assert (out / log.name).read_bytes() == single.read_bytes()
+    assert "done" in first.stdout and "12" in first.stdout  # 3 + 4 + 5 frames in the table
+    stamps = {p: p.stat().st_mtime_ns for p in out.iterdir()}
+
+    again = _batch(str(tmp_path / "in"), "--out-dir", str(out), "--detector", "none")
+    assert again.returncode == 0, again.stderr
+    assert again.stderr.count("skipped:") == 3
+    assert {p: p.stat().st_mtime_ns for p in out.iterdir()} == stamps
+
+    forced = _batch(str(logs[0]), "--out-dir", str(out), "--detector", "none", "--force")
+    assert forced.returncode == 0 and "done:" in forced.stderr
+    assert (out / logs[0].name).stat().st_mtime_ns != stamps[out / logs[0].name]
+
+
+def test_up_to_date_needs_same_input_options_and_version(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    log = write_log(tmp_path / "a.mcap", frames=3)
+    job = Job(log, tmp_path / "out" / "a.mcap")
+    (tmp_path / "out").mkdir()
+    assert not is_up_to_date(job, DEPTH_ONLY)
+    assert _statuses(run_batch([job], DEPTH_ONLY, workers=1)) == ["done"]
+    assert is_up_to_date(job, DEPTH_ONLY)
+    assert not is_up_to_date(job, PipelineConfig(detector="none", depth_max_range_m=40.0))
+    monkeypatch.setattr("mcaptools.io.record.__version__", "99.0")
+    assert not is_up_to_date(job, DEPTH_ONLY)
+    monkeypatch.undo()
+    assert is_up_to_date(job, DEPTH_ONLY)
+    write_log(log, frames=4)  # the same name, another recording
+    assert not is_up_to_date(job, DEPTH_ONLY)
+    job.output_path.write_bytes(b"not an mcap")  # a foreign file is redone, not trusted
+    assert not is_up_to_date(job, DEPTH_ONLY)
+
+
+def test_a_failing_log_is_reported_and_the_others_go_on(tmp_path: Path) -> None:
+    good = _logs(tmp_path / "in", (3, 3))
+    (tmp_path / "in" / "broken.mcap").write_text("hello")
+    truncated = write_log(tmp_path / "in" / "short.mcap", frames=6, chunk_size=4096)
+    data = truncated.read_bytes()
+    truncated.write_bytes(data[: len(data) * 2 // 3])
+    out = tmp_path / "out"
+    result = _batch(str(tmp_path / "in"), "--out-dir", str(out), "--detector", "none")
+    assert result.returncode == 1, result.stderr
+    assert "Traceback" not in result.stderr
+    assert f"error: {tmp_path / 'in' / 'broken.mcap'}: not an MCAP file" in result.stderr
+    assert f"warning: {truncated}: the file is unreadable after byte" in result.stderr
+    assert "frames before the break were processed" in result.stderr
+    assert sorted(p.name for p in out.iterdir()) == sorted([*(g.name for g in good), "short.mcap"])
+
+    only_partial = _batch(str(truncated), "--out-dir", str(out), "--detector", "none", "--force")
+    assert only_partial.returncode == 3, only_partial.stderr
+
+
+def test_a_dead_worker_fails_only_its_log(tmp_path: Path) -> None:
+    """A worker killed mid-log (say by the OOM killer) costs that log, not the batch."""
+    logs = _logs(tmp_path / "in", (60, 3, 3))
+    jobs = plan_jobs(logs, tmp_path / "out")
+    killed: list[int] = []
+
+    def kill_first(index: int, done: int, total: int) -> None:
+        if index == 0 and not killed and done < total:
+            for child in multiprocessing.active_children():
+                os.kill(child.pid or 0, signal.SIGKILL)
+                killed.append(child.pid or 0)
+
+    config = PipelineConfig(detector="none")
+    report = run_batch(jobs, config, workers=1, on_frames=kill_first)
+    assert killed, "the first log finished before it could be killed"
+    assert _statuses(report) == ["failed", "done", "done"]
+    assert "killed by signal 9" in report.results[0].message
+    assert not jobs[0].output_path.exists()
+    rerun = run_batch(jobs, config, workers=2)
+    assert _statuses(rerun) == ["done", "skipped", "skipped"]
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == sorted(p.name for p in logs)
+
+
+def test_interrupted_batch_resumes_with_what_is_left(tmp_path: Path) -> None:
+    logs = _logs(tmp_path / "in", (3, 40, 40, 40))
+    out = tmp_path / "out"
+    args = [str(MCAPTOOLS), "batch", str(tmp_path / "in"), "--out-dir", str(out)]
+    proc = subprocess.Popen(
+        [*args, "--workers", "1", "--detector", "none"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 60
+    while not (out / logs[0].name).exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 1, stderr
+    assert "interrupted after" in stderr and "rerun the same command" in stderr
+    assert "Traceback" not in stderr
+    done = sorted(p.name for p in out.iterdir())
+    assert logs[0].name in done and len(done) < len(logs)
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary file
+
+    rest = _batch(str(tmp_path / "in"), "--out-dir", str(out), "--detector", "none")
+    assert rest.returncode == 0, rest.stderr
+    assert rest.stderr.count("skipped:") == len(done)
+    assert rest.stderr.count("done:") == len(logs) - len(done)
+
+
+def test_batch_runs_the_detector_in_its_workers(tmp_path: Path) -> None:
+    (tmp_path / "in").mkdir()
+    log = write_log(tmp_path / "in" / "blob.mcap", frames=3, blob=(20, 10, 36, 44))
+    jobs = plan_jobs([log], tmp_path / "out")
+    report = run_batch(jobs, PipelineConfig(), workers=1)
+    assert _statuses(report) == ["done"], report.results[0].message
+    assert report.results[0].frames == 3
+    with jobs[0].output_path.open("rb") as f:
+        topics = [c.topic for _, c, _ in make_reader(f).iter_messages()]
+    assert topics.count("/camera/front/image/pedestrians/detections") == 3
+
+
+def test_bad_usage_exits_2(tmp_path: Path) -> None:
+    result = runner.invoke(app, ["batch", str(tmp_path / "*.mcap"), "--out-dir", str(tmp_path)])
+    assert result.exit_code == 2
+    assert result.output.strip().startswith("error: ") and "matches no file" in result.output
+
+
+def test_ray_started_in_the_test_runs_one_task_per_log(tmp_path: Path) -> None:
+    ray = pytest.importorskip("ray", reason="Ray is the cluster extra: pip install '.[cluster]'")
+    logs = _logs(tmp_path / "in")
+    (tmp_path / "in" / "broken.mcap").write_text("hello")
+    jobs = plan_jobs(expand_inputs([str(tmp_path / "in")]), tmp_path / "out")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        frames: list[tuple[int, int, int]] = []
+        report = run_batch(
+            jobs, DEPTH_ONLY, ray_address="auto", on_frames=lambda *e: frames.append(e)
+        )
+        assert ray.is_initialized()  # the batch leaves a Ray it did not start running
+    finally:
+        ray.shutdown()
+    assert _statuses(report) == ["failed", "done", "done", "done"]
+    assert "not an MCAP" in report.results[0].message
+    assert {(i, d) for i, d, t in frames if d == t} == {(1, 3), (2, 4), (3, 5)}
+    local = run_batch(plan_jobs(logs, tmp_path / "local"), DEPTH_ONLY, workers=1)
+    assert all(isinstance(r, LogResult) and r.status == "done" for r in local.results)
+    for log in logs:
+        assert (tmp_path / "out" / log.name).read_bytes() == (
+            tmp_path / "local" / log.name
+        ).read_bytes()
+
+
+def test_cli_ray_local_starts_a_private_ray(tmp_path: Path) -> None:
+    pytest.importorskip("ray", reason="Ray is the cluster extra: pip install '.[cluster]'")
+    logs = _logs(tmp_path / "in", (3, 3))
+    out = tmp_path / "out"
+    args = ("--out-dir", str(out), "--detector", "none", "--ray", "local", "--workers", "2")
+    result = _batch(str(tmp_path / "in"), *args)
+    assert result.returncode == 0, result.stderr
+    assert "Traceback" not in result.stderr
+    assert sorted(p.name for p in out.iterdir()) == [log.name for log in logs]
