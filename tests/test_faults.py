@@ -13,6 +13,7 @@ import sys
 import time
 import tracemalloc
 from collections.abc import Callable
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 from types import SimpleNamespace
@@ -94,10 +95,10 @@ def interrupt(src: Path, out: Path, sig: int, delay_s: float, *args: str) -> boo
     return hit
 
 
-def kill_at_size(src: Path, out: Path, size: int, *args: str) -> bool:
-    """Starts a run and SIGKILLs it once its temporary file holds `size` bytes (at once when
-    `size` is 0): a kill point in the output, whatever the machine's speed. Whether the kill
-    reached the run while it was writing."""
+def signal_at_size(src: Path, out: Path, size: int, *args: str, sig: int = signal.SIGKILL) -> bool:
+    """Starts a run and sends it `sig` once its temporary file holds `size` bytes (at once
+    when `size` is 0): a kill point in the output, whatever the machine's speed. Whether the
+    signal reached the run while it was writing."""
     proc = ped_annotate(src, out, *args)
     tmp = wait_for_partial(out, proc)
     deadline = time.monotonic() + WAIT_S
@@ -107,7 +108,7 @@ def kill_at_size(src: Path, out: Path, size: int, *args: str) -> bool:
                 break
         time.sleep(0.001)
     hit = tmp is not None and proc.poll() is None
-    proc.kill()
+    proc.send_signal(sig)
     proc.communicate(timeout=WAIT_S)
     return hit
 
@@ -122,15 +123,30 @@ def sim_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
+@dataclass(frozen=True)
+class Reference:
+    out: dict[str, bytes]
+    """Uninterrupted single-run outputs: "none" (depth only on the day sample log) and
+    "ssdlite" (the bundled detector on the simulated log)."""
+    write_s: dict[str, float]
+    """How long each wrote (from its temporary file's appearance to its exit)."""
+
+
+def run_timed(src: Path, out: Path, *args: str) -> tuple[bytes, float]:
+    proc = ped_annotate(src, out, *args)
+    assert wait_for_partial(out, proc) is not None
+    start = time.monotonic()
+    _, err = proc.communicate(timeout=WAIT_S)
+    assert proc.returncode == 0, err
+    return out.read_bytes(), time.monotonic() - start
+
+
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory: pytest.TempPathFactory, sim_log: Path) -> dict[str, bytes]:
-    """Uninterrupted single-run outputs: depth only on the day sample log, the bundled
-    detector on the simulated log."""
+def reference(tmp_path_factory: pytest.TempPathFactory, sim_log: Path) -> Reference:
     folder = tmp_path_factory.mktemp("reference")
-    return {
-        "none": run_ok(DAY, folder / "none.mcap", "--detector", "none"),
-        "ssdlite": run_ok(sim_log, folder / "ssdlite.mcap"),
-    }
+    none, none_s = run_timed(DAY, folder / "none.mcap", "--detector", "none")
+    ssdlite, ssdlite_s = run_timed(sim_log, folder / "ssdlite.mcap")
+    return Reference({"none": none, "ssdlite": ssdlite}, {"none": none_s, "ssdlite": ssdlite_s})
 
 
 def assert_valid_mcap(path: Path) -> None:
@@ -145,12 +161,10 @@ def assert_valid_mcap(path: Path) -> None:
 # --- determinism ---------------------------------------------------------------------------
 
 
-def test_two_uninterrupted_runs_give_the_same_bytes(
-    tmp_path: Path, reference: dict[str, bytes]
-) -> None:
+def test_two_uninterrupted_runs_give_the_same_bytes(tmp_path: Path, reference: Reference) -> None:
     """(With the bundled detector: the rerun in `test_sigkill_with_the_bundled_detector`.)"""
     again = run_ok(DAY, tmp_path / "out.mcap", "--detector", "none")
-    assert again == reference["none"]
+    assert again == reference.out["none"]
     assert_valid_mcap(tmp_path / "out.mcap")
 
 
@@ -158,42 +172,42 @@ def test_two_uninterrupted_runs_give_the_same_bytes(
 
 
 def test_sigkill_at_random_points_leaves_no_out_and_a_rerun_is_identical(
-    tmp_path: Path, reference: dict[str, bytes]
+    tmp_path: Path, reference: Reference
 ) -> None:
     out = tmp_path / "out.mcap"
     rng = random.Random(SEED)
     # kill points: as the temporary file appears, then at random sizes of the output
-    sizes = [0, *sorted(rng.randrange(len(reference["none"]) * 9 // 10) for _ in range(KILLS))]
+    sizes = [0, *sorted(rng.randrange(len(reference.out["none"]) * 9 // 10) for _ in range(KILLS))]
     for size in sizes:
-        assert kill_at_size(DAY, out, size, "--detector", "none"), f"kill at {size} B"
+        assert signal_at_size(DAY, out, size, "--detector", "none"), f"kill at {size} B"
         assert not out.exists()
     left = partials(tmp_path)
     assert left, "SIGKILL leaves the temporary file (nothing can remove it)"
     assert all(name.startswith(f".out.mcap.{host_tag()}.") for name in left), left
-    assert run_ok(DAY, out, "--detector", "none") == reference["none"]
+    assert run_ok(DAY, out, "--detector", "none") == reference.out["none"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.mcap"], (
         "the rerun removes the partial files of the killed runs"
     )
 
 
-def test_sigkill_leaves_an_earlier_out_as_it_was(
-    tmp_path: Path, reference: dict[str, bytes]
-) -> None:
+def test_sigkill_leaves_an_earlier_out_as_it_was(tmp_path: Path, reference: Reference) -> None:
     out = tmp_path / "out.mcap"
     out.write_bytes(b"an earlier OUT")
-    assert interrupt(DAY, out, signal.SIGKILL, 0.2, "--detector", "none")
+    assert signal_at_size(DAY, out, len(reference.out["none"]) // 2, "--detector", "none")
     assert out.read_bytes() == b"an earlier OUT"
 
 
 def test_sigkill_with_the_bundled_detector(
-    tmp_path: Path, reference: dict[str, bytes], sim_log: Path
+    tmp_path: Path, reference: Reference, sim_log: Path
 ) -> None:
     out = tmp_path / "out.mcap"
     rng = random.Random(SEED)
-    assert interrupt(sim_log, out, signal.SIGKILL, rng.uniform(0, 0.5))
+    # a random point of the detection run (kills are timed: its output is one small chunk)
+    delay_s = rng.uniform(0.1, 0.6) * reference.write_s["ssdlite"]
+    assert interrupt(sim_log, out, signal.SIGKILL, delay_s)
     assert not out.exists() and len(partials(tmp_path)) == 1
     rerun = run_ok(sim_log, out)
-    assert rerun == reference["ssdlite"], "an uninterrupted run gives the same bytes again"
+    assert rerun == reference.out["ssdlite"], "an uninterrupted run gives the same bytes again"
     assert_valid_mcap(out)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.mcap"]
 
@@ -202,11 +216,15 @@ def test_sigkill_with_the_bundled_detector(
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
-def test_sigterm_and_sigint_exit_1_and_leave_nothing(tmp_path: Path, sig: int) -> None:
+def test_sigterm_and_sigint_exit_1_and_leave_nothing(
+    tmp_path: Path, reference: Reference, sig: int
+) -> None:
     out = tmp_path / "out.mcap"
     proc = ped_annotate(DAY, out, "--detector", "none")
-    assert wait_for_partial(out, proc) is not None
-    time.sleep(0.2)
+    tmp = wait_for_partial(out, proc)
+    assert tmp is not None
+    while proc.poll() is None and tmp.stat().st_size < len(reference.out["none"]) // 3:
+        time.sleep(0.001)  # well into writing
     assert proc.poll() is None
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=WAIT_S)
@@ -285,18 +303,18 @@ def _run_together(jobs: list[tuple[Path, Path]]) -> list[subprocess.CompletedPro
 
 
 def test_two_runs_onto_one_out_at_once_give_one_complete_output(
-    tmp_path: Path, reference: dict[str, bytes]
+    tmp_path: Path, reference: Reference
 ) -> None:
     out = tmp_path / "out.mcap"
     for _ in range(2):
         results = _run_together([(DAY, out), (DAY, out)])
         assert [r.returncode for r in results] == [0, 0], [r.stderr for r in results]
-        assert out.read_bytes() == reference["none"]
+        assert out.read_bytes() == reference.out["none"]
         assert partials(tmp_path) == []
 
 
 def test_runs_of_two_inputs_onto_one_out_give_exactly_one_of_them(
-    tmp_path: Path, reference: dict[str, bytes]
+    tmp_path: Path, reference: Reference
 ) -> None:
     other = write_log(tmp_path / "other.mcap", frames=20)
     folder = tmp_path / "out"
@@ -308,7 +326,7 @@ def test_runs_of_two_inputs_onto_one_out_give_exactly_one_of_them(
         results = _run_together(order)
         assert [r.returncode for r in results] == [0, 0], [r.stderr for r in results]
         got = out.read_bytes()
-        assert got in (reference["none"], other_alone)
+        assert got in (reference.out["none"], other_alone)
         assert sorted(p.name for p in folder.iterdir()) == ["out.mcap"]
     assert_valid_mcap(out)
 
