@@ -18,6 +18,7 @@ import argparse
 import functools
 import os
 import platform
+import resource
 import shutil
 import sys
 import tempfile
@@ -51,16 +52,25 @@ class Row:
     wall: float
     logs: int
     frames: int
+    cpu: float | None
+    """CPU seconds of this process and its worker processes (None: Ray's are not ours)."""
 
 
-def timed(name: str, run: Callable[[], BatchReport]) -> Row:
-    start = time.perf_counter()
+def _cpu_s() -> float:
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)  # joined workers
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+def timed(name: str, run: Callable[[], BatchReport], ours: bool = True) -> Row:
+    start, cpu = time.perf_counter(), _cpu_s()
     report = run()
     wall = time.perf_counter() - start
+    cpu = _cpu_s() - cpu
     statuses = {r.status for r in report.results}
     if statuses != {"done"}:
         raise SystemExit(f"{name}: not every log was done: {[r.message for r in report.results]}")
-    return Row(name, wall, len(report.results), report.frames)
+    return Row(name, wall, len(report.results), report.frames, cpu if ours else None)
 
 
 def main() -> None:
@@ -97,6 +107,7 @@ def main() -> None:
                 timed(
                     f"Ray (local, {cores} CPUs)",
                     functools.partial(run_batch, jobs, config, ray_address="auto"),
+                    ours=False,
                 )
             )
             ray.shutdown()
@@ -109,12 +120,13 @@ def main() -> None:
         f"{default_workers(config, args.logs)}; date {time.strftime('%Y-%m-%d')}"
     )
     print()
-    print("| run | wall s | logs/min | frames/s | speed-up vs 1 worker |")
-    print("|---|---:|---:|---:|---:|")
+    print("| run | wall s | logs/min | frames/s | speed-up vs 1 worker | CPU s | cores busy |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
     for row in rows:
+        cpu = f"{row.cpu:.1f} | {row.cpu / row.wall:.2f}" if row.cpu is not None else "- | -"
         print(
             f"| {row.name} | {row.wall:.1f} | {60 * row.logs / row.wall:.1f} "
-            f"| {row.frames / row.wall:.1f} | {base / row.wall:.2f}x |"
+            f"| {row.frames / row.wall:.1f} | {base / row.wall:.2f}x | {cpu} |"
         )
     if ray_start is not None:
         print(f"\nRay start-up (ray.init of a local instance), not in the rows: {ray_start:.1f} s")
