@@ -30,6 +30,7 @@ from multiprocessing.context import SpawnContext, SpawnProcess
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
+from mcaptools import interrupt
 from mcaptools.errors import McapToolsError, OutputError, UsageError
 from mcaptools.io.record import read_run_record, run_record
 from mcaptools.pipeline import PipelineConfig, annotate_log
@@ -326,20 +327,15 @@ def _worker_main(
     SIGINT and is stopped by the parent's SIGTERM, which ends its log like an interrupt
     (the output's temporary file removed)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, _interrupt_once)
     try:
-        _limit_threads(threads, config)
-        while (item := jobs.recv()) is not None:
-            index, job = item
-            progress = _Throttle(functools.partial(_send_frames, events, index))
-            events.send(("result", index, run_one(job, config, progress)))
+        with interrupt.stop_on_signals((signal.SIGTERM,)):
+            _limit_threads(threads, config)
+            while (item := jobs.recv()) is not None:
+                index, job = item
+                progress = _Throttle(functools.partial(_send_frames, events, index))
+                events.send(("result", index, run_one(job, config, progress)))
     except (KeyboardInterrupt, EOFError):  # stopped, or the parent is gone
         pass
-
-
-def _interrupt_once(signum: int, frame: object) -> None:
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    raise KeyboardInterrupt
 
 
 def _send_frames(events: Connection, index: int, done: int, total: int) -> None:
@@ -367,6 +363,7 @@ def _run_local(
                 if worker.index is None and pending:
                     worker.index = pending.pop()
                     worker.jobs.send((worker.index, jobs[worker.index]))
+            interrupt.check()
             ready = set(connection.wait([w.events for w in pool], timeout=POLL_S))
             for worker in [w for w in pool if w.events in ready]:
                 if not _receive(worker, on_frames, record):
@@ -471,6 +468,7 @@ def _run_ray(
         refs = {task.remote(jobs[i], config, 1, progress, i): i for i in todo}
         try:
             while refs:
+                interrupt.check()
                 ready, _ = ray.wait(list(refs), num_returns=1, timeout=POLL_S)
                 for event in _ray_events(progress):
                     on_frames(event[1], event[2], event[3])

@@ -7,9 +7,7 @@ Exit codes (DESIGN.md): 0 done; 2 bad usage or unusable input (one line, no trac
 from __future__ import annotations
 
 import os
-import signal
 import sys
-import threading
 import traceback
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -32,6 +30,7 @@ from rich.table import Table
 
 from mcaptools import __version__
 from mcaptools.errors import InputError, McapToolsError, OutputError, UsageError
+from mcaptools.interrupt import stop_on_signals
 
 if TYPE_CHECKING:
     from mcaptools.batch import BatchReport, LogResult
@@ -80,24 +79,6 @@ def _guarded(work: Callable[[], T]) -> T:
             "(set MCAPTOOLS_DEBUG=1 for the traceback and report it)",
             EXIT_FAILED,
         )
-
-
-@contextmanager
-def _sigterm_interrupts() -> Iterator[None]:
-    """SIGTERM (kill, a scheduler stopping the job) interrupts like Ctrl-C, so the run cleans
-    up (no OUT, no temporary file) and exits 1 with one line, instead of dying mid-write."""
-    if threading.current_thread() is not threading.main_thread():
-        yield  # signal handlers can only be set from the main thread
-        return
-
-    def interrupt(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, interrupt)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 @contextmanager
@@ -389,7 +370,7 @@ def ped_annotate(
         stack,
         depth_detector,
     )
-    with _progress(quiet, "ped-annotate") as progress, _sigterm_interrupts():
+    with _progress(quiet, "ped-annotate") as progress, stop_on_signals():
         report = _guarded(lambda: annotate_log(input_path, output_path, config, progress))
     if not quiet:
         _print_report(report)
@@ -842,7 +823,7 @@ def batch(
     jobs = _guarded(lambda: plan_jobs(expand_inputs(inputs), out_dir))
     with (
         _batch_progress(quiet, [j.input_path.name for j in jobs]) as (on_frames, on_result),
-        _sigterm_interrupts(),
+        stop_on_signals(),
     ):
         report = _guarded(
             lambda: run_batch(

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from mcaptools import depth
+from mcaptools import depth, interrupt
 from mcaptools.detect import NO_DETECTOR, Detector, DetectorConfig
 from mcaptools.detect.tiling import detect_tiled
 from mcaptools.errors import InputError, UsageError
@@ -704,6 +704,7 @@ def _stream_through(run: _Run, progress: ProgressFn | None, total: int) -> None:
     stages, writer = run.stages, run.writer
     done = 0
     for item in stages.timed("read", run.reader.stream()):
+        interrupt.check()
         with stages("write"):
             writer.copy(item)
         pairs = run.route(item) if isinstance(item, RawMessage) else []

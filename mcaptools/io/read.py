@@ -47,6 +47,7 @@ from mcap.records import (
 )
 from mcap.stream_reader import StreamReader
 
+from mcaptools import interrupt
 from mcaptools.errors import DecodeError, InputError
 from mcaptools.io.bounded import bounded
 from mcaptools.io.decode import Decoded, Decoder, decoder_for
@@ -261,6 +262,7 @@ class LogReader:
         with self.path.open("rb") as f:
             # damage ends or skips part of the pass; the streaming pass reports it again
             for record, _ in self._records(f, note=True):
+                interrupt.check()  # a linear pass over a big unindexed log takes a while
                 if isinstance(record, Header):
                     survey.profile = record.profile
                 elif isinstance(record, Schema):
