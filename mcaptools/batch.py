@@ -334,7 +334,7 @@ def _worker_main(
                 index, job = item
                 progress = _Throttle(functools.partial(_send_frames, events, index))
                 events.send(("result", index, run_one(job, config, progress)))
-    except (KeyboardInterrupt, EOFError):  # stopped, or the parent is gone
+    except (KeyboardInterrupt, EOFError, BrokenPipeError):  # stopped, or the parent is gone
         pass
 
 

@@ -191,6 +191,36 @@ def test_interrupted_batch_resumes_with_what_is_left(tmp_path: Path) -> None:
     assert rest.stderr.count("done:") == len(logs) - len(done)
 
 
+def test_a_batch_killed_outright_is_finished_by_a_rerun(tmp_path: Path) -> None:
+    """SIGKILL of the batch and its workers (the OOM killer, a node lost): the rerun removes
+    what the killed runs left, keeps what they finished, and does the rest, byte for byte."""
+    logs = _logs(tmp_path / "in", (3, 40, 40, 40))
+    out = tmp_path / "out"
+    args = [str(MCAPTOOLS), "batch", str(tmp_path / "in"), "--out-dir", str(out)]
+    proc = subprocess.Popen(
+        [*args, "--workers", "2", "--detector", "none"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    deadline = time.monotonic() + 60
+    while not (out / logs[0].name).exists() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    finished = {p.name for p in out.iterdir() if not p.name.startswith(".")}
+    assert logs[0].name in finished and len(finished) < len(logs)
+
+    rest = _batch(str(tmp_path / "in"), "--out-dir", str(out), "--detector", "none")
+    assert rest.returncode == 0, rest.stderr
+    assert rest.stderr.count("skipped:") == len(finished)
+    assert sorted(p.name for p in out.iterdir()) == sorted(log.name for log in logs)
+    single = tmp_path / "single.mcap"
+    result = runner.invoke(annotate_app, [str(logs[-1]), str(single), "-q", "--detector", "none"])
+    assert result.exit_code == 0, result.output
+    assert (out / logs[-1].name).read_bytes() == single.read_bytes()
+
+
 def test_batch_runs_the_detector_in_its_workers(tmp_path: Path) -> None:
     (tmp_path / "in").mkdir()
     log = write_log(tmp_path / "in" / "blob.mcap", frames=3, blob=(20, 10, 36, 44))
