@@ -749,7 +749,7 @@ def batch(
     inputs: Annotated[
         list[str],
         typer.Argument(
-            metavar="INPUTS...",
+            metavar="INPUTS",
             help="Logs, folders (their *.mcap files) or globs such as 'logs/**/*.mcap' "
             "(quoted, so that the shell leaves ** to mcaptools).",
         ),
