@@ -84,8 +84,8 @@ def simulate(path: Path, frames: int) -> None:
 
 def shuffle_log(src: Path, dst: Path, block_s: float) -> None:
     """`src` with its messages' file order shuffled within blocks of `block_s` of log time."""
+    from logcopy import copying_writer
     from mcap.reader import make_reader
-    from mcap.writer import CompressionType, Writer
 
     if dst.exists():
         return
@@ -93,22 +93,9 @@ def shuffle_log(src: Path, dst: Path, block_s: float) -> None:
     rng = random.Random(SHUFFLE_SEED)
     with src.open("rb") as f:
         reader = make_reader(f)
-        summary = reader.get_summary()
-        assert summary is not None
         messages = [(channel.id, m) for _, channel, m in reader.iter_messages()]
         with dst.open("wb") as out:
-            w = Writer(out, compression=CompressionType.ZSTD)
-            w.start(profile=reader.get_header().profile, library="shuffled")
-            schemas = {
-                s.id: w.register_schema(s.name, s.encoding, s.data)
-                for s in summary.schemas.values()
-            }
-            channels = {
-                c.id: w.register_channel(
-                    c.topic, c.message_encoding, schemas.get(c.schema_id, 0), c.metadata
-                )
-                for c in summary.channels.values()
-            }
+            w, channels = copying_writer(reader, out, "shuffled")
             start = messages[0][1].log_time if messages else 0
             blocks: dict[int, list[int]] = {}
             for i, (_, m) in enumerate(messages):

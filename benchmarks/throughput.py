@@ -77,8 +77,8 @@ def run(code: str, src: Path, dst: Path) -> dict[str, float]:
 
 def repeat_log(src: Path, dst: Path, times: int) -> None:
     """`src` played `times` times in a row (times shifted by the log's length)."""
+    from logcopy import copying_writer
     from mcap.reader import make_reader
-    from mcap.writer import CompressionType, Writer
 
     with src.open("rb") as f:
         reader = make_reader(f)
@@ -87,18 +87,7 @@ def repeat_log(src: Path, dst: Path, times: int) -> None:
         span = summary.statistics.message_end_time - summary.statistics.message_start_time
         period = span + 100_000_000
         with dst.open("wb") as out:
-            w = Writer(out, compression=CompressionType.ZSTD)
-            w.start(profile=reader.get_header().profile, library="repeat")
-            schemas = {
-                s.id: w.register_schema(s.name, s.encoding, s.data)
-                for s in summary.schemas.values()
-            }
-            channels = {
-                c.id: w.register_channel(
-                    c.topic, c.message_encoding, schemas.get(c.schema_id, 0), c.metadata
-                )
-                for c in summary.channels.values()
-            }
+            w, channels = copying_writer(reader, out, "repeat")
             for k in range(times):
                 for schema, channel, m in reader.iter_messages():
                     static = channel.topic == "/tf_static"
