@@ -77,6 +77,8 @@ class LogResult:
     seconds: float = 0.0
     message: str = ""
     """Why it failed, or what part of the input was unreadable (partial)."""
+    warnings: tuple[str, ...] = ()
+    """What the run did without (a camera alone, late frames), as ped-annotate warns."""
 
 
 @dataclass
@@ -214,6 +216,7 @@ def run_one(
         report.frames,
         time.perf_counter() - start,
         message,
+        tuple(report.warnings),
     )
 
 

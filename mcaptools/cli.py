@@ -839,6 +839,8 @@ def batch(
     if not quiet:
         _print_batch(report, out_dir)
     for result in report.results:
+        for warning in result.warnings:
+            _err().print(f"warning: {warning}", markup=False)
         if result.status in ("failed", "partial"):
             what = "error" if result.status == "failed" else "warning"
             where = (

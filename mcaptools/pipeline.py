@@ -284,6 +284,8 @@ class _Run:
         self.calib_to_camera = {c: cam for cam, c in sensors.cameras.items() if c is not None}
         self.no_depth = {cam for cam, c in sensors.cameras.items() if c is None}
         """Cameras processed without depth: no calibration, or no transform from the LiDAR."""
+        self.uncalibrated: dict[str, str] = {}
+        """Cameras with frames before their first calibration: where it was missed."""
         for camera in sensors.cameras:
             report.cameras[camera] = CameraStats()
             if sensors.lidar is not None and sensors.cameras[camera] is None:
@@ -369,12 +371,15 @@ class _Run:
         stats = self.report.cameras[frame.topic]
         x_s: Float32Array | None = None
         lidar_to_camera: FloatArray | None = None
+        calib = None
         if pair.scan is not None and pair.skew_ns is not None:
             calib = self.calibration(frame)
-            lidar_to_camera = self.lidar_to_camera(frame, calib, pair.scan)
+            if calib is not None:
+                lidar_to_camera = self.lidar_to_camera(frame, calib, pair.scan)
         if pair.scan is None or pair.skew_ns is None or lidar_to_camera is None:
             stats.unpaired += int(self.sensors.lidar is not None)
         else:
+            assert calib is not None
             stats.paired += 1
             stats.skew.add(pair.skew_ns)
             with self.stages("depth"):
@@ -422,14 +427,41 @@ class _Run:
             self.report.warnings.append(f"{where}; detected on the camera alone, without depth")
             return None
 
-    def calibration(self, frame: Frame) -> CameraCalibration:
+    def calibration(self, frame: Frame) -> CameraCalibration | None:
+        """The camera's latest calibration. Before its first one (lost in a damaged chunk, or
+        recorded late) the run goes on without depth for the frame (a run that detects, on the
+        camera alone) and warns once; see `check_usable`."""
         topic = self.sensors.cameras[frame.topic]
         calib = self.calibrations.get(topic) if topic is not None else None
-        if calib is None:
-            raise InputError(
-                f"{self.survey.path}: camera {frame.topic} has no calibration "
-                f"message before t={frame.log_time_ns} ns"
+        if calib is None and topic is not None:
+            where = (
+                f"{self.survey.path}: camera {frame.topic} has no calibration message on "
+                f"{topic} before log time {frame.log_time_ns / NS_PER_S:.3f} s"
             )
+            if frame.topic not in self.uncalibrated:
+                self.uncalibrated[frame.topic] = where
+                until = "detected on the camera alone" if self.detector else "without depth"
+                self.report.warnings.append(f"{where}; its frames until one arrives are {until}")
+        return calib
+
+    def check_usable(self) -> None:
+        """A depth-only run that could make no depth image because no calibration ever
+        arrived has nothing to write: InputError (exit 2, no OUT)."""
+        if (
+            self.detector is None
+            and self.uncalibrated
+            and not any(c.paired for c in self.report.cameras.values())
+        ):
+            where = next(iter(self.uncalibrated.values()))
+            raise InputError(
+                f"{where}, nor after: no depth image could be made; record the camera's "
+                "calibration (CameraInfo or foxglove.CameraCalibration)"
+            )
+
+    def known_calibration(self, frame: Frame) -> CameraCalibration:
+        """The calibration of a frame that has depth (so one is known)."""
+        calib = self.calibration(frame)
+        assert calib is not None
         return calib
 
     def detect(
@@ -460,7 +492,7 @@ class _Run:
 
         up = _up_in(self.tree, scan.frame_id)
         return detect_geometric(
-            scan.points, lidar_to_camera, self.calibration(frame), up, GeometricConfig()
+            scan.points, lidar_to_camera, self.known_calibration(frame), up, GeometricConfig()
         )
 
     def write_depth(self, frame: Frame, x_s: Float32Array) -> None:
@@ -491,7 +523,7 @@ class _Run:
             return tracks, []
         state = self.trackers[frame.topic]
         positions = box_positions(
-            scan.points, lidar_to_camera, self.calibration(frame), tracks.xyxy
+            scan.points, lidar_to_camera, self.known_calibration(frame), tracks.xyxy
         )
         cubes = []
         ranges = tracks.range_m.copy()
@@ -667,6 +699,11 @@ def annotate_log(
                 raise
             raise InputError(f"{err}; besides, {'; '.join(report.lost(False))}") from err
         _record_losses(report, survey, reader)
+        try:
+            run.check_usable()
+        except InputError as err:
+            lost = report.lost(False)
+            raise InputError(f"{err}; besides, {'; '.join(lost)}" if lost else str(err)) from err
         if report.partial and report.frames == 0:  # nothing usable: no OUT
             raise InputError(
                 f"{in_path}: no camera frame could be read ({'; '.join(report.lost(False))}); "

@@ -101,7 +101,12 @@ class Outcome:
 
     @property
     def line(self) -> str:
+        """The one error line (exit 2), or the last warning line (exit 3: what was lost; the
+        warnings of what the run did without, one line each, come before it)."""
         lines = self.stderr.strip().splitlines()
+        if self.code == 3:
+            assert lines and all(x.startswith("warning: ") for x in lines), self.stderr
+            return lines[-1]
         assert len(lines) == 1, f"one line on stderr, got: {self.stderr!r}"
         return lines[0]
 
@@ -812,6 +817,26 @@ def test_every_calibration_undecodable(tmp_path: Path) -> None:
     assert o.code == 2, o.stderr
     assert str(src) in o.line and "no calibration message" in o.line
     assert "1 on /camera/front/camera_info" in o.line and "undecodable" in o.line
+
+
+def test_every_calibration_undecodable_with_a_detector(
+    tmp_path: Path, blob_detector: BlobDetector
+) -> None:
+    """The same log with a detector: every frame is detected on the camera alone (a warning
+    says why there is no depth), and the undecodable calibration makes it exit 3."""
+
+    def garbage(topic: str, i: int, data: bytes) -> bytes:
+        return b"\xff\xfe not a calibration" if topic.endswith("camera_info") else data
+
+    good = good_log(tmp_path / "good.mcap", blob=(20, 10, 30, 30))
+    src = rewrite(good, tmp_path / "in.mcap", edit=garbage)
+    o = run(src, detector="blobs")
+    assert o.code == 3, o.stderr
+    assert "no calibration message" in o.stderr and "camera alone" in o.stderr
+    assert "1 on /camera/front/camera_info" in o.line and "undecodable" in o.line
+    topics = o.topics()
+    assert topics[f"{CAMERA}/pedestrians/detections"] == FRAMES
+    assert topics[DEPTH] == 0
 
 
 def test_a_lidar_without_a_transform_depth_only(tmp_path: Path) -> None:

@@ -224,10 +224,13 @@ def test_a_batch_killed_outright_is_finished_by_a_rerun(tmp_path: Path) -> None:
 def test_batch_runs_the_detector_in_its_workers(tmp_path: Path) -> None:
     (tmp_path / "in").mkdir()
     log = write_log(tmp_path / "in" / "blob.mcap", frames=3, blob=(20, 10, 36, 44))
-    jobs = plan_jobs([log], tmp_path / "out")
+    loose = write_log(tmp_path / "in" / "no_tf.mcap", frames=2, with_transforms=False)
+    jobs = plan_jobs([log, loose], tmp_path / "out")
     report = run_batch(jobs, PipelineConfig(), workers=1)
-    assert _statuses(report) == ["done"], report.results[0].message
-    assert report.results[0].frames == 3
+    assert _statuses(report) == ["done", "done"], report.results[0].message
+    assert report.results[0].frames == 3 and report.results[0].warnings == ()
+    (warning,) = report.results[1].warnings  # what ped-annotate would have warned
+    assert "no transform from frame 'lidar_top'" in warning and "camera alone" in warning
     with jobs[0].output_path.open("rb") as f:
         topics = [c.topic for _, c, _ in make_reader(f).iter_messages()]
     assert topics.count("/camera/front/image/pedestrians/detections") == 3
