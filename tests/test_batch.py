@@ -18,6 +18,7 @@ from mcaptools.batch import (
     BatchReport,
     Job,
     LogResult,
+    default_workers,
     expand_inputs,
     is_up_to_date,
     plan_jobs,
@@ -276,3 +277,17 @@ def test_cli_ray_local_starts_a_private_ray(tmp_path: Path) -> None:
     assert result.returncode == 0, result.stderr
     assert "Traceback" not in result.stderr
     assert sorted(p.name for p in out.iterdir()) == [log.name for log in logs]
+
+
+def test_default_workers_fit_the_cores_and_the_free_memory(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2, 3}, raising=False)
+    monkeypatch.setattr("mcaptools.batch._available_memory", lambda: 64 << 30)
+    assert default_workers(PipelineConfig(), jobs=100) == 4  # the cores
+    assert default_workers(PipelineConfig(), jobs=3) == 3  # never more than the logs
+    monkeypatch.setattr("mcaptools.batch._available_memory", lambda: 5 << 29)  # 2.5 GiB
+    assert default_workers(PipelineConfig(), jobs=100) == 2  # 1 GiB a detecting worker
+    assert default_workers(DEPTH_ONLY, jobs=100) == 4  # 0.5 GiB a depth-only worker
+    monkeypatch.setattr("mcaptools.batch._available_memory", lambda: 1 << 28)
+    assert default_workers(PipelineConfig(), jobs=100) == 1  # at least one
