@@ -167,11 +167,18 @@ def is_up_to_date(job: Job, config: PipelineConfig) -> bool:
 
 def default_workers(config: PipelineConfig, jobs: int) -> int:
     """As many workers as cores, fewer when the memory available would not hold them."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    cores = _cores()
     per_worker = WORKER_MEMORY_DETECT if config.detects else WORKER_MEMORY_DEPTH
     available = _available_memory()
-    by_memory = available // per_worker if available is not None else cores or 1
-    return max(1, min(cores or 1, by_memory, jobs))
+    by_memory = available // per_worker if available is not None else cores
+    return max(1, min(cores, by_memory, jobs))
+
+
+def _cores() -> int:
+    """The cores this process may run on (its affinity, e.g. a container's share)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
 
 
 def _available_memory() -> int | None:
@@ -355,7 +362,7 @@ def _run_local(
 ) -> None:
     """`count` worker processes, a log at a time each; a dead worker fails its log only."""
     context = multiprocessing.get_context("spawn")
-    threads = max(1, (os.cpu_count() or 1) // count)
+    threads = max(1, _cores() // count)
     pending = list(reversed(todo))
     pool: list[_Worker] = []
     try:
