@@ -165,7 +165,7 @@ def test_a_dead_worker_fails_only_its_log(tmp_path: Path) -> None:
 
 
 def test_interrupted_batch_resumes_with_what_is_left(tmp_path: Path) -> None:
-    logs = _logs(tmp_path / "in", (3, 40, 40, 40))
+    logs = _logs(tmp_path / "in", (3, 300, 300, 300))
     out = tmp_path / "out"
     args = [str(MCAPTOOLS), "batch", str(tmp_path / "in"), "--out-dir", str(out)]
     proc = subprocess.Popen(
@@ -195,7 +195,7 @@ def test_interrupted_batch_resumes_with_what_is_left(tmp_path: Path) -> None:
 def test_a_batch_killed_outright_is_finished_by_a_rerun(tmp_path: Path) -> None:
     """SIGKILL of the batch and its workers (the OOM killer, a node lost): the rerun removes
     what the killed runs left, keeps what they finished, and does the rest, byte for byte."""
-    logs = _logs(tmp_path / "in", (3, 40, 40, 40))
+    logs = _logs(tmp_path / "in", (3, 600, 600, 600))
     out = tmp_path / "out"
     args = [str(MCAPTOOLS), "batch", str(tmp_path / "in"), "--out-dir", str(out)]
     proc = subprocess.Popen(
