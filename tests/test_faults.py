@@ -83,6 +83,10 @@ def wait_for_partial(out: Path, proc: subprocess.Popen[str]) -> Path | None:
     raise AssertionError("the run never started writing")
 
 
+MISSES = 4
+"""Timed kills that may land after a run finished (on a loaded machine), before giving up."""
+
+
 def interrupt(src: Path, out: Path, sig: int, delay_s: float, *args: str) -> bool:
     """Starts a run, sends `sig` `delay_s` after its temporary file appears; whether the
     signal reached the run while it was writing."""
@@ -204,7 +208,15 @@ def test_sigkill_with_the_bundled_detector(
     rng = random.Random(SEED)
     # a random point of the detection run (kills are timed: its output is one small chunk)
     delay_s = rng.uniform(0.1, 0.6) * reference.write_s["ssdlite"]
-    assert interrupt(sim_log, out, signal.SIGKILL, delay_s)
+    for _ in range(MISSES):
+        killed_writing = interrupt(sim_log, out, signal.SIGKILL, delay_s)
+        if not (out.exists() and not partials(tmp_path)):
+            break
+        # a loaded machine finished the run (renamed OUT, exiting) before the timed kill: no
+        # kill point of the run; try an earlier one
+        out.unlink()
+        delay_s /= 2
+    assert killed_writing
     assert not out.exists() and len(partials(tmp_path)) == 1
     rerun = run_ok(sim_log, out)
     assert rerun == reference.out["ssdlite"], "an uninterrupted run gives the same bytes again"
