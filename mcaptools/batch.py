@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 from mcaptools import interrupt
 from mcaptools.errors import McapToolsError, OutputError, UsageError
-from mcaptools.io.record import read_run_record, run_record
+from mcaptools.io.record import METADATA_NAME, RESULT_NAME, read_run_records, run_record
 from mcaptools.pipeline import PipelineConfig, annotate_log
 
 if TYPE_CHECKING:
@@ -76,7 +76,8 @@ class LogResult:
     frames: int = 0
     seconds: float = 0.0
     message: str = ""
-    """Why it failed, or what part of the input was unreadable (partial)."""
+    """Why it failed, or what part of the input was unreadable (partial, or skipped with an
+    output that is partial)."""
     warnings: tuple[str, ...] = ()
     """What the run did without (a camera alone, late frames), as ped-annotate warns."""
 
@@ -89,6 +90,11 @@ class BatchReport:
 
     def count(self, status: Status) -> int:
         return sum(r.status == status for r in self.results)
+
+    @property
+    def partial(self) -> bool:
+        """Some output, made now or before, lacks part of its input (exit 3)."""
+        return any(r.status in ("partial", "skipped") and r.message for r in self.results)
 
     @property
     def frames(self) -> int:
@@ -153,16 +159,22 @@ def plan_jobs(inputs: Sequence[Path], out_dir: Path) -> list[Job]:
 
 def is_up_to_date(job: Job, config: PipelineConfig) -> bool:
     """OUT exists with the record the same run would write (input, options, version)."""
+    return up_to_date_result(job, config) is not None
+
+
+def up_to_date_result(job: Job, config: PipelineConfig) -> dict[str, str] | None:
+    """The result record of OUT (what its run lost; empty if it has none) when OUT is up
+    to date; None when the log must be (re)done."""
     if not job.output_path.is_file():
-        return False
-    record = read_run_record(job.output_path)
-    if record is None:
-        return False
+        return None
+    records = read_run_records(job.output_path)
     try:
         expected = run_record(job.input_path, job.input_path.stat().st_size, config.to_dict())
     except OSError:
-        return False
-    return record == expected
+        return None
+    if records.get(METADATA_NAME) != expected:
+        return None
+    return records.get(RESULT_NAME, {})
 
 
 def default_workers(config: PipelineConfig, jobs: int) -> int:
@@ -293,10 +305,13 @@ def run_batch(
 
     todo: list[int] = []
     for index, job in enumerate(jobs):
-        if not force and is_up_to_date(job, config):
-            record(index, LogResult(job.input_path, job.output_path, "skipped"))
-        else:
+        done = None if force else up_to_date_result(job, config)
+        if done is None:
             todo.append(index)
+            continue
+        lost = done.get("lost", "") if done.get("status") == "partial" else ""
+        said = f"up to date from an earlier run, which found: {lost}" if lost else ""
+        record(index, LogResult(job.input_path, job.output_path, "skipped", message=said))
     frames = on_frames or (lambda i, d, t: None)
     report = BatchReport()
     try:

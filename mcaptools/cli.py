@@ -841,7 +841,7 @@ def batch(
     for result in report.results:
         for warning in result.warnings:
             _err().print(f"warning: {warning}", markup=False)
-        if result.status in ("failed", "partial"):
+        if result.status in ("failed", "partial") or result.message:
             what = "error" if result.status == "failed" else "warning"
             where = (
                 ""
@@ -857,7 +857,7 @@ def batch(
         )
     if report.count("failed"):
         raise typer.Exit(EXIT_FAILED)
-    if report.count("partial"):
+    if report.partial:
         raise typer.Exit(EXIT_PARTIAL)
 
 

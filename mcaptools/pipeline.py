@@ -710,7 +710,12 @@ def annotate_log(
                 "check that the file is complete, or copy it again from its source"
             )
         with stages("write"):
-            writer.finish()
+            writer.finish(
+                {
+                    "status": "partial" if report.partial else "done",
+                    "lost": "; ".join(report.lost()),
+                }
+            )
     report.warnings += _late_warnings(report, config.reorder)
     report.stage_s = stages.seconds
     report.output_bytes = out_path.stat().st_size

@@ -26,6 +26,7 @@ from mcaptools.batch import (
 )
 from mcaptools.cli import annotate_app, app
 from mcaptools.errors import UsageError
+from mcaptools.io.record import RESULT_NAME, read_run_records
 from mcaptools.pipeline import PipelineConfig
 from tests.logs import write_log
 
@@ -111,6 +112,7 @@ def test_up_to_date_needs_same_input_options_and_version(
     assert not is_up_to_date(job, DEPTH_ONLY)
     assert _statuses(run_batch([job], DEPTH_ONLY, workers=1)) == ["done"]
     assert is_up_to_date(job, DEPTH_ONLY)
+    assert read_run_records(job.output_path)[RESULT_NAME] == {"status": "done", "lost": ""}
     assert not is_up_to_date(job, PipelineConfig(detector="none", depth_max_range_m=40.0))
     monkeypatch.setattr("mcaptools.io.record.__version__", "99.0")
     assert not is_up_to_date(job, DEPTH_ONLY)
@@ -139,6 +141,11 @@ def test_a_failing_log_is_reported_and_the_others_go_on(tmp_path: Path) -> None:
 
     only_partial = _batch(str(truncated), "--out-dir", str(out), "--detector", "none", "--force")
     assert only_partial.returncode == 3, only_partial.stderr
+    kept = _batch(str(truncated), "--out-dir", str(out), "--detector", "none")
+    assert kept.returncode == 3, "a skipped partial output is still partial"
+    assert "skipped:" in kept.stderr and "earlier run, which found: the file is unreadable" in (
+        kept.stderr
+    )
 
 
 def test_a_dead_worker_fails_only_its_log(tmp_path: Path) -> None:

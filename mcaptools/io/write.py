@@ -40,7 +40,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from mcaptools import __version__
 from mcaptools.errors import OutputError
 from mcaptools.io.read import LogSurvey, RawAttachment, RawMessage, RawMetadata, StreamItem
-from mcaptools.io.record import METADATA_NAME, run_record
+from mcaptools.io.record import METADATA_NAME, RESULT_NAME, run_record
 
 CHUNK_SIZE = 1 << 20
 LIBRARY = f"mcaptools {__version__}"
@@ -277,9 +277,12 @@ class AnnotatedWriter:
     def queued(self) -> int:
         return len(self._heap)
 
-    def finish(self) -> None:
-        """Writes what is queued, the summary and the footer, and stops the writer thread."""
+    def finish(self, result: dict[str, str] | None = None) -> None:
+        """Writes what is queued, the run's `result` record (what it lost), the summary and
+        the footer, and stops the writer thread."""
         self.flush_before(None)
+        if result is not None:
+            self._worker.submit(0, self._writer.add_metadata, RESULT_NAME, result)
         self._worker.submit(0, self._writer.finish)
         self._worker.drain()
         self._worker.close()
