@@ -46,6 +46,23 @@ def _batch(*args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
+def _start_batch(folder: Path, out: Path, workers: int, first: str) -> subprocess.Popen[str]:
+    """A depth-only batch over `folder` in its own process group, returned once the output
+    of log `first` exists (or after 60 s)."""
+    options = ["--out-dir", str(out), "--workers", str(workers), "--detector", "none"]
+    proc = subprocess.Popen(
+        [str(MCAPTOOLS), "batch", str(folder), *options],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    deadline = time.monotonic() + 60
+    while not (out / first).exists() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    return proc
+
+
 def _statuses(report: BatchReport) -> list[str]:
     return [r.status for r in report.results]
 
@@ -174,16 +191,7 @@ def test_a_dead_worker_fails_only_its_log(tmp_path: Path) -> None:
 def test_interrupted_batch_resumes_with_what_is_left(tmp_path: Path) -> None:
     logs = _logs(tmp_path / "in", (3, 300, 300, 300))
     out = tmp_path / "out"
-    args = [str(MCAPTOOLS), "batch", str(tmp_path / "in"), "--out-dir", str(out)]
-    proc = subprocess.Popen(
-        [*args, "--workers", "1", "--detector", "none"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    deadline = time.monotonic() + 60
-    while not (out / logs[0].name).exists() and time.monotonic() < deadline:
-        time.sleep(0.05)
+    proc = _start_batch(tmp_path / "in", out, 1, logs[0].name)
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 1, stderr
@@ -204,18 +212,9 @@ def test_a_batch_killed_outright_is_finished_by_a_rerun(tmp_path: Path) -> None:
     what the killed runs left, keeps what they finished, and does the rest, byte for byte."""
     logs = _logs(tmp_path / "in", (3, 600, 600, 600))
     out = tmp_path / "out"
-    args = [str(MCAPTOOLS), "batch", str(tmp_path / "in"), "--out-dir", str(out)]
-    proc = subprocess.Popen(
-        [*args, "--workers", "2", "--detector", "none"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
-    )
-    deadline = time.monotonic() + 60
-    while not (out / logs[0].name).exists() and time.monotonic() < deadline:
-        time.sleep(0.02)
+    proc = _start_batch(tmp_path / "in", out, 2, logs[0].name)
     os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
+    proc.communicate()
     finished = {p.name for p in out.iterdir() if not p.name.startswith(".")}
     assert logs[0].name in finished and len(finished) < len(logs)
 
