@@ -211,12 +211,12 @@ def run_one(
     job: Job,
     config: PipelineConfig,
     on_frames: Callable[[int, int], None] | None = None,
-    detector: Detector | None = None,
 ) -> LogResult:
     """Annotates one log; every failure becomes a `failed` result (KeyboardInterrupt passes)."""
     start = time.perf_counter()
     try:
-        if detector is None and config.detects:
+        detector = None
+        if config.detects:
             detector = _cached_detector(
                 config.detector, config.detector_config, config.person_class
             )
