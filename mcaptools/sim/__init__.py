@@ -20,7 +20,7 @@ sees the world at its own stamp, and log times trail stamps by a small transport
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
@@ -336,22 +336,26 @@ def quaternion_xyzw(rot: FloatArray) -> FloatArray:
     return quat if quat[3] >= 0 else -quat
 
 
-def write_simulated_log(path: Path, config: SimConfig) -> SimSummary:
-    """Simulate and write the log to `path`; returns what was written."""
+def write_simulated_log(
+    path: Path, config: SimConfig, frames: Iterable[SimFrame] | None = None
+) -> SimSummary:
+    """Simulate and write the log to `path`; returns what was written. `frames` (default:
+    `simulate_frames(config)`) are the frames to write, e.g. frames a test has altered."""
     from mcaptools.io.logwriter import SensorLogWriter
 
     rig = _rig(config)
-    truth_count = 0
+    truth_count = written = 0
     with SensorLogWriter(path, config.encoding) as writer:
         writer.add_metadata(METADATA_NAME, _metadata(config))
         writer.write_transforms("/tf_static", static_transforms(config), START_NS)
         calib = rig.camera.calibration(config.camera_frame)
-        for frame in simulate_frames(config):
+        for frame in simulate_frames(config) if frames is None else frames:
             truth_count += len(frame.truth.boxes)
+            written += 1
             _write_frame(writer, frame, calib, config)
     return SimSummary(
         path=Path(path),
-        frames=config.frames,
+        frames=written,
         pedestrians=config.pedestrians,
         truth_boxes=truth_count,
         bytes=Path(path).stat().st_size,

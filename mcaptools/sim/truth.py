@@ -12,6 +12,11 @@ Visibility is measured from the renderer: pixels that show the pedestrian in the
 over the pixels it would cover in the image with nothing else there. Truncation by the image
 border is not occlusion. `range_m` is the distance from the camera's optical centre to the
 pedestrian's torso centre.
+
+Boxes and ranges are rounded to `TRUTH_DECIMALS` places: the geometry behind them (norms,
+matrix products, conic roots) rounds its last bit differently on other CPUs (an AMD EPYC gave
+17.347221520448713 m where an Intel Xeon gave 17.34722152044871), and truth is what every
+evaluation counts against, so it must be the same on any machine.
 """
 
 from __future__ import annotations
@@ -28,6 +33,11 @@ from mcaptools.types import Boxes, BoxSource, FloatArray
 
 #: Pixel-centre projection coordinates (u) sit half a pixel left of box coordinates (x).
 PIXEL_CENTRE_OFFSET = 0.5
+TRUTH_DECIMALS = 3
+"""Decimal places of truth boxes (pixels) and ranges (metres): a thousandth of a pixel and a
+millimetre, far below what any detector or LiDAR resolves, and far above the 1e-13 by which
+two CPUs' arithmetic differ (so a value lands on the other side of a rounding step with a
+chance of about 1e-10)."""
 
 
 @dataclass(frozen=True)
@@ -101,7 +111,8 @@ def truth_boxes(
         box = pedestrian_box(ped, camera, world_from_camera)
         if box is None or visibility < config.min_visibility:
             continue
-        rows.append((box, ped.ped_id, visibility, float(np.linalg.norm(ped.centre - origin))))
+        range_m = round(float(np.linalg.norm(ped.centre - origin)), TRUTH_DECIMALS)
+        rows.append((np.round(box, TRUTH_DECIMALS), ped.ped_id, visibility, range_m))
     if not rows:
         return Boxes.empty()
     return Boxes.create(

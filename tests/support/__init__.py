@@ -1,0 +1,1 @@
+"""Helpers the tests share: golden files, log comparison, digests of outputs."""

@@ -1,0 +1,140 @@
+"""The comparisons golden tests rest on: each passes what another CPU's last-bit rounding
+does and fails on a real change (tests/support/logcontent.py, digest.py, golden.py)."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from mcaptools.sim import SimConfig, SimFrame, simulate_frames, write_simulated_log
+from tests.support import golden
+from tests.support.digest import BoxTolerance, compare_box_rows
+from tests.support.logcontent import content_differences
+
+SMALL = SimConfig(seed=5, frames=2, width=160, height=96, pedestrians=3, lidar_beams=8)
+
+
+def _points(f: SimFrame, fn: Callable[[np.ndarray], np.ndarray]) -> SimFrame:
+    return replace(f, scan=replace(f.scan, points=fn(f.scan.points).astype(np.float32)))
+
+
+def _pixels(f: SimFrame, fn: Callable[[np.ndarray], np.ndarray]) -> SimFrame:
+    rgb = np.clip(fn(f.image.rgb.astype(np.int16)), 0, 255).astype(np.uint8)
+    return replace(f, image=replace(f.image, rgb=rgb))
+
+
+def _truth(f: SimFrame, dx_px: float) -> SimFrame:
+    boxes = f.truth.boxes.with_columns(xyxy=f.truth.boxes.xyxy + np.array([dx_px, 0, dx_px, 0]))
+    return replace(f, truth=replace(f.truth, boxes=boxes))
+
+
+def _one_pixel_up(rgb: np.ndarray) -> np.ndarray:
+    out = rgb.copy()
+    out[40, 80] += 1
+    return out
+
+
+ALTERATIONS: dict[str, tuple[Callable[[SimFrame], SimFrame], bool]] = {
+    # what another CPU may do: the same content
+    "points one float32 step": (lambda f: _points(f, lambda p: np.nextafter(p, np.inf)), True),
+    "one pixel one level": (lambda f: _pixels(f, _one_pixel_up), True),
+    # real changes
+    "truth 0.01 px right": (lambda f: _truth(f, 0.01), False),
+    "image 3 levels brighter": (lambda f: _pixels(f, lambda p: p + 3), False),
+    "points 2 cm forward": (lambda f: _points(f, lambda p: p + np.array([0.02, 0, 0])), False),
+    "camera stamp 1 ns later": (
+        lambda f: replace(f, image=replace(f.image, stamp_ns=f.image.stamp_ns + 1)),
+        False,
+    ),
+}
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[SimFrame]]:
+    frames = list(simulate_frames(SMALL))
+    path = tmp_path_factory.mktemp("ref") / "ref.mcap"
+    write_simulated_log(path, SMALL, frames)
+    return path, frames
+
+
+@pytest.mark.parametrize("name", list(ALTERATIONS))
+def test_log_content_passes_rounding_and_fails_real_changes(
+    tmp_path: Path, reference: tuple[Path, list[SimFrame]], name: str
+) -> None:
+    alter, same = ALTERATIONS[name]
+    path, frames = reference
+    write_simulated_log(tmp_path / "x.mcap", SMALL, [alter(f) for f in frames])
+    differences = content_differences(tmp_path / "x.mcap", path)
+    assert (differences == []) == same, differences
+
+
+def test_log_content_counts_messages(
+    tmp_path: Path, reference: tuple[Path, list[SimFrame]]
+) -> None:
+    path, frames = reference
+    write_simulated_log(tmp_path / "x.mcap", SMALL, frames[:1])
+    assert any("message counts differ" in d for d in content_differences(tmp_path / "x.mcap", path))
+
+
+ROW = [10.0, 20.0, 30.0, 60.0, 0.8, 3, 7, 12.5]
+"""A box row: x_min, y_min, x_max, y_max, score, source, track id, range."""
+
+
+def _rows(*boxes: list[Any]) -> list[dict[str, Any]]:
+    return [{"stamp_ns": 5, "boxes": list(boxes)}]
+
+
+def _moved(row: list[Any], **changes: float) -> list[Any]:
+    out = list(row)
+    for name, value in changes.items():
+        index = {"x": 0, "score": 4, "source": 5, "track": 6, "range": 7}[name]
+        out[index] = out[index] + value if name == "x" else value
+        if name == "x":
+            out[2] += value
+    return out
+
+
+@pytest.mark.parametrize(
+    ("got", "same"),
+    [
+        (_rows(_moved(ROW, x=1e-3)), True),  # another CPU: 25x what torch's paths differ by
+        (_rows(_moved(ROW, score=0.8 + 1e-5)), True),
+        (_rows(_moved(ROW, x=1.0)), False),  # one pixel
+        (_rows(_moved(ROW, x=0.1)), False),
+        (_rows(_moved(ROW, score=0.7)), False),
+        (_rows(_moved(ROW, source=4)), False),
+        (_rows(_moved(ROW, track=8)), False),
+        (_rows(_moved(ROW, range=12.6)), False),
+        (_rows(), False),  # a box lost
+        (_rows(ROW, _moved(ROW, x=200)), False),  # a box more
+    ],
+)
+def test_box_rows_pass_rounding_and_fail_real_changes(
+    got: list[dict[str, Any]], same: bool
+) -> None:
+    assert (compare_box_rows(got, _rows(ROW), BoxTolerance()) == []) == same
+
+
+def test_boxes_pair_in_any_order() -> None:
+    other = _moved(ROW, x=100)
+    assert compare_box_rows(_rows(other, ROW), _rows(ROW, other)) == []
+
+
+def test_regenerating_writes_the_file_and_fails(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(golden, "GOLDEN_DIR", tmp_path / "tests" / "golden")
+    monkeypatch.setenv(golden.UPDATE_ENV, "1")
+    with pytest.raises(pytest.fail.Exception, match="rerun without MCAPTOOLS_UPDATE_GOLDEN"):
+        golden.check_golden("x.json", {"a": [1, 2]}, golden.equal)
+    assert json.loads((tmp_path / "tests" / "golden" / "x.json").read_text()) == {"a": [1, 2]}
+    monkeypatch.delenv(golden.UPDATE_ENV)
+    golden.check_golden("x.json", {"a": [1, 2]}, golden.equal)
+    with pytest.raises(pytest.fail.Exception, match=r"/a\[1\]: 3, golden 2"):
+        golden.check_golden("x.json", {"a": [1, 3]}, golden.equal)
