@@ -30,7 +30,7 @@ from mcaptools.types import Boxes, BoxesMessage, CameraFrame, LidarScan, Transfo
 from tests.conftest import SAMPLE_LOGS
 from tests.doubles import BlobDetector
 from tests.logs import MS, OPTICAL, H, W, calibration, wall_points, write_log
-from tests.test_detection_end_to_end import boxes_of
+from tests.support.digest import boxes_messages
 
 runner = CliRunner(env={"COLUMNS": "200"})
 CAM = "/camera/front/image"
@@ -147,9 +147,9 @@ def test_tracks_against_truth_without_ids_fail_in_one_line(tmp_path: Path) -> No
 def test_day_sample_log_figures_match_direct_counts(tmp_path: Path) -> None:
     out = tmp_path / "day.mcap"
     annotate_log(SAMPLE_LOGS / "day_foxglove.mcap", out, PipelineConfig())
-    truth = {m.stamp_ns: m.boxes for m in boxes_of(out, "/pedestrians/truth")}
+    truth = {m.stamp_ns: m.boxes for m in boxes_messages(out, "/pedestrians/truth")}
     for channel in ("detections", "tracks"):
-        found = {m.stamp_ns: m.boxes for m in boxes_of(out, f"/pedestrians/{channel}")}
+        found = {m.stamp_ns: m.boxes for m in boxes_messages(out, f"/pedestrians/{channel}")}
         frames = [(found.get(s, Boxes.empty()), truth[s]) for s in sorted(truth)]
         direct = count([match_frame(b, t, ignore=ignored(t)) for b, t in frames])
         m = run_json(str(out), "--channel", channel)
@@ -161,7 +161,7 @@ def test_day_sample_log_figures_match_direct_counts(tmp_path: Path) -> None:
         curve = o["MR_FPPI"]["miss_rate"]
         assert (1 - curve[-1] if curve else 0.0) == pytest.approx(direct.recall)
         assert m["lighting"] == "day"
-    tracks = {m.stamp_ns: m.boxes for m in boxes_of(out, "/pedestrians/tracks")}
+    tracks = {m.stamp_ns: m.boxes for m in boxes_messages(out, "/pedestrians/tracks")}
     mot = evaluate(
         [
             TrackFrame(truth[s], tracks.get(s, Boxes.empty()), ignored(truth[s]))

@@ -18,7 +18,7 @@ from mcaptools.convert.mot import convert_mot
 from mcaptools.eval.mot import evaluate, pair_by_stamp
 from mcaptools.pipeline import PipelineConfig, annotate_log
 from tests.conftest import shared_data
-from tests.test_detection_end_to_end import boxes_of
+from tests.support.digest import boxes_messages
 
 IDF1_FLOOR = {"MOT17-04-FRCNN": 0.45, "MOT17-10-FRCNN": 0.42}
 MAX_ID_SWITCHES = 1
@@ -29,9 +29,9 @@ def test_tracks_keep_identities_on_mot17(tmp_path: Path, sequence: str) -> None:
     log, out = tmp_path / "in.mcap", tmp_path / "out.mcap"
     convert_mot(shared_data("mot17-mini", sequence), log)
     annotate_log(log, out, PipelineConfig())
-    truth = {m.stamp_ns: m.boxes for m in boxes_of(out, "/pedestrians/truth")}
-    ignore = {m.stamp_ns: m.boxes for m in boxes_of(out, "/pedestrians/truth_ignore")}
-    tracks = {m.stamp_ns: m.boxes for m in boxes_of(out, "/pedestrians/tracks")}
+    truth = {m.stamp_ns: m.boxes for m in boxes_messages(out, "/pedestrians/truth")}
+    ignore = {m.stamp_ns: m.boxes for m in boxes_messages(out, "/pedestrians/truth_ignore")}
+    tracks = {m.stamp_ns: m.boxes for m in boxes_messages(out, "/pedestrians/tracks")}
     metrics = evaluate(pair_by_stamp(truth, tracks, ignore))
     assert metrics.identity.idf1 >= IDF1_FLOOR[sequence], metrics.summary()
     assert metrics.clear.id_switches <= MAX_ID_SWITCHES, metrics.summary()
