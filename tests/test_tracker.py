@@ -20,7 +20,7 @@ from mcaptools.track.kalman import (
     xyxy_to_z,
     z_to_xyxy,
 )
-from mcaptools.track.tracker import Tracker, TrackerConfig, linear_assignment
+from mcaptools.track.tracker import CHI2_4DOF_99, Tracker, TrackerConfig, linear_assignment
 from mcaptools.types import Boxes, BoxSource, FloatArray
 
 FPS = 30.0
@@ -204,6 +204,73 @@ def test_low_score_boxes_keep_a_track_but_never_start_one() -> None:
     frames = [(rgb(walker(k)), NONE) for k in range(5)] + [(b, NONE) for b in low[5:]]
     outs = run(Tracker(cfg), iter(frames))
     assert ids(outs[-1]) == {1} and list(outs[-1].source) == [BoxSource.RGB]
+
+
+def test_a_strong_box_wins_its_track_over_a_weak_box_on_the_same_pedestrian() -> None:
+    """The rounds' order: the high-score round first. A strong and a weak box on one walker
+    (IoU 0.6 to each other) keep one id, and the track follows the strong box; were the weak
+    round first, it would take the track and the strong box would start a second one."""
+    frames = [(rgb(walker(k)), NONE) for k in range(5)]
+    for k in range(5, 15):
+        strong = rgb(walker(k), score=0.9)
+        weak = rgb(np.add(walker(k), [0, 15, 0, 15]).tolist(), score=0.3)  # IoU 0.74 to strong
+        frames.append((Boxes.concat([weak, strong]), NONE))
+    outs = run(Tracker(), iter(frames))
+    assert all(ids(o) == {1} for o in outs[1:]), [ids(o) for o in outs]
+    np.testing.assert_allclose(outs[-1].xyxy[0], walker(14), atol=1.0)
+    assert outs[-1].score[0] == pytest.approx(0.9)
+
+
+def test_the_weak_round_keeps_a_track_only_within_its_stricter_iou() -> None:
+    """A weak box (below high_score) updates an unmatched track only at IoU >= 0.5: at IoU
+    0.23 (above the strong round's 0.2) the track coasts, PREDICTED; at 0.74 it is seen, RGB."""
+    cfg = TrackerConfig(max_reported_misses=None)
+    for shift_px, source in ((25.0, BoxSource.PREDICTED), (6.0, BoxSource.RGB)):
+        frames = [(rgb(box(300, 300)), NONE) for _ in range(5)]
+        frames.append((rgb(box(300 + shift_px, 300), score=0.3), NONE))
+        outs = run(Tracker(cfg), iter(frames))
+        assert ids(outs[-1]) == {1} and list(outs[-1].source) == [source], shift_px
+
+
+def test_the_iou_floor_refuses_a_box_too_far_from_the_prediction() -> None:
+    """A strong box at IoU 0.14 with the track's prediction (< min_iou 0.2) does not update
+    it: the track coasts and the box starts a new id; at IoU 0.33 it updates the track."""
+    cfg = TrackerConfig(max_reported_misses=None, min_hits=1)
+    for shift_px, expected in ((30.0, {1, 2}), (20.0, {1})):
+        frames = [(rgb(box(300, 300)), NONE) for _ in range(5)]
+        frames.append((rgb(box(300 + shift_px, 300)), NONE))
+        outs = run(Tracker(cfg), iter(frames))
+        assert ids(outs[-1]) == expected, shift_px
+
+
+def test_the_mahalanobis_gate_refuses_a_box_of_the_wrong_size() -> None:
+    """A box at IoU 0.5 with the track but half its height is many sigmas off: with the gate
+    (CHI2_4DOF_99) it starts a new track, without it (the default) it updates the old one."""
+    half = [280.0, 250.0, 320.0, 300.0]  # the top half of box(300, 300)
+    frames = [(rgb(box(300, 300)), NONE) for _ in range(10)] + [(rgb(half), NONE)] * 2
+    gated = run(Tracker(TrackerConfig(mahalanobis_gate=CHI2_4DOF_99)), iter(frames))
+    plain = run(Tracker(), iter(frames))
+    assert ids(plain[-1]) == {1} and list(plain[-1].source) == [BoxSource.RGB]
+    by_id = dict(zip(gated[-1].track_id.tolist(), gated[-1].source.tolist(), strict=True))
+    assert by_id == {1: BoxSource.PREDICTED, 2: BoxSource.RGB}
+
+
+def test_flow_keeps_the_id_of_a_pedestrian_who_walks_on_unseen() -> None:
+    """Optical flow decides the id: a walker who stood still, then walks on unseen for 6
+    frames (flow measures 150 px/s) and reappears 35 px right (IoU 0.07 with where the
+    filter alone predicts him) keeps his id with flow, and gets a new one without."""
+    speed_px_s = 150.0
+    standing = [(rgb(box(300, 300)), NONE) for _ in range(10)]
+    seen_again = rgb(box(300 + speed_px_s * 6 / FPS + speed_px_s / FPS, 300))
+    for with_flow, expected in ((True, {1}), (False, {2})):
+        tracker = Tracker(TrackerConfig(max_reported_misses=None, min_hits=1))
+        run(tracker, iter(standing))
+        for k in range(10, 16):
+            flow = {1: (speed_px_s, 0.0)} if with_flow else None
+            tracker.update(k * FRAME_NS, NONE, NONE, flow)
+        flow = {1: (speed_px_s, 0.0)} if with_flow else None
+        out = tracker.update(16 * FRAME_NS, seen_again, NONE, flow)
+        assert ids(out.take(out.source == BoxSource.RGB)) == expected, with_flow
 
 
 def test_ids_count_from_one_per_tracker_and_are_never_reused() -> None:
