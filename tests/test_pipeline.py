@@ -281,3 +281,32 @@ def test_kalman_fusion_tracks_a_pedestrian_in_2d_and_3d(tmp_path: Path) -> None:
     assert entity.id == "1" and entity.frame_id == "lidar_top"
     assert entity.cubes[0].pose.position.x == pytest.approx(WALL_M, abs=0.05)
     assert entity.lifetime.nanos > 0
+
+
+@pytest.mark.parametrize("stack", ["vertical", "batch"])
+def test_depth_boxes_come_back_in_camera_pixels_where_the_lidar_points_are(
+    tmp_path: Path, stack: str
+) -> None:
+    """The detector sees the depth image below the camera image (vertical: its boxes are
+    moved up by the offset o = H) or as a second image (batch): either way a depth box lands
+    exactly around the LiDAR points that the depth channel shows, thickened by the view's
+    dilation. (The wall, 10 m away, is a bright blob in a 12 m grey view.)"""
+    src = write_log(tmp_path / "in.mcap", frames=3)
+    out = tmp_path / "out.mcap"
+    fusion = FusionConfig(stack=stack, depth_view_range_m=12.0)  # type: ignore[arg-type]
+    annotate_log(src, out, PipelineConfig(fusion=fusion), detector=BlobDetector())
+    depths = messages(out, "/camera/front/image/depth")
+    found = messages(out, "/camera/front/image/pedestrians/detections")
+    assert len(depths) == len(found) == 3
+    r = fusion.depth_dilate_px
+    for (_, d), (_, b) in zip(depths, found, strict=True):
+        image = RawImage.FromString(d)
+        rows, cols = np.nonzero(np.frombuffer(image.data, "<f4").reshape(H, W) > 0)
+        (box,) = PedestrianBoxes.FromString(b).boxes
+        assert box.source == PedestrianBox.DEPTH
+        assert (box.x_min, box.y_min, box.x_max, box.y_max) == (
+            max(cols.min() - r, 0),
+            max(rows.min() - r, 0),
+            min(cols.max() + 1 + r, W),
+            min(rows.max() + 1 + r, H),
+        )
