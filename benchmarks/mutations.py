@@ -1,0 +1,230 @@
+"""Deliberate breaks of central lines, and the tests that catch each (issue 14).
+
+    python benchmarks/mutations.py [--only NAME ...] [--pytest-args '...']
+
+Each mutation replaces one piece of the product's code in place (it must be found exactly once),
+runs the test suite (by default all of it but the batch, fault and fuzz files, which test what
+happens around the pipeline, not its lines), records which tests fail, and puts the file back,
+also on Ctrl-C or an error. Prints a Markdown table: the mutation, the tests that failed, and
+whether a pipeline-level test (one that runs ped-annotate on a log) was among them. A mutation
+no test catches is a hole in the suite; the script exits 1 if there is one. Run it from a clean
+checkout: it refuses files with uncommitted changes, so it can never lose work.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_PYTEST_ARGS = (
+    "-q -p no:cacheprovider --deselect tests/test_batch.py --deselect tests/test_faults.py "
+    "--deselect tests/test_fuzz.py"
+)
+PIPELINE_TESTS = (
+    "tests/test_pipeline_golden.py",
+    "tests/test_sample_logs.py",
+    "tests/test_pipeline.py",
+    "tests/test_detection_end_to_end.py",
+    "tests/test_eval.py",
+    "tests/test_tracking_mot17.py",
+    "tests/test_cli.py",
+    "tests/test_bad_input.py",
+    "tests/test_yolo.py",
+)
+"""Test files whose tests run ped-annotate (annotate_log or the CLI) on a whole log."""
+
+
+@dataclass(frozen=True)
+class Mutation:
+    name: str
+    what: str
+    path: str
+    old: str
+    new: str
+
+
+MUTATIONS = [
+    Mutation(
+        "rounds-swapped",
+        "association: the low-score (ByteTrack) round runs before the high-score one",
+        "mcaptools/track/tracker.py",
+        """        unmatched = self._associate(self._tracks, strong, BoxSource.RGB, cfg.min_iou)
+        if cfg.low_score_min_iou < 1.0:
+            rest = [t for t in self._tracks if not t.seen_by]
+            self._associate(rest, weak, BoxSource.RGB, cfg.low_score_min_iou)
+""",
+        """        if cfg.low_score_min_iou < 1.0:
+            self._associate(self._tracks, weak, BoxSource.RGB, cfg.low_score_min_iou)
+        rest = [t for t in self._tracks if not t.seen_by]
+        unmatched = self._associate(rest, strong, BoxSource.RGB, cfg.min_iou)
+""",
+    ),
+    Mutation(
+        "weak-round-loose-iou",
+        "association: the low-score round takes the high-score round's IoU floor",
+        "mcaptools/track/tracker.py",
+        "self._associate(rest, weak, BoxSource.RGB, cfg.low_score_min_iou)",
+        "self._associate(rest, weak, BoxSource.RGB, cfg.min_iou)",
+    ),
+    Mutation(
+        "no-mahalanobis-gate",
+        "association: the Mahalanobis gate lets every box through",
+        "mcaptools/track/tracker.py",
+        "    if math.isinf(threshold):\n",
+        "    if True:\n",
+    ),
+    Mutation(
+        "birth-any-score",
+        "association: every unmatched high-score box starts a track (birth_score ignored)",
+        "mcaptools/track/tracker.py",
+        "born = unmatched[strong.score[unmatched] >= cfg.birth_score]",
+        "born = unmatched",
+    ),
+    Mutation(
+        "flow-ignored",
+        "flow: the tracker drops the optical-flow velocities",
+        "mcaptools/track/tracker.py",
+        "self._apply_flow(stamp_ns, flow or {})",
+        "self._apply_flow(stamp_ns, {})",
+    ),
+    Mutation(
+        "flow-axes-swapped",
+        "flow: vx and vy of the measured flow are swapped on the way to the tracker",
+        "mcaptools/track/camera.py",
+        "flow = {i: (float(v[k, 0]), float(v[k, 1]))",
+        "flow = {i: (float(v[k, 1]), float(v[k, 0]))",
+    ),
+    Mutation(
+        "depth-offset-plus-one",
+        "fusion: depth boxes of the stacked image are moved up by o + 1 instead of o",
+        "mcaptools/fuse.py",
+        "moved = low.xyxy - np.array([0.0, offset, 0.0, offset])",
+        "moved = low.xyxy - np.array([0.0, offset + 1, 0.0, offset + 1])",
+    ),
+    Mutation(
+        "split-by-top-edge",
+        "fusion: a stacked box belongs to the half its top edge (not its centre) lies in",
+        "mcaptools/fuse.py",
+        "top = centre_y < offset",
+        "top = boxes.xyxy[:, 1] < offset",
+    ),
+    Mutation(
+        "farthest-wins",
+        "depth: the farthest point wins a pixel instead of the nearest",
+        "mcaptools/depth.py",
+        """    image[flat_index] = np.inf
+    np.minimum.at(image, flat_index, value.astype(np.float32, copy=False))""",
+        """    image[flat_index] = -np.inf
+    np.maximum.at(image, flat_index, value.astype(np.float32, copy=False))""",
+    ),
+    Mutation(
+        "projection-truncates",
+        "depth: a point's column is truncated instead of rounded to the nearest pixel",
+        "mcaptools/depth.py",
+        "col = np.floor((q @ M[0, :3] + M[0, 3]) / w + 0.5)",
+        "col = np.floor((q @ M[0, :3] + M[0, 3]) / w)",
+    ),
+    Mutation(
+        "copy-publish-time",
+        "copy: a copied message's publish time becomes its log time",
+        "mcaptools/io/write.py",
+        "_INPUT, channel_id, item.log_time_ns, item.publish_time_ns, item.sequence, item.data",
+        "_INPUT, channel_id, item.log_time_ns, item.log_time_ns, item.sequence, item.data",
+    ),
+    Mutation(
+        "copy-sequence",
+        "copy: a copied message loses its sequence number",
+        "mcaptools/io/write.py",
+        "_INPUT, channel_id, item.log_time_ns, item.publish_time_ns, item.sequence, item.data",
+        "_INPUT, channel_id, item.log_time_ns, item.publish_time_ns, 0, item.data",
+    ),
+    Mutation(
+        "copy-no-metadata",
+        "copy: the input's metadata records are not copied",
+        "mcaptools/io/write.py",
+        "            self._worker.submit(0, self._writer.add_metadata, item.name, item.metadata)",
+        "            pass",
+    ),
+    Mutation(
+        "copy-no-attachments",
+        "copy: the input's attachments are not copied",
+        "mcaptools/io/write.py",
+        "        elif isinstance(item, RawAttachment):\n",
+        "        elif isinstance(item, RawAttachment) and False:\n",
+    ),
+]
+
+
+def _dirty(path: Path) -> bool:
+    status = subprocess.run(
+        ["git", "status", "--porcelain", "--", str(path)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return bool(status.stdout.strip())
+
+
+FAILED_LINE = re.compile(r"^(?:FAILED|ERROR) (tests/[^:\s]+)(::\S+)?", re.MULTILINE)
+
+
+def run_mutation(m: Mutation, pytest_args: str) -> tuple[list[str], float]:
+    """The failing test ids under mutation `m`, and the seconds the run took."""
+    path = REPO / m.path
+    original = path.read_text()
+    if original.count(m.old) != 1:
+        raise SystemExit(f"{m.name}: the code to mutate is not found exactly once in {m.path}")
+    started = time.perf_counter()
+    try:
+        path.write_text(original.replace(m.old, m.new))
+        result = subprocess.run(
+            [sys.executable, "-m", "pytest", "-rfE", *shlex.split(pytest_args)],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+        )
+    finally:
+        path.write_text(original)
+    failed = sorted({f"{f}{t}" for f, t in FAILED_LINE.findall(result.stdout)})
+    if result.returncode not in (0, 1):  # 1: tests failed; else the run itself broke
+        failed.append(f"(pytest exited {result.returncode})")
+    return failed, time.perf_counter() - started
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", nargs="*", help="names of the mutations to run")
+    parser.add_argument("--pytest-args", default=DEFAULT_PYTEST_ARGS)
+    args = parser.parse_args()
+    chosen = [m for m in MUTATIONS if not args.only or m.name in args.only]
+    dirty = sorted({m.path for m in chosen if _dirty(REPO / m.path)})
+    if dirty:
+        raise SystemExit(f"uncommitted changes in {', '.join(dirty)}: commit or stash them first")
+    print("| mutation | what it breaks | tests failing | pipeline-level | s |")
+    print("|---|---|---|---|---:|")
+    holes = 0
+    for m in chosen:
+        failed, seconds = run_mutation(m, args.pytest_args)
+        files = sorted({f.split("::")[0] for f in failed})
+        pipeline = [f for f in failed if f.split("::")[0] in PIPELINE_TESTS]
+        holes += not failed
+        named = "; ".join(f.removeprefix("tests/") for f in failed[:4])
+        more = f" (+{len(failed) - 4} more)" if len(failed) > 4 else ""
+        print(
+            f"| {m.name} | {m.what} | {len(failed)} in {len(files)} files: {named}{more} | "
+            f"{len(pipeline)} | {seconds:.0f} |",
+            flush=True,
+        )
+    return 1 if holes else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
