@@ -18,6 +18,14 @@ class UsageError(McapToolsError):
 class InputError(McapToolsError):
     """The input log cannot be used (exit 2): not an MCAP, no camera, no LiDAR, ..."""
 
+    def __init__(self, message: str, missing: str | None = None) -> None:
+        super().__init__(message)
+        self.missing = missing
+        """For an input that lacks what the run needs (a camera, a calibration, a transform):
+        what, and what that means for the run, without the file's name or what to do. Where
+        part of the file could not be read, that may be why: the message then says first
+        what was damaged, and this after it."""
+
 
 class DecodeError(McapToolsError):
     """One message could not be decoded; the reader skips and counts it."""

@@ -21,6 +21,7 @@ from mcaptools.detect.tiling import detect_tiled
 from mcaptools.errors import InputError, UsageError
 from mcaptools.fuse import FrameDetections, FusionConfig, detect_both, frame_detections
 from mcaptools.io import protos
+from mcaptools.io.breaks import Break
 from mcaptools.io.decode import Decoded
 from mcaptools.io.read import LogReader, LogSurvey, RawMessage, ReorderConfig
 from mcaptools.io.sync import ScanMatcher, SyncConfig, SyncedPair, TransformTree
@@ -131,7 +132,8 @@ class RunReport:
     decode_errors: dict[str, int] = field(default_factory=dict)
     decode_reasons: dict[str, str] = field(default_factory=dict)
     """The first decode error of each topic with errors."""
-    truncated: str | None = None
+    stop: Break | None = None
+    """Where the input broke off (the frames before it were processed), or None."""
     damage: list[str] = field(default_factory=list)
     """Damaged chunks and the like (`LogReader.damage`), a phrase each."""
     warnings: list[str] = field(default_factory=list)
@@ -147,15 +149,15 @@ class RunReport:
     @property
     def partial(self) -> bool:
         """Part of the input was unreadable (exit 3)."""
-        return self.truncated is not None or bool(self.decode_errors) or bool(self.damage)
+        return self.stop is not None or bool(self.decode_errors) or bool(self.damage)
 
     def lost(self, processed: bool = True) -> list[str]:
         """What part of the input was unreadable, a phrase each (for the exit-3 warning;
         `processed`: say that the frames before a break were processed)."""
         out = []
-        if self.truncated:
-            done = "; frames before the break were processed" if processed else ""
-            out.append(f"the file is {self.truncated}{done}")
+        if self.stop is not None:
+            done = "; the frames before the break were processed" if processed else ""
+            out.append(f"{self.stop}{done}")
         out += self.damage
         if self.decode_errors:
             out.append(
@@ -194,7 +196,8 @@ def select_sensors(
         if calib is not None or camera_only:
             chosen[topic] = calib
         elif cameras and lidar_required:
-            raise InputError(f"{survey.path}: camera {topic} has no calibration topic ({found})")
+            lack = f"camera {topic} has no calibration topic ({found})"
+            raise InputError(f"{survey.path}: {lack}", f"{lack}, so no depth image can be made")
         elif cameras:
             chosen[topic] = None
     if not chosen and not lidar_required:
@@ -202,7 +205,8 @@ def select_sensors(
     if not chosen:
         raise InputError(
             f"{survey.path}: no camera with a calibration ({found}); "
-            "a camera needs CameraInfo or CameraCalibration beside its images"
+            "a camera needs CameraInfo or CameraCalibration beside its images",
+            f"no camera has a calibration ({found}), so there is nothing to annotate",
         )
     if lidar is not None and lidar not in scans:
         raise UsageError(f"{survey.path}: --lidar {lidar} is not a point-cloud topic ({found})")
@@ -212,7 +216,9 @@ def select_sensors(
         if not scans and lidar_required:
             raise InputError(
                 f"{survey.path}: no LiDAR ({found}); a run without a detector makes depth "
-                "images only, and needs one"
+                "images only, and needs one",
+                f"there is no LiDAR ({found}), which a run without a detector needs: it makes "
+                "depth images only",
             )
         lidar = scans[0] if scans else None
     return Sensors(chosen, lidar)
@@ -417,12 +423,11 @@ class _Run:
             with self.stages("depth"):
                 return self.tree.lookup(calib.frame_id or frame.frame_id, scan.frame_id)
         except InputError as err:
-            where = (
-                f"{self.survey.path}: camera {frame.topic} at log time "
-                f"{frame.log_time_ns / NS_PER_S:.3f} s: {err}"
-            )
+            at = f"camera {frame.topic} at log time {frame.log_time_ns / NS_PER_S:.3f} s"
+            where = f"{self.survey.path}: {at}: {err}"
             if self.detector is None:
-                raise InputError(where) from err
+                lack = f"{at}: {err.missing or err}, so no depth image can be made"
+                raise InputError(where, lack) from err
             self.no_depth.add(frame.topic)
             self.report.warnings.append(f"{where}; detected on the camera alone, without depth")
             return None
@@ -452,10 +457,12 @@ class _Run:
             and self.uncalibrated
             and not any(c.paired for c in self.report.cameras.values())
         ):
-            where = next(iter(self.uncalibrated.values()))
+            topic, where = next(iter(self.uncalibrated.items()))
             raise InputError(
                 f"{where}, nor after: no depth image could be made; record the camera's "
-                "calibration (CameraInfo or foxglove.CameraCalibration)"
+                "calibration (CameraInfo or foxglove.CameraCalibration)",
+                f"camera {topic} has no calibration message it can decode on "
+                f"{self.sensors.cameras[topic]}, so no depth image could be made",
             )
 
     def known_calibration(self, frame: Frame) -> CameraCalibration:
@@ -666,10 +673,10 @@ def annotate_log(
         survey = reader.survey()
     try:
         sensors = select_sensors(survey, config.cameras, config.lidar, config.needs_lidar)
-    except InputError as err:  # say what the survey could not read, if anything
+    except InputError as err:  # what the survey could not read first: it may be why
         if not reader.survey_damage:
             raise
-        raise InputError(f"{err}; besides, {'; '.join(reader.survey_damage)}") from err
+        raise _damage_first(in_path, reader.survey_damage, reader.survey_stop, err) from err
     if detector is None and config.detects:
         from mcaptools.detect.loader import load_detector
 
@@ -682,6 +689,8 @@ def annotate_log(
         mixed_encodings=survey.profile == "ros2" and not config.only_annotations,
         input_bytes=survey.size_bytes,
     )
+    if reader.lost_summary is not None:
+        report.warnings.append(f"{in_path}: {_lost_summary(reader.lost_summary)}")
     total = sum(survey.count(c) for c in sensors.cameras)
     run_info = RunInfo(in_path, survey.size_bytes, config.to_dict())
     with (
@@ -693,22 +702,23 @@ def annotate_log(
         run = _Run(reader, survey, sensors, config, writer, report, stages, detector)
         try:
             _stream_through(run, progress, total)
-        except InputError as err:  # unusable after all: say what else was wrong with the file
+        except InputError as err:  # unusable after all: what could not be read first
             _record_losses(report, survey, reader)
             if not report.partial:
                 raise
-            raise InputError(f"{err}; besides, {'; '.join(report.lost(False))}") from err
+            raise _damage_first(in_path, report.lost(False), report.stop, err) from err
         _record_losses(report, survey, reader)
         try:
             run.check_usable()
+            if report.partial and report.frames == 0:  # nothing usable: no OUT
+                raise InputError(
+                    f"{in_path}: no camera frame could be read",
+                    "no camera frame could be read, so there is nothing to annotate",
+                )
         except InputError as err:
-            lost = report.lost(False)
-            raise InputError(f"{err}; besides, {'; '.join(lost)}" if lost else str(err)) from err
-        if report.partial and report.frames == 0:  # nothing usable: no OUT
-            raise InputError(
-                f"{in_path}: no camera frame could be read ({'; '.join(report.lost(False))}); "
-                "check that the file is complete, or copy it again from its source"
-            )
+            if not report.partial:
+                raise
+            raise _damage_first(in_path, report.lost(False), report.stop, err) from err
         with stages("write"):
             writer.finish(
                 {
@@ -737,7 +747,7 @@ def _record_losses(report: RunReport, survey: LogSurvey, reader: LogReader) -> N
     """What of the input the survey and the stream could not read, into `report`."""
     report.decode_errors = _merge_counts(survey.decode_errors, reader.decode_errors)
     report.decode_reasons = {t: reader.decode_reasons[t] for t in report.decode_errors}
-    report.truncated = reader.truncated
+    report.stop = reader.stop
     report.damage = reader.damage()
 
 
@@ -762,6 +772,35 @@ def _stream_through(run: _Run, progress: ProgressFn | None, total: int) -> None:
         done += 1
     if progress is not None:
         progress(done, total)
+
+
+def _damage_first(path: Path, damage: list[str], stop: Break | None, err: InputError) -> InputError:
+    """The error for an input found unusable (`err`) when part of it could not be read
+    (`damage`, a phrase each; `stop`: where the read broke off, if it did): the damage first,
+    since it may be why, then what that left the run without, then what to do."""
+    if err.missing is None:  # not a lack that damage would explain (several LiDARs, ...)
+        return InputError(f"{err}; the file is damaged too: {'; '.join(damage)}")
+    return InputError(f"{path}: {'; '.join(damage)}; {_damage_consequence(damage, stop, err)}")
+
+
+def _damage_consequence(damage: list[str], stop: Break | None, err: InputError) -> str:
+    """What the damage left the run without, and what to do: 'before the break, no camera
+    ...; copy it again from its source ...'."""
+    where = "before the break" if stop is not None and len(damage) == 1 else "in what was read"
+    if stop is not None and stop.cut_short:
+        advice = "check that the copy is complete, or copy it again from its source"
+    elif stop is not None:
+        advice = "check that it is a drive log recorded as MCAP, or copy it again from its source"
+    else:
+        advice = "copy it again from its source"
+    return f"{where}, {err.missing}; {advice}"
+
+
+def _lost_summary(stop: Break) -> str:
+    return (
+        f"{stop}; that is after its data section: its summary (the index) could not be "
+        "used; every message was read"
+    )
 
 
 def _merge_counts(a: dict[str, int], b: dict[str, int]) -> dict[str, int]:
@@ -822,7 +861,11 @@ def inspect_log(in_path: Path, sync: SyncConfig) -> LogInfo:
     try:
         sensors = select_sensors(survey, (), None, lidar_required=False)
     except (InputError, UsageError) as err:
-        return LogInfo(survey, None, str(err).split(": ", 1)[-1], damage=reader.survey_damage)
+        damage = reader.survey_damage
+        problem = str(err).split(": ", 1)[-1]
+        if damage and isinstance(err, InputError) and err.missing is not None:
+            problem = _damage_consequence(damage, reader.survey_stop, err)
+        return LogInfo(survey, None, problem, damage=damage + _summary_note(reader))
     log = LogInfo(survey, sensors, None)
     log.cameras = {c: CameraStats() for c in sensors.cameras}
     matcher: ScanMatcher[Frame] = ScanMatcher(sync)
@@ -844,8 +887,12 @@ def inspect_log(in_path: Path, sync: SyncConfig) -> LogInfo:
     _count_pairs(log, matcher.finish())
     lost = RunReport(in_path, in_path, sensors)  # for its phrases
     _record_losses(lost, survey, reader)
-    log.damage = lost.lost(processed=False)
+    log.damage = lost.lost(processed=False) + _summary_note(reader)
     return log
+
+
+def _summary_note(reader: LogReader) -> list[str]:
+    return [_lost_summary(reader.lost_summary)] if reader.lost_summary is not None else []
 
 
 def _count_pairs(log: LogInfo, pairs: list[SyncedPair[Frame]]) -> None:

@@ -10,13 +10,15 @@ message for each camera frame that could be read.
 
 Contracts chosen here (a perception engineer's expectations):
 - A log with nothing readable (empty, not MCAP, cut inside its first records, every chunk
-  unreadable, every image undecodable) is unusable: exit 2, no OUT; the line says what was
-  damaged as well as what is missing.
+  unreadable, every image undecodable) is unusable: exit 2, no OUT; the line leads with what
+  is wrong with the file (what it is instead of MCAP, where it breaks off and whether it was
+  cut short or is damaged there, the chunks skipped), then what that leaves the run without,
+  then what to do.
 - A log cut short, or with damaged chunks, gives the frames that can be read and exit 3; the
-  warning says where the file broke (byte N of the file's size, bytes lost) or how many chunks
-  were skipped (the first's offset and log times). A damaged chunk loses its own messages
-  only; a frame whose scan was in it has no depth image. A cut after the data end (in the
-  summary or footer) loses nothing: exit 0.
+  warning says where the file broke (byte N of the file's size, cut short or damaged) or how
+  many chunks were skipped (the first's offset and log times). A damaged chunk loses its own
+  messages only; a frame whose scan was in it has no depth image. A cut after the data end
+  (in the summary or footer) loses nothing: exit 0, with a warning that says where.
 - A chunk that fails its CRC check (an uncompressed chunk with a flipped bit) is used as read
   (its messages decode or are counted as undecodable) and reported: exit 3.
 - Single undecodable messages (bad sizes, unknown pixel encodings) are skipped and counted per
@@ -37,6 +39,8 @@ import hashlib
 import io
 import os
 import pathlib
+import random
+import re
 import resource
 import signal
 import subprocess
@@ -291,22 +295,6 @@ def assert_all_frames(o: Outcome, frames: int = FRAMES) -> None:
 # --- not an MCAP, empty, folders, IN == OUT ------------------------------------------------------
 
 
-@pytest.mark.parametrize(
-    ("content", "words"),
-    [
-        (b"", "empty"),
-        (b"hello, I am a text file\n", "not an MCAP"),
-        (b"\x89MCA", "not an MCAP"),
-        (b"\x89PNG\r\n\x1a\n" + bytes(100), "not an MCAP"),
-    ],
-)
-def test_not_an_mcap_is_refused_in_one_line(tmp_path: Path, content: bytes, words: str) -> None:
-    src = tmp_path / "in.mcap"
-    src.write_bytes(content)
-    o = run(src)
-    assert o.code == 2 and words in o.line and str(src) in o.line
-
-
 def test_a_folder_as_input_or_the_input_as_output_is_refused(tmp_path: Path) -> None:
     folder = tmp_path / "logs"
     folder.mkdir()
@@ -399,7 +387,7 @@ def check_cut(log: Path, spans: list[Span], cut: int, folder: Path) -> None:
     data_end = next(s for s in spans if s.kind == "DataEnd")
     o = run(src)
     if cut < 8:
-        assert o.code == 2 and ("not an MCAP" in o.line or "empty" in o.line)
+        assert o.code == 2 and ("cut short inside the MCAP magic" in o.line or "empty" in o.line)
     elif images == 0:
         assert o.code == 2, o.stderr
         assert str(src) in o.line
@@ -411,6 +399,243 @@ def check_cut(log: Path, spans: list[Span], cut: int, folder: Path) -> None:
         assert str(src) in o.line and "after byte" in o.line and f"of {cut}" in o.line
         assert o.topics()[CAMERA] == images, "each frame before the break, no other"
         assert o.topics()[DEPTH] == depths
+
+
+# --- the line leads with the cause ---------------------------------------------------------------
+
+MAGIC = b"\x89MCAP0\r\n"
+PREFIX = 9
+"""A record's opcode and length, before its content (MCAP specification)."""
+
+
+@dataclass(frozen=True)
+class Broken:
+    """A broken input, and how its line must start (after 'error: PATH: ')."""
+
+    content: bytes
+    cause: str
+
+
+def _record_name(span: Span) -> str:
+    """'chunk index' for a ChunkIndex span."""
+    return re.sub(r"(?<!^)([A-Z])", r" \1", span.kind).lower()
+
+
+def _cut_inside(log: Path, span: Span) -> Broken:
+    """`log` cut in the middle of the content of the record `span`."""
+    cut = (span.start + PREFIX + span.end) // 2
+    content = span.end - span.start - PREFIX
+    return Broken(
+        log.read_bytes()[:cut],
+        f"unreadable after byte {span.start} of {cut}: cut short inside a {_record_name(span)} "
+        f"record ({cut - span.start - PREFIX} of its {content} bytes are there)",
+    )
+
+
+def _plain(content: bytes, cause: str) -> Callable[[dict[str, Path]], Broken]:
+    return lambda logs: Broken(content, cause)
+
+
+def _random_behind_the_magic(logs: dict[str, Path]) -> Broken:
+    data = random.Random(14).randbytes(5000)
+    assert data[0] != 0x01, "this seed's first record is no header"
+    return Broken(
+        MAGIC + data,
+        f"unreadable after byte 8 of 5008: not an MCAP file past its magic: its first record "
+        f"(opcode 0x{data[0]:02x}) is no header",
+    )
+
+
+def _a_header_then_no_record(logs: dict[str, Path]) -> Broken:
+    """The header of a good log, then an opcode no MCAP version has used yet, claiming 1 TiB."""
+    header = next(s for s in layout(logs["chunked"]) if s.kind == "Header")
+    head = logs["chunked"].read_bytes()[: header.end]
+    data = head + b"\x42" + (1 << 40).to_bytes(8, "little") + random.Random(3).randbytes(300)
+    return Broken(
+        data,
+        f"unreadable after byte {header.end} of {len(data)}: a record of unknown opcode 0x42 "
+        f"claims {1 << 40} bytes, more than the file holds (damaged, or cut short",
+    )
+
+
+def _cut_in_the_first_chunk(logs: dict[str, Path]) -> Broken:
+    first = next(s for s in layout(logs["chunked"]) if s.kind == "Chunk")
+    assert not first.images, "the first chunk holds no camera frame"
+    return _cut_inside(logs["chunked"], first)
+
+
+def _the_sample_log_cut_in_its_first_chunk(logs: dict[str, Path]) -> Broken:
+    sample = Path(__file__).parents[1] / "sample_logs" / "day_foxglove.mcap"
+    first = next(s for s in layout(sample) if s.kind == "Chunk")
+    return _cut_inside(sample, first)
+
+
+def _cut_in_a_middle_chunk(logs: dict[str, Path]) -> Broken:
+    chunks = [s for s in layout(logs["chunked"]) if s.kind == "Chunk"]
+    return _cut_inside(logs["chunked"], chunks[len(chunks) // 2])
+
+
+def _cut_in_a_message(logs: dict[str, Path]) -> Broken:
+    images = [s for s in layout(logs["unchunked"]) if s.kind == "Message" and s.images]
+    return _cut_inside(logs["unchunked"], images[FRAMES // 2])
+
+
+def _cut_in_the_summary(logs: dict[str, Path]) -> Broken:
+    spans = layout(logs["chunked"])
+    data_end = next(i for i, s in enumerate(spans) if s.kind == "DataEnd")
+    summary = spans[data_end + 1 : -1]
+    return _cut_inside(logs["chunked"], summary[len(summary) // 2])
+
+
+def _a_chunk_length_flipped(logs: dict[str, Path]) -> Broken:
+    """The top byte of a chunk's length in an unindexed log (no index to go on with)."""
+    log = logs["unchunked"].with_name("unindexed.mcap")
+    if not log.exists():
+        rewrite(logs["chunked"], log, summary=False)
+    chunks = [s for s in layout(log) if s.kind == "Chunk"]
+    damaged = chunks[len(chunks) // 2]
+    data = bytearray(log.read_bytes())
+    data[damaged.start + 8] ^= 1 << 6
+    content = damaged.end - damaged.start - PREFIX
+    return Broken(
+        bytes(data),
+        f"unreadable after byte {damaged.start} of {len(data)}: damaged: a chunk record there "
+        f"claims {content | 1 << 62} bytes, more than the file holds, but its fields end "
+        f"after {content}",
+    )
+
+
+def _the_first_chunk_undecompressable(logs: dict[str, Path]) -> Broken:
+    first = next(s for s in layout(logs["chunked"]) if s.kind == "Chunk")
+    data = bytearray(logs["chunked"].read_bytes())
+    data[first.payload[0] + 1] ^= 1 << 3
+    assert len(first.scan_times) == 1 and not first.images
+    return Broken(
+        bytes(data),
+        f"1 damaged chunk skipped (3 messages lost: 1 on {CALIB}, 1 on {LIDAR}, 1 on /tf_static; "
+        f"the first at byte {first.start}, log time 0.000-1.000 s: ",
+    )
+
+
+CALIB = "/camera/front/camera_info"
+NO_CAMERA = "before the break, no camera has a calibration (image topics: none; "
+NOTHING = "so there is nothing to annotate"
+NOT_MCAP = "check that it is a drive log recorded as MCAP, or copy it again from its source"
+INCOMPLETE = "check that the copy is complete, or copy it again from its source"
+READ_ON = "the frames before the break were processed"
+GIVE_MCAP = "give a drive log recorded as MCAP"
+
+LEADS = [
+    pytest.param(_plain(b"", "empty (0 bytes)"), 2, [GIVE_MCAP], id="empty"),
+    pytest.param(
+        _plain(b"hello, I am a text file\n", "not an MCAP file: it is text (it starts 'hello,"),
+        2,
+        [GIVE_MCAP],
+        id="a text file",
+    ),
+    pytest.param(
+        _plain(b"\x89PNG\r\n\x1a\n" + bytes(100), "not an MCAP file: it is a PNG image"),
+        2,
+        [GIVE_MCAP],
+        id="a PNG renamed .mcap",
+    ),
+    pytest.param(
+        _plain(b"SQLite format 3\x00" + bytes(100), "not an MCAP file: it is an SQLite database"),
+        2,
+        ["(a ROS 2 .db3 bag?)", "convert it to MCAP first (mcap convert"],
+        id="a ROS 2 .db3 bag renamed .mcap",
+    ),
+    pytest.param(
+        _plain(MAGIC[:5], "cut short inside the MCAP magic (5 of its 8 bytes)"),
+        2,
+        [INCOMPLETE],
+        id="a cut in the magic",
+    ),
+    pytest.param(
+        _random_behind_the_magic, 2, [NO_CAMERA, NOTHING, NOT_MCAP], id="random bytes behind"
+    ),
+    pytest.param(_a_header_then_no_record, 2, [NO_CAMERA, NOTHING, NOT_MCAP], id="no record"),
+    pytest.param(_cut_in_the_first_chunk, 2, [NO_CAMERA, NOTHING, INCOMPLETE], id="first chunk"),
+    pytest.param(
+        _the_sample_log_cut_in_its_first_chunk,
+        2,
+        [NO_CAMERA, NOTHING, INCOMPLETE],
+        id="the sample log cut in its first chunk",
+    ),
+    pytest.param(_cut_in_a_middle_chunk, 3, [READ_ON], id="a cut in a middle chunk"),
+    pytest.param(_cut_in_a_message, 3, [READ_ON], id="a cut in a message of an unchunked log"),
+    pytest.param(_a_chunk_length_flipped, 3, [READ_ON], id="a chunk length flipped"),
+    pytest.param(
+        _cut_in_the_summary,
+        0,
+        ["that is after its data section", "every message was read"],
+        id="a cut in the summary",
+    ),
+    pytest.param(
+        _the_first_chunk_undecompressable,
+        2,
+        [
+            f"in what was read, camera {CAMERA} has no calibration message it can decode on "
+            f"{CALIB}, so no depth image could be made",
+            "copy it again from its source",
+        ],
+        id="the first chunk undecompressable",
+    ),
+]
+
+
+@pytest.mark.parametrize(("build", "code", "then"), LEADS)
+def test_the_line_leads_with_the_cause(
+    tmp_path: Path,
+    logs: dict[str, Path],
+    build: Callable[[dict[str, Path]], Broken],
+    code: int,
+    then: list[str],
+) -> None:
+    """The one line (an error, or the warning of a run that read on) starts with the file and
+    what is wrong with it, then says what that means for the run, then what to do."""
+    broken = build(logs)
+    src = tmp_path / "in.mcap"
+    src.write_bytes(broken.content)
+    o = run(src)
+    assert o.code == code, o.stderr
+    head = f"{'error' if code == 2 else 'warning'}: {src}: {broken.cause}"
+    assert o.line.startswith(head), f"\n{o.line}\nshould start\n{head}"
+    at = len(head)
+    for words in then:
+        found = o.line.find(words, at)
+        assert found >= 0, f"{words!r} after the cause and what came before it: {o.line}"
+        at = found + len(words)
+
+
+@pytest.mark.parametrize(
+    ("build", "sensors"),
+    [
+        (_random_behind_the_magic, NO_CAMERA),
+        (_cut_in_the_first_chunk, NO_CAMERA),
+        (_cut_in_the_summary, "LiDAR /lidar/top/points: 6 scans"),
+    ],
+)
+def test_info_leads_with_the_cause(
+    tmp_path: Path,
+    logs: dict[str, Path],
+    build: Callable[[dict[str, Path]], Broken],
+    sensors: str,
+) -> None:
+    """`mcaptools info` says the same: what is damaged first, then what that leaves."""
+    from mcaptools.cli import app
+
+    broken = build(logs)
+    src = tmp_path / "in.mcap"
+    src.write_bytes(broken.content)
+    result = runner.invoke(app, ["info", str(src)])
+    assert result.exit_code == 0 and "Traceback" not in result.output
+    lines = [x for x in result.stdout.splitlines() if x.startswith(("damaged: ", "sensors: "))]
+    assert lines[0].startswith(f"damaged: {broken.cause}"), result.stdout
+    if sensors == NO_CAMERA:
+        assert lines[1].startswith(f"sensors: {sensors}") and NOTHING in lines[1]
+    else:
+        assert len(lines) == 1 and sensors in result.stdout
 
 
 # --- damaged chunks and messages -----------------------------------------------------------------

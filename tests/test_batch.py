@@ -152,7 +152,7 @@ def test_a_failing_log_is_reported_and_the_others_go_on(tmp_path: Path) -> None:
     assert result.returncode == 1, result.stderr
     assert "Traceback" not in result.stderr
     assert f"error: {tmp_path / 'in' / 'broken.mcap'}: not an MCAP file" in result.stderr
-    assert f"warning: {truncated}: the file is unreadable after byte" in result.stderr
+    assert f"warning: {truncated}: unreadable after byte" in result.stderr
     assert "frames before the break were processed" in result.stderr
     assert sorted(p.name for p in out.iterdir()) == sorted([*(g.name for g in good), "short.mcap"])
 
@@ -160,7 +160,7 @@ def test_a_failing_log_is_reported_and_the_others_go_on(tmp_path: Path) -> None:
     assert only_partial.returncode == 3, only_partial.stderr
     kept = _batch(str(truncated), "--out-dir", str(out), "--detector", "none")
     assert kept.returncode == 3, "a skipped partial output is still partial"
-    assert "skipped:" in kept.stderr and "earlier run, which found: the file is unreadable" in (
+    assert "skipped:" in kept.stderr and "earlier run, which found: unreadable after byte" in (
         kept.stderr
     )
 

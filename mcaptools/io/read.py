@@ -25,7 +25,6 @@ from mcap.data_stream import ReadDataStream
 from mcap.exceptions import (
     EndOfFile,
     McapError,
-    RecordLengthLimitExceeded,
     UnsupportedCompressionError,
 )
 from mcap.opcode import Opcode
@@ -50,6 +49,7 @@ from mcap.stream_reader import StreamReader
 from mcaptools import interrupt
 from mcaptools.errors import DecodeError, InputError
 from mcaptools.io.bounded import bounded
+from mcaptools.io.breaks import MCAP_MAGIC, Break, diagnose, first_line
 from mcaptools.io.decode import Decoded, Decoder, decoder_for
 from mcaptools.types import (
     CameraCalibration,
@@ -57,7 +57,6 @@ from mcaptools.types import (
     Transform,
 )
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"
 STATIC_TRANSFORM_TOPICS = frozenset({"/tf_static"})
 
 # What a broken file can raise from inside the mcap library (truncation, bad lengths, bad CRCs;
@@ -173,11 +172,61 @@ def check_mcap(path: Path) -> int:
         raise InputError(f"{path}: is a folder; give an .mcap file")
     size = path.stat().st_size
     with path.open("rb") as f:
-        magic = f.read(len(MCAP_MAGIC))
-    if magic != MCAP_MAGIC:
-        what = "empty" if size == 0 else "not an MCAP file (no MCAP magic at its start)"
-        raise InputError(f"{path}: {what}; give a drive log recorded as MCAP")
+        start = f.read(SNIFF_BYTES)
+    if not start.startswith(MCAP_MAGIC):
+        raise InputError(f"{path}: {_not_mcap(start, size)}")
     return size
+
+
+SNIFF_BYTES = 64
+"""Bytes read from the start of a file to say what it is when it is not MCAP."""
+TEXT_SHOWN = 40
+"""Characters of a text file's first line shown to say which file it is."""
+OTHER_FORMATS = (
+    (b"#ROSBAG V2.0", "a ROS 1 bag", "convert it to MCAP first (mcap convert IN.bag OUT.mcap)"),
+    (
+        b"SQLite format 3\x00",
+        "an SQLite database (a ROS 2 .db3 bag?)",
+        "convert it to MCAP first (mcap convert IN.db3 OUT.mcap)",
+    ),
+    (b"\x89PNG\r\n\x1a\n", "a PNG image", ""),
+    (b"\xff\xd8\xff", "a JPEG image", ""),
+)
+"""(magic, what a file starting with it is, what to do) for the files most often given instead
+of an MCAP log."""
+
+
+def _not_mcap(start: bytes, size: int) -> str:
+    """Why a file that starts with `start` (and is `size` bytes long) is no MCAP, and what to
+    do."""
+    give = "give a drive log recorded as MCAP"
+    if size == 0:
+        return f"empty (0 bytes); {give}"
+    if len(start) < len(MCAP_MAGIC) and MCAP_MAGIC.startswith(start):
+        return (
+            f"cut short inside the MCAP magic ({size} of its {len(MCAP_MAGIC)} bytes); check "
+            "that the copy is complete, or copy it again from its source"
+        )
+    for magic, what, todo in OTHER_FORMATS:
+        if start.startswith(magic):
+            return f"not an MCAP file: it is {what}; {todo or give}"
+    if _is_text(start):
+        lines = start.decode("utf-8", errors="replace").strip().splitlines()
+        first = lines[0][:TEXT_SHOWN] if lines else ""
+        shown = f" (it starts {first!r})" if first else ""
+        return f"not an MCAP file: it is text{shown}; {give}"
+    return f"not an MCAP file: it does not start with the MCAP magic; {give}"
+
+
+def _is_text(start: bytes) -> bool:
+    """Whether a file's first bytes read as UTF-8 text (no control bytes but whitespace)."""
+    try:
+        text = start.decode("utf-8")
+    except UnicodeDecodeError:
+        text = start[:-3].decode("utf-8", errors="replace")  # a character cut at the end
+        if "\ufffd" in text:
+            return False
+    return all(c.isprintable() or c in "\t\r\n" for c in text)
 
 
 class LogReader:
@@ -194,8 +243,8 @@ class LogReader:
         self._chunk_starts: list[int] = []
         """Offsets of the chunks the index knows, ascending: where to go on past damage."""
         """End offset of each indexed chunk -> the earliest log time in it or any later one."""
-        self.truncated: str | None = None
-        """Why the streaming pass stopped early (a broken file), or None."""
+        self.stop: Break | None = None
+        """Where and why the streaming pass stopped early (a broken file), or None."""
         self.decode_errors: dict[str, int] = {}
         self.decode_reasons: dict[str, str] = {}
         """The first decode error of each topic (both passes)."""
@@ -210,7 +259,20 @@ class LogReader:
         self.orphans = 0
         """Messages on a channel the file never defines (its Channel record was lost)."""
         self.survey_damage: list[str] = []
-        """What a linear survey could not read (`damage()` of that pass, with `truncated`)."""
+        """What a linear survey could not read (where it stopped, then `damage()`)."""
+        self.survey_stop: Break | None = None
+        """Where a linear survey stopped early, or None."""
+        self.lost_summary: Break | None = None
+        """Where the records after the data end (summary, footer, closing magic) break off:
+        nothing of the data is lost, only the index. None when the file ends soundly (or
+        its summary was read)."""
+        self._data_end: int | None = None
+        """Where the data end record of the last linear pass ends."""
+
+    @property
+    def truncated(self) -> str | None:
+        """Why the streaming pass stopped early (a broken file), or None."""
+        return str(self.stop) if self.stop is not None else None
 
     # --- survey ---------------------------------------------------------------------------
 
@@ -220,7 +282,10 @@ class LogReader:
             summary = _read_summary(f)
         if summary is not None:
             return self._survey_indexed(summary)
-        return self._survey_linear()
+        survey = self._survey_linear()
+        if self.survey_stop is None and self._data_end is not None:
+            self.lost_summary = self._check_end(self._data_end)
+        return survey
 
     def _survey_indexed(self, summary: _Summary) -> LogSurvey:
         survey = LogSurvey(self.path, self.size_bytes, summary.profile, indexed=True)
@@ -277,9 +342,9 @@ class LogReader:
         survey.schemas = list(self._schemas.values())
         survey.channels = list(self._channels.values())
         survey.message_counts = counts
-        truncated = [f"the file is {self.truncated}"] if self.truncated else []
-        self.survey_damage = truncated + self.damage()
-        self.truncated, self.lost_chunks, self.crc_failures, self.broken_chunks = None, [], [], []
+        self.survey_stop = self.stop
+        self.survey_damage = ([str(self.stop)] if self.stop else []) + self.damage()
+        self.stop, self.lost_chunks, self.crc_failures, self.broken_chunks = None, [], [], []
         self.skipped_spans = []
         survey.decode_errors = dict(self.decode_errors)
         self.decode_errors.clear()
@@ -398,27 +463,22 @@ class LogReader:
         skipped: _ChunkDamage | None = None  # its message index (if any) says what it held
         records = self._reader(f, at_start=True)
         while True:
-            start = f.tell()
+            start = max(f.tell(), len(MCAP_MAGIC))  # the first record follows the magic
             try:
                 record = next(records)
             except StopIteration:
                 return
             except READ_ERRORS as err:
+                where = diagnose(f, start, self.size_bytes, self._channels, err) if note else None
                 resume = next((c for c in self._chunk_starts if c > start), None)
                 if resume is not None:  # the index knows where the next chunk is: go on there
-                    if note:
-                        self.skipped_spans.append((start, resume, _why(err)))
+                    if where is not None:
+                        self.skipped_spans.append((where.offset, resume, where.why))
                     f.seek(resume)
                     records = self._reader(f, at_start=False)
                     continue
-                if note:
-                    lost = self.size_bytes - start
-                    what = (
-                        f"{lost} bytes lost: {_why(err)}"
-                        if lost
-                        else "it ends without its closing records: cut short?"
-                    )
-                    self.truncated = f"unreadable after byte {start} of {self.size_bytes} ({what})"
+                if where is not None:
+                    self.stop = where
                 return
             if isinstance(record, Chunk):
                 end = f.tell()
@@ -433,7 +493,34 @@ class LogReader:
                 skipped = None
                 yield record, None
             if isinstance(record, (DataEnd, Footer)):
+                if note:
+                    self._data_end = f.tell()
                 return
+
+    def _check_end(self, data_end: int) -> Break | None:
+        """Where the records after the data end (ending at `data_end`) break off, or None
+        when the file goes on to its footer and closing magic, as an MCAP file must."""
+        with self.path.open("rb") as f:
+            f.seek(data_end)
+            records = StreamReader(
+                bounded(f), skip_magic=True, record_size_limit=self.size_bytes
+            ).records
+            footer = False
+            while True:
+                start = f.tell()
+                try:
+                    footer = isinstance(next(records), Footer)
+                except StopIteration:
+                    return None
+                except READ_ERRORS as err:
+                    if not footer:
+                        return diagnose(f, start, self.size_bytes, self._channels, err)
+                    f.seek(start)  # only the closing magic was left to read
+                    if MCAP_MAGIC.startswith(f.read(len(MCAP_MAGIC))):
+                        return Break(start, self.size_bytes, True, "cut short in its closing magic")
+                    return Break(
+                        start, self.size_bytes, False, "damaged: no MCAP magic after its footer"
+                    )
 
     def _reader(self, f: BinaryIO, at_start: bool) -> Iterator[McapRecord]:
         """The records of `f` from where it is (the start of the file, or of a record)."""
@@ -450,7 +537,7 @@ class LogReader:
             data = _decompress(chunk)
         except READ_ERRORS as err:
             if note:
-                self.lost_chunks.append(_ChunkDamage.of(chunk, offset, _why(err)))
+                self.lost_chunks.append(_ChunkDamage.of(chunk, offset, first_line(err)))
             return []
         if note and chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
             self.crc_failures.append(offset)
@@ -470,7 +557,7 @@ class LogReader:
                     stream.read(length)
         except READ_ERRORS as err:
             if note:
-                why = f"after {len(records)} records: {_why(err)}"
+                why = f"after {len(records)} records: {_why_in_chunk(err)}"
                 self.broken_chunks.append(_ChunkDamage.of(chunk, offset, why))
         return records
 
@@ -584,11 +671,11 @@ def _with_static(t: Transform, static: bool) -> Transform:
     return Transform(t.parent_frame, t.child_frame, t.stamp_ns, t.translation, t.rotation, static)
 
 
-def _why(err: BaseException) -> str:
-    if isinstance(err, (EndOfFile, EOFError, struct.error, RecordLengthLimitExceeded)):
-        return "the file ends inside a record: cut short?"
-    text = str(err).strip() or type(err).__name__
-    return text.splitlines()[0][:120]
+def _why_in_chunk(err: BaseException) -> str:
+    """Why a chunk's records break off inside it."""
+    if isinstance(err, (EndOfFile, EOFError, struct.error)):
+        return "a record runs past the end of the chunk's data"
+    return first_line(err)
 
 
 def _plural(n: int, what: str) -> str:

@@ -153,10 +153,11 @@ class TransformTree:
         common = next((f for f in up_source if f in up_target), None)
         if common is None:
             known = ", ".join(sorted(self.frames())) or "none"
-            raise InputError(
+            lack = (
                 f"no transform from frame '{source}' to frame '{target}' (frames with "
-                f"transforms: {known}); the log needs /tf_static or /tf linking them"
+                f"transforms: {known})"
             )
+            raise InputError(f"{lack}; the log needs /tf_static or /tf linking them", lack)
         source_to_common = self._chain_matrix(up_source[: up_source.index(common)])
         target_to_common = self._chain_matrix(up_target[: up_target.index(common)])
         return np.linalg.inv(target_to_common) @ source_to_common
