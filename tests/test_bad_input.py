@@ -34,6 +34,7 @@ Contracts chosen here (a perception engineer's expectations):
 
 from __future__ import annotations
 
+import ctypes
 import errno
 import hashlib
 import io
@@ -1163,15 +1164,52 @@ def test_an_unwritable_output_folder(tmp_path: Path) -> None:
     assert o.code == 2 and "does not exist" in o.line
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes in read-only folders")
+ROOT_POWERS = {"CAP_CHOWN": 0, "CAP_DAC_OVERRIDE": 1, "CAP_FOWNER": 3}
+"""The capabilities (linux/capability.h) that let root write in, chown or chmod a folder that
+is not its own whatever its mode says."""
+PR_CAPBSET_DROP = 24
+"""prctl option (linux/prctl.h): remove a capability from the bounding set, so that programs
+this process runs never have it."""
+NOBODY = 65534
+"""The unprivileged user and group of most Linux systems."""
+
+
+def _without_root_powers() -> None:
+    """In the child before exec: drop ROOT_POWERS from the bounding set. Root's program then
+    starts without them, and the kernel checks a folder's mode for it as for anyone."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    for name, cap in ROOT_POWERS.items():
+        if libc.prctl(PR_CAPBSET_DROP, cap, 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), f"prctl(PR_CAPBSET_DROP, {name})")
+
+
 def test_a_read_only_output_folder(tmp_path: Path) -> None:
+    """A folder the run may not write in: exit 2 naming it, no OUT, nothing left in it. Run
+    by root too (CI): in a folder of another user (nobody), mode 0555, by a ped-annotate that
+    starts without the capabilities that would override that."""
     src = good_log(tmp_path / "in.mcap")
     folder = tmp_path / "ro"
     folder.mkdir()
+    root = os.geteuid() == 0
+    if root:
+        os.chown(folder, NOBODY, NOBODY)
     folder.chmod(0o555)
+    preexec = _without_root_powers if root else None
     try:
-        o = run(src, out=folder / "out.mcap")
-        assert o.code == 2 and str(folder) in o.line
+        probe = subprocess.run(
+            [sys.executable, "-c", f"open({str(folder / 'probe')!r}, 'wb')"],
+            capture_output=True,
+            text=True,
+            check=False,
+            preexec_fn=preexec,
+        )
+        assert probe.returncode != 0 and "PermissionError" in probe.stderr, "really unwritable"
+        out = folder / "out.mcap"
+        p = _shell([str(src), str(out)], preexec)
+        o = Outcome(p.returncode, p.stdout, p.stderr, out)
+        check_common(o, src, sha256(src))
+        assert o.code == 2 and str(folder) in o.line and "writable" in o.line, o.stderr
+        assert list(folder.iterdir()) == [], "nothing left in the folder"
     finally:
         folder.chmod(0o755)
 
