@@ -1,14 +1,16 @@
 """Pipeline-level golden files: ped-annotate with the real bundled detector on the committed
-sample logs, and every box it writes (detections and tracks: position, score, source, track id,
-range) and every 3D cube, against tests/golden/pipeline/*.json.
+sample logs (and on two MOT17-mini sequences: tests/test_tracking_mot17.py), and every box it
+writes (detections and tracks: position, score, source, track id, range) and every 3D cube,
+against tests/golden/pipeline/*.json.
 
 Two pipelines per log: the default (the detector sees the camera image and the LiDAR depth image
 in one call) and `--depth-detector geometric` (depth boxes from person-shaped LiDAR clusters),
 whose tracks are RGB, FUSED, DEPTH and PREDICTED: every kind of box the tracker reports is
-checked end to end. Tolerances (tests/support/digest.py `BoxTolerance`): 0.05 px, 0.002 in score,
-1 cm in range, 1 mm for cubes; ids and sources exactly. `test_goldens_survive_another_cpus_rounding`
-shows that they hold when the detector's output and the optical flow move by far more than
-another CPU's rounding moves them; tests/support/golden.py says how to regenerate.
+checked end to end. Tolerances (tests/support/digest.py `BoxTolerance`): 0.05 px, 0.002 in
+score, 1 cm in range, 1 mm for cubes; ids and sources exactly.
+`test_goldens_survive_another_cpus_rounding` shows that they hold when the detector's output and
+the optical flow move by far more than another CPU's rounding moves them; tests/support/golden.py
+says how to regenerate.
 """
 
 from __future__ import annotations
@@ -21,20 +23,15 @@ import numpy as np
 import pytest
 import torch
 
+from mcaptools.convert.mot import convert_mot
 from mcaptools.detect import DetectorConfig
 from mcaptools.detect.ssdlite import SSDLiteDetector
 from mcaptools.fuse import FusionConfig
 from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.track.flow import BoxFlow
 from mcaptools.types import BoxSource, FloatArray, UInt8Array
-from tests.conftest import SAMPLE_LOGS
-from tests.support.digest import (
-    box_rows,
-    boxes_messages,
-    compare_box_rows,
-    compare_scene_rows,
-    scene_rows,
-)
+from tests.conftest import SAMPLE_LOGS, shared_data
+from tests.support.digest import compare_pipeline_outputs, pipeline_outputs
 from tests.support.golden import GOLDEN_DIR, check_golden, compare_with_golden, regenerating
 
 LOGS = ("day_foxglove", "night_ros2")
@@ -50,20 +47,6 @@ RAW_SCORE_JITTER = 2.5e-5
 """Relative jitter of the network's scores, 25x the same measurement."""
 FLOW_JITTER_PX_S = 1e-3
 """Jitter of each optical-flow velocity (px/s); OpenCV's SIMD paths differ by less."""
-
-
-def outputs(path: Path) -> dict[str, Any]:
-    return {
-        "detections": box_rows(boxes_messages(path, "/pedestrians/detections")),
-        "tracks": box_rows(boxes_messages(path, "/pedestrians/tracks")),
-        "scene": scene_rows(path),
-    }
-
-
-def compare(got: dict[str, Any], want: dict[str, Any]) -> list[str]:
-    out = [f"detections: {d}" for d in compare_box_rows(got["detections"], want["detections"])]
-    out += [f"tracks: {d}" for d in compare_box_rows(got["tracks"], want["tracks"])]
-    return out + [f"scene: {d}" for d in compare_scene_rows(got["scene"], want["scene"])]
 
 
 def golden_name(log: str, pipeline: str) -> str:
@@ -82,7 +65,7 @@ def test_pipeline_output_matches_golden(
 ) -> None:
     out = tmp_path / "out.mcap"
     annotate_log(SAMPLE_LOGS / f"{log}.mcap", out, PIPELINES[pipeline], detector=detector)
-    check_golden(golden_name(log, pipeline), outputs(out), compare)
+    check_golden(golden_name(log, pipeline), pipeline_outputs(out), compare_pipeline_outputs)
 
 
 def test_the_goldens_hold_every_kind_of_track_box() -> None:
@@ -124,13 +107,21 @@ class _Jittered(SSDLiteDetector):
         )
 
 
-@pytest.mark.parametrize("seed", [1, 2])
+JITTERED = {
+    "day_foxglove": "day_foxglove-geometric",
+    "night_ros2": "night_ros2-geometric",
+    "MOT17-10-FRCNN": "MOT17-10-FRCNN-default",
+}
+"""Logs run with jitter, and the golden file each is held to (MOT17's: test_tracking_mot17.py)."""
+
+
+@pytest.mark.parametrize("log", sorted(JITTERED))
 def test_goldens_survive_another_cpus_rounding(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, seed: int
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, log: str
 ) -> None:
     if regenerating():
         pytest.skip("the golden files are being rewritten: nothing to hold them to")
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(sorted(JITTERED).index(log))
     real_velocities = BoxFlow.velocities
 
     def jittered(
@@ -140,7 +131,12 @@ def test_goldens_survive_another_cpus_rounding(
         return v + rng.uniform(-FLOW_JITTER_PX_S, FLOW_JITTER_PX_S, v.shape), ok
 
     monkeypatch.setattr(BoxFlow, "velocities", jittered)
-    log = LOGS[seed % len(LOGS)]
+    if log.startswith("MOT17"):
+        src, config = tmp_path / "in.mcap", PIPELINES["default"]
+        convert_mot(shared_data("mot17-mini", log), src)
+    else:
+        src, config = SAMPLE_LOGS / f"{log}.mcap", PIPELINES["geometric"]
     out = tmp_path / "out.mcap"
-    annotate_log(SAMPLE_LOGS / f"{log}.mcap", out, PIPELINES["geometric"], detector=_Jittered(rng))
-    compare_with_golden(golden_name(log, "geometric"), outputs(out), compare)
+    annotate_log(src, out, config, detector=_Jittered(rng))
+    golden = f"pipeline/{JITTERED[log]}.json"
+    compare_with_golden(golden, pipeline_outputs(out), compare_pipeline_outputs)

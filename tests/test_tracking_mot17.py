@@ -5,7 +5,9 @@ Measured 2026-12-13 (this project's CPU machine) with the default pipeline: IDF1
 MOT17-04 (8 frames, 42 tracks), 0.469 on MOT17-10 (5 frames, 19 tracks), 0 ID switches; over
 all five sequences IDF1 0.424, MOTA 0.233, HOTA 0.383. The floors below sit under those
 figures by a margin for other CPUs' float rounding; most of what the tracks miss the detector
-never found (recall 0.37 on these frames, BENCHMARKS.md).
+never found (recall 0.37 on these frames, BENCHMARKS.md). The same runs are pipeline-level
+golden files (tests/golden/pipeline/MOT17-*-default.json, compared as test_pipeline_golden.py
+compares the sample logs'): a change in the tracker that keeps IDF1 above its floor still shows.
 """
 
 from __future__ import annotations
@@ -18,7 +20,8 @@ from mcaptools.convert.mot import convert_mot
 from mcaptools.eval.mot import evaluate, pair_by_stamp
 from mcaptools.pipeline import PipelineConfig, annotate_log
 from tests.conftest import shared_data
-from tests.support.digest import boxes_messages
+from tests.support.digest import boxes_messages, compare_pipeline_outputs, pipeline_outputs
+from tests.support.golden import check_golden
 
 IDF1_FLOOR = {"MOT17-04-FRCNN": 0.45, "MOT17-10-FRCNN": 0.42}
 MAX_ID_SWITCHES = 1
@@ -35,3 +38,5 @@ def test_tracks_keep_identities_on_mot17(tmp_path: Path, sequence: str) -> None:
     metrics = evaluate(pair_by_stamp(truth, tracks, ignore))
     assert metrics.identity.idf1 >= IDF1_FLOOR[sequence], metrics.summary()
     assert metrics.clear.id_switches <= MAX_ID_SWITCHES, metrics.summary()
+    golden = f"pipeline/{sequence}-default.json"
+    check_golden(golden, pipeline_outputs(out), compare_pipeline_outputs)

@@ -14,7 +14,6 @@ import hashlib
 import importlib.util
 import json
 import os
-import re
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -40,8 +39,10 @@ from mcaptools.detect.yolo import (
     resolve_person_class,
 )
 from mcaptools.errors import UsageError
-from mcaptools.types import FloatArray, UInt8Array
+from mcaptools.types import Boxes, BoxesMessage, FloatArray, UInt8Array
 from tests.conftest import SAMPLE_LOGS, shared_data
+from tests.support.digest import box_rows, compare_box_rows
+from tests.support.golden import check_golden
 
 onnx = pytest.importorskip("onnx")
 pytest.importorskip("onnxruntime")
@@ -642,20 +643,13 @@ despite its name, 11.2 M parameters) trained on people, classes Normal (0) and F
 PERSON_CLASS = 0
 """Normal: a person standing or walking (Fall is a person lying)."""
 PHOTOS = ("bus.jpg", "horses.jpg", "kite.jpg", "person.jpg", "zidane.jpg")
-GOLDEN_PHOTOS = Path(__file__).parent / "golden" / "yolo_photos.json"
-PHOTO_BOX_TOLERANCE_PX = 1.0
-"""How far (pixels, each coordinate) a box may be from the golden one. Another CPU's float
-rounding (other vector kernels in onnxruntime) should move a box by hundredths of a pixel at
-most (not measured: only one CPU model was at hand); a box moved by 2 px is a real change and
-fails."""
-PHOTO_SCORE_TOLERANCE = 0.005
-"""How far a score may be from the golden one: rounding moves it by far less; the golden
-scores lie 0.52-0.75, so a changed score scale (even x0.99) fails. Nothing here is on a knife
-edge: the nearest candidate below min_score (0.3) scores 0.254 (horses.jpg), and NMS at 0.5 or
-0.7 instead of 0.6 keeps the same boxes."""
-UPDATE_GOLDEN = "MCAPTOOLS_UPDATE_GOLDEN"
-"""Set to write the golden files instead of comparing (the run then fails, so a run that
-regenerated them can never pass: rerun without it, after reviewing the diff)."""
+GOLDEN_PHOTOS = "yolo_photos.json"
+"""The people of each photo, compared as every golden box is (tests/support/digest.py
+`BoxTolerance`: 0.05 px, 0.002 in score). Measured on this model: onnxruntime with 1 thread and
+no graph optimisation against 2 threads and all of them moves a box by 6e-4 px and a score by
+1e-6 (bus.jpg), the size of what another CPU's kernels do. Nothing here is on a knife edge: the
+nearest candidate below min_score (0.3) scores 0.254 (horses.jpg), and NMS at 0.5 or 0.7 instead
+of 0.6 keeps the same boxes."""
 DAY_CAMERA = "/camera/front/image"
 """The day sample log's camera: its truth is on DAY_CAMERA/pedestrians/truth."""
 DAY_RECALL_FLOOR = 0.60
@@ -684,36 +678,23 @@ def fall_detection() -> Path:
     return found[0]
 
 
-def people(boxes: Any) -> list[list[float]]:
-    """[x_min, y_min, x_max, y_max, score] of each box, rounded as the golden file keeps them."""
-    return [
-        [round(float(v), 2) for v in boxes.xyxy[i]] + [round(float(boxes.score[i]), 4)]
-        for i in range(len(boxes))
-    ]
+def people(boxes: Boxes) -> list[dict[str, Any]]:
+    """The boxes as one message of `box_rows` (tests/support/digest.py)."""
+    return box_rows([BoxesMessage("", "", 0, 0, boxes)])
 
 
-def golden_mismatch(got: list[list[float]], want: list[list[float]]) -> str | None:
-    """Why the boxes `got` are not the golden `want` (one to one, each within the tolerances),
-    or None."""
-    if len(got) != len(want):
-        return f"{len(got)} people, the golden file has {len(want)}"
-    left = list(got)
-    for w in want:
-        close = [
-            g
-            for g in left
-            if max(abs(a - b) for a, b in zip(g[:4], w[:4], strict=True)) <= PHOTO_BOX_TOLERANCE_PX
-            and abs(g[4] - w[4]) <= PHOTO_SCORE_TOLERANCE
-        ]
-        if not close:
-            return f"no box within {PHOTO_BOX_TOLERANCE_PX} px and {PHOTO_SCORE_TOLERANCE} of {w}"
-        left.remove(close[0])
-    return None
+def compare_photos(got: dict[str, Any], want: dict[str, Any]) -> list[str]:
+    out = [] if got["model_sha256"] == want["model_sha256"] else ["another model"]
+    for name, photo in want["photos"].items():
+        if got["photos"][name]["sha256"] != photo["sha256"]:
+            out.append(f"{name} is another photo")
+        found = compare_box_rows(got["photos"][name]["people"], photo["people"])
+        out += [f"{name}: {d}" for d in found]
+    return out
 
 
 def test_the_real_yolo_finds_the_golden_people_in_photos(fall_detection: Path) -> None:
-    """The people the real YOLOv8 finds in each photo: the golden boxes, within 1 px and 0.005
-    (regenerate with MCAPTOOLS_UPDATE_GOLDEN=1 after an intended change and review the diff)."""
+    """The people the real YOLOv8 finds in each photo: the golden boxes (GOLDEN_PHOTOS)."""
     photos = shared_data("photos")
     detector = load_detector(str(fall_detection), DetectorConfig(device="cpu"), PERSON_CLASS)
     got: dict[str, Any] = {}
@@ -721,38 +702,8 @@ def test_the_real_yolo_finds_the_golden_people_in_photos(fall_detection: Path) -
         image = cv2.cvtColor(cv2.imread(str(photos / name)), cv2.COLOR_BGR2RGB)
         (boxes,) = detector.detect([image])
         got[name] = {"sha256": sha256_of(photos / name), "people": people(boxes)}
-    if os.environ.get(UPDATE_GOLDEN):
-        text = json.dumps({"model_sha256": FALL_DETECTION_SHA256, "photos": got}, indent=1)
-        # one line per box, so a change reads as a diff of the boxes it touches
-        text = re.sub(
-            r"\[\s+([-\d.,\s]+?)\s+\]", lambda m: "[" + " ".join(m[1].split()) + "]", text
-        )
-        GOLDEN_PHOTOS.write_text(text + "\n")
-        pytest.fail(f"wrote {GOLDEN_PHOTOS}: review its diff, then run without {UPDATE_GOLDEN}")
-    want = json.loads(GOLDEN_PHOTOS.read_text())
-    assert want["model_sha256"] == FALL_DETECTION_SHA256
-    for name in PHOTOS:
-        assert got[name]["sha256"] == want["photos"][name]["sha256"], f"{name} is another photo"
-        why = golden_mismatch(got[name]["people"], want["photos"][name]["people"])
-        assert why is None, f"{name}: {why}; found {got[name]['people']}"
-
-
-@pytest.mark.parametrize(
-    "change",
-    [
-        pytest.param(lambda b: [b[0] + 2, *b[1:]], id="a box moved by 2 px"),
-        pytest.param(lambda b: [*b[:4], round(b[4] * 0.99, 4)], id="scores x0.99"),
-        pytest.param(None, id="a person lost"),
-    ],
-)
-def test_the_golden_photo_check_fails_on_a_real_change(
-    change: Callable[[list[float]], list[float]] | None,
-) -> None:
-    """The tolerances let rounding through, not these."""
-    want = json.loads(GOLDEN_PHOTOS.read_text())["photos"]["bus.jpg"]["people"]
-    assert golden_mismatch([list(b) for b in want], want) is None
-    changed = [change(b) for b in want] if change is not None else want[1:]
-    assert golden_mismatch(changed, want) is not None
+    result = {"model_sha256": FALL_DETECTION_SHA256, "photos": got}
+    check_golden(GOLDEN_PHOTOS, result, compare_photos)
 
 
 def test_the_real_yolo_on_the_day_sample_log(fall_detection: Path, tmp_path: Path) -> None:

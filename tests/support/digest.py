@@ -186,3 +186,18 @@ def compare_scene_rows(got: list[dict[str, Any]], want: list[dict[str, Any]]) ->
             if max(abs(x - y) for x, y in zip(a[1:4], b[1:4], strict=True)) > CUBE_TOLERANCE_M:
                 out.append(f"log time {g['log_time']}: cube {a} vs golden {b}")
     return out
+
+
+def pipeline_outputs(path: Path) -> dict[str, Any]:
+    """What a golden file of a ped-annotate run holds: detections, tracks and cubes."""
+    return {
+        "detections": box_rows(boxes_messages(path, "/pedestrians/detections")),
+        "tracks": box_rows(boxes_messages(path, "/pedestrians/tracks")),
+        "scene": scene_rows(path),
+    }
+
+
+def compare_pipeline_outputs(got: dict[str, Any], want: dict[str, Any]) -> list[str]:
+    out = [f"detections: {d}" for d in compare_box_rows(got["detections"], want["detections"])]
+    out += [f"tracks: {d}" for d in compare_box_rows(got["tracks"], want["tracks"])]
+    return out + [f"scene: {d}" for d in compare_scene_rows(got["scene"], want["scene"])]
