@@ -273,6 +273,17 @@ def test_flow_keeps_the_id_of_a_pedestrian_who_walks_on_unseen() -> None:
         assert ids(out.take(out.source == BoxSource.RGB)) == expected, with_flow
 
 
+def test_a_strong_box_below_the_birth_score_updates_tracks_but_starts_none() -> None:
+    """Between high_score (0.5) and birth_score (0.6) a box takes part in the first round, so it
+    keeps a track, but alone it never starts one."""
+    middling = [(rgb(walker(k), score=0.55), NONE) for k in range(10)]
+    assert all(len(o) == 0 for o in run(Tracker(), iter(middling)))
+    started = [(rgb(walker(k)), NONE) for k in range(3)] + middling[3:]
+    outs = run(Tracker(), iter(started))
+    assert ids(outs[-1]) == {1} and list(outs[-1].source) == [BoxSource.RGB]
+    assert outs[-1].score[0] == pytest.approx(0.55)
+
+
 def test_ids_count_from_one_per_tracker_and_are_never_reused() -> None:
     for _ in range(2):  # a second tracker starts at 1 again: no shared counter
         tracker = Tracker(TrackerConfig(max_age=1, min_hits=1))
