@@ -1,0 +1,88 @@
+"""`ped-annotate IN OUT`: the pipeline on one log, its summary tables and its exit code."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
+
+import typer
+from rich.table import Table
+
+from mcaptools.cli.apps import annotate_app
+from mcaptools.cli.console import EXIT_PARTIAL, err, guarded, out, progress_bar
+from mcaptools.cli.options import QuietOpt, with_pipeline_options
+from mcaptools.interrupt import stop_on_signals
+
+if TYPE_CHECKING:
+    from mcaptools.pipeline import PipelineConfig, RunReport
+
+
+@annotate_app.command(
+    help=(
+        "Annotate a drive log with pedestrians. Reads IN (MCAP with camera images, their "
+        "calibration, LiDAR scans and transforms), writes OUT: every record of IN unchanged plus "
+        "LiDAR depth images projected into each camera (C/depth, C/depth_color), the spherical "
+        "range image of each scan (L/range_image), the pedestrians detected on both sensors by "
+        "one detector call (C/pedestrians/detections) and their Kalman tracks "
+        "(C/pedestrians/tracks; drawn on C/pedestrians; 3D cubes on /pedestrians/scene). OUT is "
+        "written atomically; exit 0 done, 2 bad usage or input, 3 part of IN unreadable."
+    )
+)
+@with_pipeline_options
+def ped_annotate(
+    input_path: Annotated[Path, typer.Argument(metavar="IN", help="Input MCAP drive log.")],
+    output_path: Annotated[Path, typer.Argument(metavar="OUT", help="Output MCAP (not IN).")],
+    *,
+    config: PipelineConfig,
+    quiet: QuietOpt = False,
+) -> None:
+    from mcaptools.pipeline import annotate_log
+
+    with progress_bar(quiet, "ped-annotate") as progress, stop_on_signals():
+        report = guarded(lambda: annotate_log(input_path, output_path, config, progress))
+    if not quiet:
+        print_report(report)
+        if report.mixed_encodings:
+            err().print(
+                f"note: {input_path} is a ROS 2 bag; {output_path} adds protobuf channels to it, "
+                "which `ros2 bag play` refuses; --only-annotations writes a sidecar instead",
+                markup=False,
+            )
+    for warning in report.warnings:
+        err().print(f"warning: {warning}", markup=False)
+    if report.partial:
+        err().print(f"warning: {input_path}: " + "; ".join(report.lost()), markup=False)
+        raise typer.Exit(EXIT_PARTIAL)
+
+
+def print_report(report: RunReport) -> None:
+    table = Table(title=f"ped-annotate {report.input_path.name} -> {report.output_path.name}")
+    table.add_column("camera", no_wrap=True)
+    for col in ("frames", "paired", "unpaired", "median skew ms", "worst skew ms"):
+        table.add_column(col, justify="right")
+    for topic, stats in report.cameras.items():
+        median_ns, worst_ns = stats.skew.median_ns, stats.skew.worst_ns
+        table.add_row(
+            topic,
+            str(stats.frames),
+            str(stats.paired),
+            str(stats.unpaired),
+            f"{median_ns / 1e6:.1f}" if median_ns is not None else "-",
+            f"{worst_ns / 1e6:.1f}" if worst_ns is not None else "-",
+        )
+    out().print(table)
+    stages = Table(title="time per stage")
+    for col in ("stage", "seconds", "share"):
+        stages.add_column(col, justify="left" if col == "stage" else "right")
+    total = sum(report.stage_s.values()) or 1.0
+    for name, seconds in sorted(report.stage_s.items(), key=lambda kv: -kv[1]):
+        stages.add_row(name, f"{seconds:.2f}", f"{100 * seconds / total:.0f}%")
+    out().print(stages)
+    rate = report.frames / report.wall_s if report.wall_s > 0 else 0.0
+    out().print(
+        f"{report.frames} frames, {report.scans} scans of {report.sensors.lidar} in "
+        f"{report.wall_s:.2f} s ({rate:.1f} frames/s); {report.input_bytes / 1e6:.1f} MB in, "
+        f"{report.output_bytes / 1e6:.1f} MB out",
+        markup=False,
+        soft_wrap=True,
+    )

@@ -1,0 +1,269 @@
+"""The options of the commands that run the pipeline, declared once.
+
+`pipeline_config(...)` builds a `PipelineConfig` from the options of the command line, and its
+signature IS their declaration: `@with_pipeline_options` puts its parameters (names, types,
+defaults, help) into a command's signature in place of the command's keyword-only `config`
+parameter, and hands the command the config they make. `ped-annotate` and `mcaptools batch`
+take the same options that way; `mcaptools detect` takes the detector's ones one by one.
+"""
+
+from __future__ import annotations
+
+import functools
+import inspect
+from collections.abc import Callable
+from enum import Enum
+from typing import TYPE_CHECKING, Annotated, Any, TypeVar
+
+import typer
+
+if TYPE_CHECKING:
+    from mcaptools.detect.tiling import TileConfig
+    from mcaptools.pipeline import PipelineConfig
+
+F = TypeVar("F", bound=Callable[..., None])
+
+
+class Device(str, Enum):
+    auto = "auto"
+    cpu = "cpu"
+    cuda = "cuda"
+
+
+class FusionChoice(str, Enum):
+    rgb = "rgb"
+    naive = "naive"
+    kalman = "kalman"
+
+
+class StackChoice(str, Enum):
+    vertical = "vertical"
+    batch = "batch"
+
+
+class DepthDetectorChoice(str, Enum):
+    image = "image"
+    geometric = "geometric"
+
+
+DetectorOpt = Annotated[
+    str,
+    typer.Option(
+        "--detector",
+        metavar="NAME|PATH",
+        help="ssdlite: the bundled SSDLite-MobileNetV2 person detector; none: no detection "
+        "(depth images only); or a path to your own weights: YOLOv5 TorchScript (.torchscript) "
+        "or YOLOv5/YOLOv8 ONNX (.onnx, needs the onnx extra: pip install 'mcaptools[onnx]').",
+    ),
+]
+DeviceOpt = Annotated[
+    Device, typer.Option(help="Where the detector runs: auto (CUDA when available), cpu, cuda.")
+]
+MinScoreOpt = Annotated[
+    float,
+    typer.Option(
+        metavar="SCORE", min=0.0, max=1.0, help="Detections scored below this are dropped."
+    ),
+]
+PersonClassOpt = Annotated[
+    int | None,
+    typer.Option(
+        metavar="INDEX",
+        help="Class index of people in your YOLO model. Default: the class named person "
+        "in the model's metadata.",
+    ),
+]
+TileOpt = Annotated[
+    str,
+    typer.Option(
+        metavar="none|auto|PIXELS",
+        help="none: the whole image resized to the detector input (as the original graph "
+        "does); auto: square overlapping tiles of the image's height for wide images (at most "
+        "600 px for big images), plus the whole image, in one batched pass; PIXELS: tiles of "
+        "that side.",
+    ),
+]
+
+
+def tile_config(value: str) -> TileConfig:
+    from mcaptools.detect.tiling import TileConfig
+
+    if value == "none":
+        return TileConfig(tile_px=None)
+    if value == "auto":
+        return TileConfig(tile_px=0)
+    if value.isdigit() and int(value) > 0:
+        return TileConfig(tile_px=int(value))
+    raise typer.BadParameter(
+        f"{value!r}: use none, auto or a tile side in pixels", param_hint="--tile"
+    )
+
+
+CameraOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--camera",
+        metavar="TOPIC",
+        help="Camera image topic to process (repeatable). Default: every image "
+        "topic that has a calibration topic in its namespace.",
+    ),
+]
+LidarOpt = Annotated[
+    str | None,
+    typer.Option(
+        metavar="TOPIC",
+        help="LiDAR point-cloud topic. Default: the log's only point-cloud topic.",
+    ),
+]
+MaxSkewOpt = Annotated[
+    float,
+    typer.Option(
+        metavar="MS",
+        help="Pair a camera frame with the LiDAR scan nearest in header stamp only if they "
+        "are at most this far apart; frames with no scan that close are counted as unpaired.",
+        min=0.0,
+    ),
+]
+MaxRangeOpt = Annotated[
+    float,
+    typer.Option(
+        "--max-range",
+        metavar="M",
+        help="Range in metres at the far (blue) end of the jet scale of C/depth_color; "
+        "returns farther than this are left out of the range image.",
+        min=0.1,
+    ),
+]
+RangeRowsOpt = Annotated[
+    int | None,
+    typer.Option(
+        metavar="N",
+        help="Rows (elevation bins) of the range image. Default: fitted to the scanner.",
+        min=1,
+    ),
+]
+RangeColsOpt = Annotated[
+    int | None,
+    typer.Option(
+        metavar="N",
+        help="Columns (azimuth bins) of the range image. Default: fitted to the scanner.",
+        min=1,
+    ),
+]
+OnlyAnnotationsOpt = Annotated[
+    bool,
+    typer.Option(
+        "--only-annotations",
+        help="Write only the new channels (a sidecar to open beside IN in Foxglove); use it "
+        "for ROS 2 bags, which must not mix encodings.",
+    ),
+]
+FusionOpt = Annotated[
+    FusionChoice,
+    typer.Option(
+        help="kalman: a Kalman filter per pedestrian fuses camera boxes, LiDAR depth boxes "
+        "and optical flow, and tracks it (C/pedestrians/tracks, /pedestrians/scene); naive: "
+        "camera and depth detections united, overlaps suppressed (no filter); rgb: camera "
+        "detections only. Logs without LiDAR are processed on the camera alone."
+    ),
+]
+StackOpt = Annotated[
+    StackChoice,
+    typer.Option(
+        help="How one detector call sees both sensors: vertical (the paper's: the camera "
+        "image above the depth image, one image) or batch (the two as a batch of two)."
+    ),
+]
+DepthDetectorOpt = Annotated[
+    DepthDetectorChoice,
+    typer.Option(
+        help="image: the detector also sees the LiDAR depth image (the paper's); "
+        "geometric: LiDAR clusters shaped like a person, projected into the camera."
+    ),
+]
+
+
+def pipeline_config(
+    camera: CameraOpt = None,
+    lidar: LidarOpt = None,
+    max_skew_ms: MaxSkewOpt = 50.0,
+    max_range: MaxRangeOpt = 80.0,
+    range_rows: RangeRowsOpt = None,
+    range_cols: RangeColsOpt = None,
+    only_annotations: OnlyAnnotationsOpt = False,
+    detector: DetectorOpt = "ssdlite",
+    device: DeviceOpt = Device.auto,
+    min_score: MinScoreOpt = 0.3,
+    person_class: PersonClassOpt = None,
+    tile: TileOpt = "auto",
+    fusion: FusionOpt = FusionChoice.kalman,
+    stack: StackOpt = StackChoice.vertical,
+    depth_detector: DepthDetectorOpt = DepthDetectorChoice.image,
+) -> PipelineConfig:
+    """The pipeline's config from the options of the command line."""
+    from mcaptools.detect import DetectorConfig
+    from mcaptools.fuse import FusionConfig
+    from mcaptools.io.sync import SyncConfig
+    from mcaptools.pipeline import PipelineConfig
+
+    return PipelineConfig(
+        detector=detector,
+        detector_config=DetectorConfig(min_score=min_score, device=device.value),
+        person_class=person_class,
+        fusion=FusionConfig(
+            fusion=fusion.value,
+            stack=stack.value,
+            depth_detector=depth_detector.value,
+            tile=tile_config(tile),
+        ),
+        cameras=tuple(camera or ()),
+        lidar=lidar,
+        sync=SyncConfig(max_skew_ns=round(max_skew_ms * 1e6)),
+        depth_max_range_m=max_range,
+        range_rows=range_rows,
+        range_cols=range_cols,
+        only_annotations=only_annotations,
+    )
+
+
+QuietOpt = Annotated[
+    bool, typer.Option("--quiet", "-q", help="No progress bar and no summary table.")
+]
+
+CONFIG_PARAMETER = "config"
+"""The keyword-only parameter of a command that `with_pipeline_options` fills."""
+
+
+def with_pipeline_options(command: F) -> F:
+    """`command` with the options of `pipeline_config` in its signature where its keyword-only
+    `config` parameter was; it is called with `config=pipeline_config(those options)`."""
+    own = _parameters(command)
+    options = _parameters(pipeline_config)
+    if CONFIG_PARAMETER not in own or own[CONFIG_PARAMETER].kind != inspect.Parameter.KEYWORD_ONLY:
+        raise TypeError(f"{command.__name__} needs a keyword-only parameter {CONFIG_PARAMETER!r}")
+    params: list[inspect.Parameter] = []
+    for name, param in own.items():
+        if name == CONFIG_PARAMETER:
+            params += [p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for p in options.values()]
+        else:
+            params.append(param)
+
+    @functools.wraps(command)
+    def wrapper(**kwargs: Any) -> None:
+        chosen = {name: kwargs.pop(name) for name in options}
+        command(**kwargs, config=pipeline_config(**chosen))
+
+    wrapper.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]
+    wrapper.__annotations__ = {p.name: p.annotation for p in params}
+    return wrapper  # type: ignore[return-value]
+
+
+def _parameters(fn: Callable[..., Any]) -> dict[str, inspect.Parameter]:
+    """`fn`'s parameters with their annotations evaluated (Typer reads the objects), but for
+    `config`, whose class is imported only when a command runs."""
+    out = {}
+    for name, param in inspect.signature(fn).parameters.items():
+        if name != CONFIG_PARAMETER and isinstance(param.annotation, str):
+            param = param.replace(annotation=eval(param.annotation, fn.__globals__))
+        out[name] = param
+    return out

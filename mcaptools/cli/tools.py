@@ -1,0 +1,324 @@
+"""The toolkit's commands around ped-annotate: simulate, convert, detect, info, eval, export."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, TypeVar
+
+import typer
+from rich.table import Table
+
+from mcaptools.cli.apps import app, convert_app
+from mcaptools.cli.console import err, guarded, out
+from mcaptools.cli.options import (
+    DetectorOpt,
+    Device,
+    DeviceOpt,
+    MinScoreOpt,
+    PersonClassOpt,
+    TileOpt,
+    tile_config,
+)
+
+T = TypeVar("T")
+
+
+class Lighting(str, Enum):
+    day = "day"
+    dusk = "dusk"
+    night = "night"
+
+
+class Encoding(str, Enum):
+    foxglove = "foxglove"
+    ros2 = "ros2"
+
+
+@app.command(help="Write a synthetic drive log with ground truth (deterministic by --seed).")
+def simulate(
+    output_path: Annotated[Path, typer.Argument(metavar="OUT", help="Output MCAP.")],
+    seed: Annotated[int, typer.Option(help="Random seed: same seed, same bytes.")] = 0,
+    frames: Annotated[int, typer.Option(help="Camera frames (and LiDAR scans).", min=1)] = 40,
+    lighting: Annotated[
+        Lighting, typer.Option(help="day, dusk, or night (dark, noisy, lit by the headlights).")
+    ] = Lighting.day,
+    encoding: Annotated[
+        Encoding, typer.Option(help="foxglove (protobuf) or ros2 (CDR) messages.")
+    ] = Encoding.foxglove,
+    pedestrians: Annotated[int, typer.Option(help="Pedestrians in the street.", min=0)] = 6,
+    width: Annotated[int, typer.Option(help="Image width in pixels.", min=16)] = 640,
+    height: Annotated[int, typer.Option(help="Image height in pixels.", min=16)] = 360,
+) -> None:
+    from mcaptools.sim import SimConfig, write_simulated_log
+
+    config = SimConfig(
+        seed=seed,
+        frames=frames,
+        lighting=lighting.value,
+        encoding=encoding.value,
+        pedestrians=pedestrians,
+        width=width,
+        height=height,
+    )
+    summary = guarded(lambda: _atomic(output_path, lambda p: write_simulated_log(p, config)))
+    out().print(f"wrote {output_path}: {summary}", markup=False)
+
+
+@convert_app.command(
+    "kitti",
+    help=(
+        "Convert a KITTI raw drive (image_02 + velodyne_points + calib files) or KITTI object "
+        "folder (image_2, velodyne, calib, label_2: pedestrian labels become ground truth)."
+    ),
+)
+def convert_kitti(
+    source: Annotated[Path, typer.Argument(metavar="DIR", help="KITTI folder.")],
+    output_path: Annotated[Path, typer.Argument(metavar="OUT", help="Output MCAP.")],
+    encoding: Annotated[Encoding, typer.Option(help="foxglove or ros2.")] = Encoding.foxglove,
+) -> None:
+    from mcaptools.convert.kitti import convert_kitti as convert
+
+    _convert(convert, source, output_path, encoding)
+
+
+@convert_app.command(
+    "mot",
+    help=(
+        "Convert one MOTChallenge sequence folder (seqinfo.ini, img1/*.jpg, gt/gt.txt) into a "
+        "camera-only log: JPEG images as they are, class-1 pedestrians as ground truth, "
+        "distractors on .../pedestrians/truth_ignore."
+    ),
+)
+def convert_mot(
+    source: Annotated[Path, typer.Argument(metavar="DIR", help="MOTChallenge sequence folder.")],
+    output_path: Annotated[Path, typer.Argument(metavar="OUT", help="Output MCAP.")],
+    encoding: Annotated[Encoding, typer.Option(help="foxglove or ros2.")] = Encoding.foxglove,
+) -> None:
+    from mcaptools.convert.mot import convert_mot as convert
+
+    _convert(convert, source, output_path, encoding)
+
+
+@convert_app.command(
+    "nuscenes",
+    help=(
+        "Convert nuScenes samples described by an mmdetection3d info file (.json) in DIR: six "
+        "cameras, LIDAR_TOP, calibration, and pedestrian 2D boxes as ground truth."
+    ),
+)
+def convert_nuscenes(
+    source: Annotated[Path, typer.Argument(metavar="DIR", help="Folder with the info file.")],
+    output_path: Annotated[Path, typer.Argument(metavar="OUT", help="Output MCAP.")],
+    encoding: Annotated[Encoding, typer.Option(help="foxglove or ros2.")] = Encoding.foxglove,
+) -> None:
+    from mcaptools.convert.nuscenes import convert_nuscenes as convert
+
+    _convert(convert, source, output_path, encoding)
+
+
+def _convert(
+    convert: Callable[[Path, Path, str], object],
+    source: Path,
+    output_path: Path,
+    encoding: Encoding,
+) -> None:
+    """Runs a dataset converter onto OUT atomically and says what it wrote."""
+    summary = guarded(lambda: _atomic(output_path, lambda p: convert(source, p, encoding.value)))
+    out().print(f"wrote {output_path}: {summary}", markup=False)
+
+
+def _atomic(out: Path, write: Callable[[Path], T]) -> T:
+    """Runs a writer of a whole file on a temporary path, renamed onto `out` when done."""
+    from mcaptools.io.write import atomic_path
+
+    with atomic_path(out) as tmp:
+        return write(tmp)
+
+
+@app.command(help="Detect pedestrians in image files (for debugging and scripting).")
+def detect(
+    images: Annotated[list[Path], typer.Argument(metavar="IMAGE...", help="Image files.")],
+    detector: DetectorOpt = "ssdlite",
+    tile: TileOpt = "auto",
+    min_score: MinScoreOpt = 0.3,
+    device: DeviceOpt = Device.auto,
+    person_class: PersonClassOpt = None,
+    as_json: Annotated[
+        bool,
+        typer.Option(
+            "--json",
+            help='Print {"IMAGE": [{"box": [x_min, y_min, x_max, y_max], "score": s}, ...]} '
+            "in image pixels.",
+        ),
+    ] = False,
+) -> None:
+    import json
+
+    from mcaptools.detect import DetectorConfig
+    from mcaptools.detect.images import detect_image_files
+
+    config = DetectorConfig(min_score=min_score, device=device.value)
+    found = guarded(
+        lambda: detect_image_files(images, detector, config, tile_config(tile), person_class)
+    )
+    if as_json:
+        print(json.dumps({str(path): boxes for path, boxes in found.items()}, indent=1))
+        return
+    for path, boxes in found.items():
+        table = Table(title=f"{path}: {len(boxes)} pedestrians")
+        for col in ("x_min", "y_min", "x_max", "y_max", "score"):
+            table.add_column(col, justify="right")
+        for b in boxes:
+            table.add_row(*(f"{v:.1f}" for v in b["box"]), f"{b['score']:.3f}")
+        out().print(table)
+
+
+@app.command(help="Topics, counts, the sensors and calibrations found, and sync statistics.")
+def info(
+    input_path: Annotated[Path, typer.Argument(metavar="IN", help="MCAP drive log.")],
+    max_skew_ms: Annotated[
+        float, typer.Option(help="Sync tolerance, as in ped-annotate.", min=0.0)
+    ] = 50.0,
+) -> None:
+    from mcaptools.io.sync import SyncConfig
+    from mcaptools.pipeline import inspect_log
+
+    log = guarded(lambda: inspect_log(input_path, SyncConfig(max_skew_ns=round(max_skew_ms * 1e6))))
+    survey = log.survey
+    table = Table(
+        title=f"{input_path} ({survey.size_bytes / 1e6:.1f} MB, "
+        f"{'indexed' if survey.indexed else 'not indexed'}"
+        f"{', profile ' + survey.profile if survey.profile else ''})"
+    )
+    for col in ("topic", "schema", "encoding", "messages", "kind"):
+        table.add_column(col, justify="right" if col == "messages" else "left")
+    names = {s.id: s.name for s in survey.schemas}
+    for ch in survey.channels:
+        table.add_row(
+            ch.topic,
+            names.get(ch.schema_id, "-"),
+            ch.message_encoding,
+            str(survey.message_counts.get(ch.id, 0)),
+            ch.kind or "-",
+        )
+    out().print(table)
+    for line in log.lines():
+        out().print(line, markup=False)
+
+
+class EvalChannel(str, Enum):
+    detections = "detections"
+    tracks = "tracks"
+
+
+@app.command(
+    name="eval",
+    help=(
+        "Compare an annotated log's detections or tracks with its ground truth "
+        "(C/pedestrians/truth): TP, FP, FN, accuracy, precision, recall at IoU 0.5, MR-FPPI "
+        "and LAMR, and for tracks MOTA, IDF1 and HOTA; per camera and overall."
+    ),
+)
+def eval_(
+    input_path: Annotated[Path, typer.Argument(metavar="OUT", help="Annotated MCAP log.")],
+    truth_topic: Annotated[
+        str,
+        typer.Option(
+            metavar="SUFFIX", help="Topic suffix of the truth channels, after the camera topic."
+        ),
+    ] = "/pedestrians/truth",
+    channel: Annotated[
+        EvalChannel, typer.Option(help="Which boxes: C/pedestrians/detections or .../tracks.")
+    ] = EvalChannel.detections,
+    report: Annotated[
+        Path | None,
+        typer.Option(
+            metavar="DIR",
+            help="Also write DIR/metrics.json, DIR/summary.md, the MR-FPPI plot "
+            "(DIR/mr_fppi.png, needs the eval extra) and example frames (DIR/frames/*.png).",
+        ),
+    ] = None,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print the metrics as JSON instead of a table.")
+    ] = False,
+) -> None:
+    import json
+
+    from mcaptools.eval.report import (
+        EvalConfig,
+        evaluate_log,
+        report_dict,
+        table_rows,
+        write_report,
+    )
+
+    config = EvalConfig(truth_suffix=truth_topic, channel=channel.value)
+    result = guarded(lambda: evaluate_log(input_path, config))
+    if report is not None:
+        from mcaptools.eval.plots import plot_unavailable
+
+        out_dir = report
+        guarded(lambda: write_report(result, out_dir))
+        note = plot_unavailable()
+        if note:
+            err().print(f"note: {note}", markup=False)
+    if as_json:
+        print(json.dumps(report_dict(result), indent=1))
+        return
+    header, rows = table_rows(result)
+    lighting = f", lighting {result.lighting}" if result.lighting else ""
+    table = Table(title=f"{input_path}: {channel.value} against truth{lighting}")
+    for i, col in enumerate(header):
+        table.add_column(col, justify="left" if i == 0 else "right")
+    for row in rows:
+        table.add_row(*row)
+    out().print(table)
+
+
+class ExportFormat(str, Enum):
+    mot = "mot"
+    coco = "coco"
+
+
+class ExportChannel(str, Enum):
+    tracks = "tracks"
+    detections = "detections"
+    truth = "truth"
+
+
+@app.command(
+    help=(
+        "Export a boxes channel (C/pedestrians/tracks, detections or truth) of a log as "
+        "MOTChallenge txt (frame,id,x,y,w,h,conf,-1,-1,-1; frames and pixels from 1; one file "
+        "per camera) or COCO json (bbox [x, y, w, h] from 0; all cameras in one file)."
+    )
+)
+def export(
+    input_path: Annotated[Path, typer.Argument(metavar="OUT", help="Annotated MCAP log.")],
+    fmt: Annotated[ExportFormat, typer.Option("--format", help="mot or coco.")],
+    channel: Annotated[
+        ExportChannel, typer.Option(help="Which boxes: tracks, detections or truth.")
+    ] = ExportChannel.tracks,
+    camera: Annotated[
+        list[str] | None,
+        typer.Option(
+            metavar="TOPIC", help="Camera image topic (repeatable). Default: every camera."
+        ),
+    ] = None,
+    output: Annotated[
+        Path | None,
+        typer.Option(
+            metavar="PATH",
+            help="File to write (a folder for mot with several cameras). Default: beside OUT, "
+            "OUT_<channel>.txt, OUT_<channel>.json or OUT_<channel>_mot/.",
+        ),
+    ] = None,
+) -> None:
+    from mcaptools.export import export_log
+
+    summary = guarded(
+        lambda: export_log(input_path, fmt.value, channel.value, tuple(camera or ()), output)
+    )
+    out().print(f"wrote {summary}", markup=False, soft_wrap=True)
