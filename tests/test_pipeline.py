@@ -11,6 +11,7 @@ from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.reader import make_reader
+from mcap.writer import Writer
 
 from mcaptools.errors import InputError, UsageError
 from mcaptools.fuse import FusionConfig
@@ -64,6 +65,62 @@ def test_output_is_deterministic_and_input_unchanged(tmp_path: Path) -> None:
     assert src.read_bytes() == before
     a, b = ((tmp_path / n).read_bytes() for n in ("a.mcap", "b.mcap"))
     assert hashlib.sha256(a).digest() == hashlib.sha256(b).digest()
+
+
+def _with_every_record_kind(src: Path, dst: Path) -> None:
+    """`src` rewritten with what a recorder may set and a sensor log of ours never does: publish
+    times apart from log times, sequence numbers, an attachment and a metadata record."""
+    with src.open("rb") as f, dst.open("wb") as g:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        writer = Writer(g)
+        writer.start(profile=reader.get_header().profile, library="test")
+        schemas = {
+            i: writer.register_schema(s.name, s.encoding, s.data)
+            for i, s in summary.schemas.items()
+        }
+        channels = {
+            i: writer.register_channel(
+                c.topic, c.message_encoding, schemas[c.schema_id], c.metadata
+            )
+            for i, c in summary.channels.items()
+        }
+        writer.add_attachment(create_time=3, log_time=5, name="a.yaml", media_type="x", data=b"a")
+        writer.add_metadata("robot", {"name": "r2"})
+        for k, (_, channel, m) in enumerate(reader.iter_messages(log_time_order=True)):
+            writer.add_message(
+                channels[channel.id], m.log_time, m.data, m.log_time // 2 + k, sequence=7 + k
+            )
+        writer.finish()
+
+
+def test_every_input_record_reaches_the_output_unchanged(tmp_path: Path) -> None:
+    """Every message (bytes, log and publish time, sequence), attachment and metadata record."""
+    src = tmp_path / "in.mcap"
+    _with_every_record_kind(write_log(tmp_path / "plain.mcap", blob=(20, 18, 30, 40)), src)
+    annotate_log(src, tmp_path / "out.mcap", PipelineConfig(), detector=BlobDetector())
+
+    def records(path: Path) -> tuple[list[tuple[object, ...]], list[object], list[object]]:
+        with path.open("rb") as f:
+            reader = make_reader(f)
+            messages = [
+                (c.topic, m.log_time, m.publish_time, m.sequence, bytes(m.data))
+                for _, c, m in reader.iter_messages(log_time_order=True)
+            ]
+            attachments = [
+                (a.name, a.create_time, a.log_time, a.data) for a in reader.iter_attachments()
+            ]
+            metadata = [(m.name, m.metadata) for m in reader.iter_metadata()]
+        return messages, attachments, metadata
+
+    (got, got_att, got_meta), (want, want_att, want_meta) = (
+        records(tmp_path / "out.mcap"),
+        records(src),
+    )
+    topics = {m[0] for m in want}
+    assert [m for m in got if m[0] in topics] == want
+    assert got_att == want_att and want_meta == [m for m in got_meta if m[0] == "robot"]
 
 
 def test_only_annotations_writes_a_sidecar(tmp_path: Path) -> None:
