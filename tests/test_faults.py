@@ -25,13 +25,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 
+from mcaptools.info import inspect_log
 from mcaptools.io import read as read_module
 from mcaptools.io import write as write_module
 from mcaptools.io.logwriter import SensorLogWriter
 from mcaptools.io.read import ReorderConfig
 from mcaptools.io.sync import SyncConfig
 from mcaptools.io.write import host_tag, remove_stale_partials
-from mcaptools.pipeline import PipelineConfig, annotate_log, inspect_log
+from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.stats import MAX_SKEW_BINS, SkewStats
 from mcaptools.types import CameraFrame, LidarScan, Transform
 from tests.conftest import SAMPLE_LOGS

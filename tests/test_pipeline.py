@@ -15,8 +15,9 @@ from mcap.writer import Writer
 
 from mcaptools.errors import InputError, UsageError
 from mcaptools.fuse import FusionConfig
+from mcaptools.info import inspect_log
 from mcaptools.io.sync import SyncConfig
-from mcaptools.pipeline import PipelineConfig, annotate_log, inspect_log
+from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.schemas.mcaptools.pedestrian_boxes_pb2 import PedestrianBox, PedestrianBoxes
 from tests.doubles import BlobDetector
 from tests.logs import MS, WALL_M, H, W, write_log

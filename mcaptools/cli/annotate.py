@@ -14,7 +14,8 @@ from mcaptools.cli.options import QuietOpt, with_pipeline_options
 from mcaptools.interrupt import stop_on_signals
 
 if TYPE_CHECKING:
-    from mcaptools.pipeline import PipelineConfig, RunReport
+    from mcaptools.pipeline import PipelineConfig
+    from mcaptools.report import RunReport
 
 
 @annotate_app.command(

@@ -182,8 +182,8 @@ def info(
         float, typer.Option(help="Sync tolerance, as in ped-annotate.", min=0.0)
     ] = 50.0,
 ) -> None:
+    from mcaptools.info import inspect_log
     from mcaptools.io.sync import SyncConfig
-    from mcaptools.pipeline import inspect_log
 
     log = guarded(lambda: inspect_log(input_path, SyncConfig(max_skew_ns=round(max_skew_ms * 1e6))))
     survey = log.survey

@@ -660,6 +660,14 @@ class LogReader:
             self._undecodable(topic, err)
             return None
 
+    def decode_as(self, message: RawMessage, pixels: bool) -> Decoded | ImageHeader | None:
+        """`decode`, but an image as its `decode_header` alone unless `pixels` (for runs that
+        never look at pixels: decoding a 1242x375 PNG costs ~10 ms a frame)."""
+        decoder = self._decoders.get(message.channel_id)
+        if not pixels and decoder is not None and decoder.kind == "image":
+            return self.decode_header(message)
+        return self.decode(message)
+
     def _undecodable(self, topic: str, err: DecodeError) -> None:
         self.decode_errors[topic] = self.decode_errors.get(topic, 0) + 1
         self.decode_reasons.setdefault(topic, str(err).removeprefix(f"{topic} at ")[:200])

@@ -1,0 +1,142 @@
+"""The channels ped-annotate adds to OUT: DESIGN.md's channel contract, each topic named once.
+
+For each processed camera topic C and the LiDAR topic L:
+
+  C/depth                   RawImage 32FC1  LiDAR z-depth in metres projected into C (0 = none)
+  C/depth_color             RawImage rgb8   the same, jet colour map
+  L/range_image             RawImage 32FC1  spherical range image of the scan
+  C/pedestrians             ImageAnnotations  detections (green) and tracks (cyan), labelled
+  C/pedestrians/detections  PedestrianBoxes  every detection of the frame, with its source
+  C/pedestrians/tracks      PedestrianBoxes  confirmed tracks of the frame, with their ids
+  /pedestrians/scene        SceneUpdate     a cube per located track, in the LiDAR frame
+
+Ground truth, where a log has it, is on C/pedestrians/truth (passed through from IN). Every
+message has the log time and the stamp of the camera frame (or scan) it annotates.
+`AnnotationChannels` registers a run's channels and writes each kind of message.
+"""
+
+from __future__ import annotations
+
+from mcaptools.fuse import FrameDetections
+from mcaptools.io import protos
+from mcaptools.io.write import AnnotatedWriter
+from mcaptools.sensors import Sensors
+from mcaptools.track.camera import TrackPlace
+from mcaptools.types import (
+    Boxes,
+    BoxSource,
+    CameraFrame,
+    Float32Array,
+    ImageHeader,
+    LidarScan,
+    UInt8Array,
+)
+
+DEPTH = "/depth"
+DEPTH_COLOR = "/depth_color"
+RANGE_IMAGE = "/range_image"
+PEDESTRIANS = "/pedestrians"
+DETECTIONS = "/pedestrians/detections"
+TRACKS = "/pedestrians/tracks"
+TRUTH = "/pedestrians/truth"
+TRUTH_IGNORE = "/pedestrians/truth_ignore"
+"""Truth boxes that count neither for nor against (MOTChallenge distractors, crowds)."""
+SCENE_TOPIC = "/pedestrians/scene"
+
+SCENE_LIFETIME_NS = 300_000_000
+"""How long a track's cube stays in the 3D view unless renewed (3 frames at 10 Hz)."""
+PEDESTRIAN_SIZE_M = (0.6, 0.6, 1.75)
+"""The cube drawn for a pedestrian: 0.6 m x 0.6 m footprint, 1.75 m tall."""
+
+Frame = CameraFrame | ImageHeader
+
+
+class AnnotationChannels:
+    """The annotation channels of one run, registered when it starts (in a fixed order, so the
+    same run gives the same bytes), and one call per kind of message."""
+
+    def __init__(
+        self, writer: AnnotatedWriter, sensors: Sensors, *, detects: bool, tracks: bool
+    ) -> None:
+        self.writer, self.sensors = writer, sensors
+        lidar = sensors.lidar
+        for camera, calibration in sensors.cameras.items():
+            if lidar is not None and calibration is not None:
+                writer.add_channel(camera + DEPTH, protos.RawImage)
+                writer.add_channel(camera + DEPTH_COLOR, protos.RawImage)
+            if detects:
+                writer.add_channel(camera + PEDESTRIANS, protos.ImageAnnotations)
+                writer.add_channel(camera + DETECTIONS, protos.PedestrianBoxes)
+            if tracks:
+                writer.add_channel(camera + TRACKS, protos.PedestrianBoxes)
+        if tracks and lidar is not None:
+            writer.add_channel(SCENE_TOPIC, protos.SceneUpdate)
+        if lidar is not None:
+            writer.add_channel(lidar + RANGE_IMAGE, protos.RawImage)
+
+    def range_image(self, scan: LidarScan, image: Float32Array) -> None:
+        data = protos.depth_image(image, scan.frame_id, scan.stamp_ns)
+        self.writer.annotate(scan.topic + RANGE_IMAGE, scan.log_time_ns, data)
+
+    def depth(self, frame: Frame, x_s: Float32Array, colour: UInt8Array) -> None:
+        """x_s on C/depth, and its colour view on C/depth_color."""
+        when = frame.log_time_ns
+        data = protos.depth_image(x_s, frame.frame_id, frame.stamp_ns)
+        self.writer.annotate(frame.topic + DEPTH, when, data)
+        data = protos.rgb_image(colour, frame.frame_id, frame.stamp_ns)
+        self.writer.annotate(frame.topic + DEPTH_COLOR, when, data)
+
+    def tracks(
+        self, frame: Frame, tracks: Boxes, places: list[TrackPlace], lidar_frame: str
+    ) -> None:
+        """The tracks on C/pedestrians/tracks, and (with a LiDAR) a cube per located one."""
+        when = frame.log_time_ns
+        data = protos.pedestrian_boxes(tracks, frame.frame_id, frame.stamp_ns)
+        self.writer.annotate(frame.topic + TRACKS, when, data)
+        if self.sensors.lidar is not None:
+            cubes = [self._cube(frame.topic, place, lidar_frame) for place in places]
+            update = protos.scene_update(cubes, frame.stamp_ns, SCENE_LIFETIME_NS)
+            self.writer.annotate(SCENE_TOPIC, when, update)
+
+    def detections(self, frame: Frame, found: FrameDetections, tracks: Boxes | None) -> None:
+        """The frame's detections on C/pedestrians/detections, and the detections and tracks
+        drawn on C/pedestrians."""
+        boxes, when = found.fused, frame.log_time_ns
+        data = protos.pedestrian_boxes(boxes, frame.frame_id, frame.stamp_ns)
+        self.writer.annotate(frame.topic + DETECTIONS, when, data)
+        labels = [detection_label(boxes, i) for i in range(len(boxes))]
+        layers = [(boxes, protos.DETECTION_STYLE, labels)]
+        if tracks is not None:
+            labels = [track_label(tracks, i) for i in range(len(tracks))]
+            layers.append((tracks, protos.TRACK_STYLE, labels))
+        self.writer.annotate(
+            frame.topic + PEDESTRIANS, when, protos.box_annotations(layers, frame.stamp_ns)
+        )
+
+    def _cube(self, camera: str, place: TrackPlace, lidar_frame: str) -> protos.Cube:
+        label = f"id {place.track_id} {place.range_m:.1f} m" + (
+            f" {place.speed_mps:.1f} m/s" if place.speed_mps is not None else ""
+        )
+        return protos.Cube(
+            entity_id=self.entity_id(camera, place.track_id),
+            frame_id=lidar_frame,
+            centre=tuple(float(v) for v in place.centroid_lidar),  # type: ignore[arg-type]
+            size=PEDESTRIAN_SIZE_M,
+            label=label,
+        )
+
+    def entity_id(self, camera: str, track_id: int) -> str:
+        """The SceneUpdate entity of a track: its id (with the camera when there are several)."""
+        return str(track_id) if len(self.sensors.cameras) == 1 else f"{camera}#{track_id}"
+
+
+def track_label(tracks: Boxes, i: int) -> str:
+    """'id 3 8.4 m': the track id and its range when known."""
+    text = f"id {int(tracks.track_id[i])}"
+    return text + (f" {tracks.range_m[i]:.1f} m" if tracks.range_m[i] > 0 else "")
+
+
+def detection_label(boxes: Boxes, i: int) -> str:
+    """'RGB 0.87 12.3 m': the source, the score and the range when known."""
+    text = f"{BoxSource(int(boxes.source[i])).name} {boxes.score[i]:.2f}"
+    return text + (f" {boxes.range_m[i]:.1f} m" if boxes.range_m[i] > 0 else "")
