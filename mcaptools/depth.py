@@ -67,6 +67,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from mcaptools.errors import UsageError
 from mcaptools.types import CameraCalibration, Float32Array, FloatArray, IntArray, UInt8Array
 
 DEFAULT_MAX_RANGE_M = 120.0
@@ -117,16 +118,16 @@ class RangeImageConfig:
 
     def __post_init__(self) -> None:
         if self.rows < 1 or self.cols < 1:
-            raise ValueError(
+            raise UsageError(
                 f"RangeImageConfig rows and cols must be >= 1, got {self.rows}x{self.cols}"
             )
         if not self.elevation_min_deg < self.elevation_max_deg:
-            raise ValueError(
+            raise UsageError(
                 "RangeImageConfig elevation_min_deg must be below elevation_max_deg, got "
                 f"{self.elevation_min_deg}..{self.elevation_max_deg}"
             )
         if not 0.0 <= self.min_range_m < self.max_range_m:
-            raise ValueError(
+            raise UsageError(
                 f"RangeImageConfig needs 0 <= min_range_m < max_range_m, got "
                 f"{self.min_range_m}..{self.max_range_m}"
             )

@@ -21,6 +21,7 @@ from typing import Any
 from mcaptools import depth, interrupt
 from mcaptools.annotations import AnnotationChannels
 from mcaptools.detect import NO_DETECTOR, Detector, DetectorConfig
+from mcaptools.detect.geometric import GeometricConfig, detect_geometric
 from mcaptools.detect.tiling import detect_tiled
 from mcaptools.errors import InputError
 from mcaptools.fuse import FrameDetections, FusionConfig, detect_both, frame_detections
@@ -39,6 +40,7 @@ from mcaptools.rig import CameraView, Rig
 from mcaptools.sensors import Sensors, select_sensors
 from mcaptools.track.camera import CameraTracking, TrackPlace
 from mcaptools.track.flow import FlowConfig
+from mcaptools.track.position3d import PositionConfig, VelocityConfig
 from mcaptools.track.tracker import TrackerConfig
 from mcaptools.types import (
     Boxes,
@@ -80,8 +82,14 @@ class PipelineConfig:
     person_class: int | None = None
     """Class index of people in the user's YOLO model; None = found by name in its metadata."""
     fusion: FusionConfig = field(default_factory=FusionConfig)
+    geometric: GeometricConfig = field(default_factory=GeometricConfig)
+    """The LiDAR-cluster depth detector (`fusion.depth_detector == "geometric"`)."""
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     flow: FlowConfig = field(default_factory=FlowConfig)
+    position: PositionConfig = field(default_factory=PositionConfig)
+    """How a track's range and 3D position come from the LiDAR points in its box."""
+    velocity: VelocityConfig = field(default_factory=VelocityConfig)
+    """How a track's 3D speed comes from its positions."""
 
     @property
     def detects(self) -> bool:
@@ -150,7 +158,10 @@ class _Run:
             writer, sensors, detects=detector is not None, tracks=tracks
         )
         self.trackers = (
-            {c: CameraTracking(config.tracker, config.flow) for c in sensors.cameras}
+            {
+                c: CameraTracking(config.tracker, config.flow, config.position, config.velocity)
+                for c in sensors.cameras
+            }
             if tracks
             else {}
         )
@@ -255,11 +266,9 @@ class _Run:
         return frame_detections(rgb, depth_boxes, x_s, fusion)
 
     def detect_geometric(self, scan: LidarScan, view: CameraView) -> Boxes:
-        from mcaptools.detect.geometric import GeometricConfig, detect_geometric
-
         up = self.rig.up(scan.frame_id)
         return detect_geometric(
-            scan.points, view.lidar_to_camera, view.calibration, up, GeometricConfig()
+            scan.points, view.lidar_to_camera, view.calibration, up, self.config.geometric
         )
 
     def track(

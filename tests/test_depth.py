@@ -27,6 +27,7 @@ from mcaptools.depth import (
     project_to_camera,
     range_image,
 )
+from mcaptools.errors import UsageError
 from mcaptools.types import CameraCalibration, Transform
 
 from .conftest import shared_data
@@ -280,9 +281,9 @@ def test_range_image_nearest_point_wins_a_cell(depths: list[float], data: st.Dat
 
 
 def test_range_config_rejects_impossible_spans() -> None:
-    with pytest.raises(ValueError, match="elevation_min_deg"):
+    with pytest.raises(UsageError, match="elevation_min_deg"):
         RangeImageConfig(elevation_min_deg=5.0, elevation_max_deg=-5.0)
-    with pytest.raises(ValueError, match="rows and cols"):
+    with pytest.raises(UsageError, match="rows and cols"):
         RangeImageConfig(rows=0)
 
 

@@ -37,6 +37,7 @@ from mcaptools.detect.geometric import (
     geometric_clusters,
     scan_density,
 )
+from mcaptools.errors import UsageError
 from mcaptools.types import BoxSource, CameraCalibration
 
 from .conftest import shared_data
@@ -465,7 +466,7 @@ def test_an_empty_or_flat_scan_gives_nothing() -> None:
     ],
 )
 def test_bad_config_values_are_refused(bad: dict[str, float]) -> None:
-    with pytest.raises(ValueError, match="GeometricConfig"):
+    with pytest.raises(UsageError, match="GeometricConfig"):
         GeometricConfig(**bad)  # type: ignore[arg-type]
 
 

@@ -66,6 +66,7 @@ import numpy as np
 import numpy.typing as npt
 
 from mcaptools.depth import project_points
+from mcaptools.errors import UsageError
 from mcaptools.types import (
     Boxes,
     BoxSource,
@@ -176,28 +177,28 @@ class GeometricConfig:
     def __post_init__(self) -> None:
         for name in ("max_range_m", "ground_cell_m", "cluster_cell_m", "split_cell_m"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"GeometricConfig.{name} must be > 0, got {getattr(self, name)}")
+                raise UsageError(f"GeometricConfig.{name} must be > 0, got {getattr(self, name)}")
         if self.ground_window_cells < 1 or self.ground_window_cells % 2 == 0:
-            raise ValueError(
+            raise UsageError(
                 "GeometricConfig.ground_window_cells must be odd and >= 1, got "
                 f"{self.ground_window_cells}"
             )
         if not self.min_height_m < self.max_height_m <= self.max_point_height_m:
-            raise ValueError(
+            raise UsageError(
                 "GeometricConfig needs min_height_m < max_height_m <= max_point_height_m, got "
                 f"{self.min_height_m}, {self.max_height_m}, {self.max_point_height_m}"
             )
         if not 0 < self.min_support < self.max_support:
-            raise ValueError(
+            raise UsageError(
                 "GeometricConfig needs 0 < min_support < max_support, got "
                 f"{self.min_support}, {self.max_support}"
             )
         if self.points_per_sr is not None and not self.points_per_sr > 0:
-            raise ValueError(
+            raise UsageError(
                 f"GeometricConfig.points_per_sr must be > 0 or None, got {self.points_per_sr}"
             )
         if not 0.0 <= self.edge_score <= 1.0:
-            raise ValueError(f"GeometricConfig.edge_score must be in [0, 1], got {self.edge_score}")
+            raise UsageError(f"GeometricConfig.edge_score must be in [0, 1], got {self.edge_score}")
 
     def expected_points(self, range_m: float, points_per_sr: float) -> float:
         """Points a whole person gets at `range_m` from a LiDAR of that density."""

@@ -18,6 +18,7 @@ import numpy.typing as npt
 
 from mcaptools.boxes import nms
 from mcaptools.detect import Detector
+from mcaptools.errors import UsageError
 from mcaptools.types import Boxes, FloatArray, UInt8Array
 
 Tile = tuple[int, int, int, int]
@@ -46,11 +47,11 @@ class TileConfig:
 
     def __post_init__(self) -> None:
         if self.tile_px is not None and self.tile_px < 0:
-            raise ValueError(
+            raise UsageError(
                 f"TileConfig.tile_px must be None, 0 (auto) or > 0, got {self.tile_px}"
             )
         if not 0.0 <= self.overlap < 1.0:
-            raise ValueError(f"TileConfig.overlap must be in [0, 1), got {self.overlap}")
+            raise UsageError(f"TileConfig.overlap must be in [0, 1), got {self.overlap}")
 
     def side_for(self, width: int, height: int) -> int | None:
         """The tile side for an image of this size, or None for no tiling."""

@@ -9,7 +9,12 @@ import numpy as np
 
 from mcaptools.fuse import FrameDetections
 from mcaptools.track.flow import BoxFlow, FlowConfig
-from mcaptools.track.position3d import VelocityEstimator, box_positions
+from mcaptools.track.position3d import (
+    PositionConfig,
+    VelocityConfig,
+    VelocityEstimator,
+    box_positions,
+)
 from mcaptools.track.tracker import Tracker, TrackerConfig
 from mcaptools.types import (
     Boxes,
@@ -36,9 +41,17 @@ class CameraTracking:
     """The tracking state of one camera: its tracker, its optical flow, the previous image,
     and a 3D velocity estimator per track."""
 
-    def __init__(self, tracker: TrackerConfig, flow: FlowConfig) -> None:
+    def __init__(
+        self,
+        tracker: TrackerConfig,
+        flow: FlowConfig,
+        position: PositionConfig | None = None,
+        velocity: VelocityConfig | None = None,
+    ) -> None:
         self.tracker = Tracker(tracker)
         self.flow = BoxFlow(flow)
+        self.position = position or PositionConfig()
+        self.velocity_config = velocity or VelocityConfig()
         self.previous: UInt8Array | None = None
         self.velocities: dict[int, VelocityEstimator] = {}
 
@@ -70,7 +83,7 @@ class CameraTracking:
         """Each track's range and 3D position from the scan's points in its box (the nearest
         coherent cluster), and its speed: the tracks with that range in place of the
         detector's, and the places of those located."""
-        positions = box_positions(points, lidar_to_camera, calib, tracks.xyxy)
+        positions = box_positions(points, lidar_to_camera, calib, tracks.xyxy, self.position)
         places = []
         ranges = tracks.range_m.copy()
         for i, position in enumerate(positions):
@@ -85,7 +98,7 @@ class CameraTracking:
 
     def velocity(self, track_id: int, position: FloatArray, stamp_ns: int) -> float | None:
         """The track's 3D speed (m/s) once enough positions are known."""
-        estimator = self.velocities.setdefault(track_id, VelocityEstimator())
+        estimator = self.velocities.setdefault(track_id, VelocityEstimator(self.velocity_config))
         v = estimator.update(position, stamp_ns)
         return None if v is None else float(np.linalg.norm(v))
 

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from mcaptools.errors import UsageError
 from mcaptools.types import BoolArray, Float32Array, FloatArray, IntArray, UInt8Array
 
 _GREY_CHANNELS = 3
@@ -88,13 +89,13 @@ class FlowConfig:
 
     def __post_init__(self) -> None:
         if self.window_px < 3 or self.window_px % 2 == 0:
-            raise ValueError(f"FlowConfig.window_px must be odd and >= 3, got {self.window_px}")
+            raise UsageError(f"FlowConfig.window_px must be odd and >= 3, got {self.window_px}")
         if not 0.0 < self.inner_fraction <= 1.0:
-            raise ValueError(
+            raise UsageError(
                 f"FlowConfig.inner_fraction must be in (0, 1], got {self.inner_fraction}"
             )
         if self.max_features_per_box < 1 or self.min_good_points < 1:
-            raise ValueError(
+            raise UsageError(
                 "FlowConfig.max_features_per_box and min_good_points must be >= 1, got "
                 f"{self.max_features_per_box} and {self.min_good_points}"
             )

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mcaptools.depth import project_points
+from mcaptools.errors import UsageError
 from mcaptools.types import BoolArray, CameraCalibration, Float32Array, FloatArray, IntArray
 
 NS_PER_S = 1e9
@@ -66,11 +67,11 @@ class PositionConfig:
 
     def __post_init__(self) -> None:
         if not 0.0 < self.inner_fraction <= 1.0:
-            raise ValueError(
+            raise UsageError(
                 f"PositionConfig.inner_fraction must be in (0, 1], got {self.inner_fraction}"
             )
         if not (self.bin_m > 0 and self.band_m > 0 and self.mode_window_bins >= 1):
-            raise ValueError(
+            raise UsageError(
                 "PositionConfig.bin_m and band_m must be > 0 and mode_window_bins >= 1, got "
                 f"{self.bin_m}, {self.band_m}, {self.mode_window_bins}"
             )
