@@ -1,4 +1,5 @@
-"""The channels ped-annotate adds to OUT: DESIGN.md's channel contract, each topic named once.
+"""The channels ped-annotate adds to OUT: DESIGN.md's channel contract (the topic names are in
+`names.py`, each once).
 
 For each processed camera topic C and the LiDAR topic L:
 
@@ -20,6 +21,15 @@ from __future__ import annotations
 from mcaptools.fuse import FrameDetections
 from mcaptools.io import protos
 from mcaptools.io.write import AnnotatedWriter
+from mcaptools.names import (
+    DEPTH,
+    DEPTH_COLOR,
+    DETECTIONS,
+    PEDESTRIANS,
+    RANGE_IMAGE,
+    SCENE_TOPIC,
+    TRACKS,
+)
 from mcaptools.sensors import Sensors
 from mcaptools.track.camera import TrackPlace
 from mcaptools.types import (
@@ -31,17 +41,6 @@ from mcaptools.types import (
     LidarScan,
     UInt8Array,
 )
-
-DEPTH = "/depth"
-DEPTH_COLOR = "/depth_color"
-RANGE_IMAGE = "/range_image"
-PEDESTRIANS = "/pedestrians"
-DETECTIONS = "/pedestrians/detections"
-TRACKS = "/pedestrians/tracks"
-TRUTH = "/pedestrians/truth"
-TRUTH_IGNORE = "/pedestrians/truth_ignore"
-"""Truth boxes that count neither for nor against (MOTChallenge distractors, crowds)."""
-SCENE_TOPIC = "/pedestrians/scene"
 
 SCENE_LIFETIME_NS = 300_000_000
 """How long a track's cube stays in the 3D view unless renewed (3 frames at 10 Hz)."""

@@ -15,7 +15,7 @@ Conventions
   nuScenes mounts LIDAR_TOP with x right and y forward: centre it with
   `center_azimuth_deg=90` (the base_link -> LiDAR transform tells).
 * Elevation phi = atan2(z, hypot(x, y)); row 0 is the top (phi = elevation_max_deg).
-* Camera projection (common.md): X_cam = T_cam_lidar @ X_lidar, X_rect = R @ X_cam,
+* Camera projection (common.md): X_cam = lidar_to_camera @ X_lidar, X_rect = R @ X_cam,
   (u, v, w) = P @ [X_rect, 1], depth = w, column = floor(u / w + 0.5), row =
   floor(v / w + 0.5). Points with w <= min_depth_m never land in the image. An all-zero
   P means [K | 0].
@@ -273,26 +273,26 @@ class ProjectedPoints:
         return len(self.index)
 
 
-def projection_matrix(T_cam_lidar: FloatArray, calib: CameraCalibration) -> FloatArray:
-    """(3, 4) P @ [R 0; 0 1] @ T_cam_lidar: homogeneous LiDAR points -> (u, v, w)."""
+def projection_matrix(lidar_to_camera: FloatArray, calib: CameraCalibration) -> FloatArray:
+    """(3, 4) P @ [R 0; 0 1] @ lidar_to_camera: homogeneous LiDAR points -> (u, v, w)."""
     P = np.asarray(calib.P, dtype=np.float64).reshape(3, 4)
     if not P.any():
         P = np.hstack([np.asarray(calib.K, dtype=np.float64).reshape(3, 3), np.zeros((3, 1))])
     rect = np.eye(4)
     rect[:3, :3] = np.asarray(calib.R, dtype=np.float64).reshape(3, 3)
-    return P @ rect @ np.asarray(T_cam_lidar, dtype=np.float64).reshape(4, 4)
+    return P @ rect @ np.asarray(lidar_to_camera, dtype=np.float64).reshape(4, 4)
 
 
 def project_points(
     points: Float32Array,
-    T_cam_lidar: FloatArray,
+    lidar_to_camera: FloatArray,
     calib: CameraCalibration,
     min_depth_m: float = DEFAULT_MIN_DEPTH_M,
     max_depth_m: float = DEFAULT_MAX_DEPTH_M,
 ) -> ProjectedPoints:
     """Pixels and depths of the points (N, 3) that land inside the image of `calib`."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    M = projection_matrix(T_cam_lidar, calib)
+    M = projection_matrix(lidar_to_camera, calib)
     w = p @ M[2, :3] + M[2, 3]  # depth first: u and v only for the points in front
     front = np.flatnonzero((w > min_depth_m) & (w <= max_depth_m))
     q, w = np.take(p, front, axis=0), w[front]  # np.take: 5x faster than p[front] here
@@ -309,13 +309,13 @@ def project_points(
 
 def project_to_camera(
     points: Float32Array,
-    T_cam_lidar: FloatArray,
+    lidar_to_camera: FloatArray,
     calib: CameraCalibration,
     min_depth_m: float = DEFAULT_MIN_DEPTH_M,
     max_depth_m: float = DEFAULT_MAX_DEPTH_M,
 ) -> Float32Array:
     """Camera-sized depth image (H, W) float32 z-depth in metres (x_s); nearest wins, 0 = empty."""
-    hit = project_points(points, T_cam_lidar, calib, min_depth_m, max_depth_m)
+    hit = project_points(points, lidar_to_camera, calib, min_depth_m, max_depth_m)
     return _nearest_wins(hit.row * calib.width + hit.col, hit.depth, (calib.height, calib.width))
 
 

@@ -11,6 +11,7 @@ from mcaptools.io.sync import ScanMatcher, SyncConfig, SyncedPair
 from mcaptools.report import CameraStats, RunReport, damage_consequence, lost_summary, record_losses
 from mcaptools.sensors import Sensors, select_sensors
 from mcaptools.types import CameraFrame, ImageHeader, LidarScan
+from mcaptools.units import NS_PER_MS
 
 Frame = CameraFrame | ImageHeader
 
@@ -47,7 +48,7 @@ class LogInfo:
         for topic, stats in self.cameras.items():
             median, worst = stats.skew.median_ns, stats.skew.worst_ns
             skew = (
-                f"median skew {median / 1e6:.1f} ms, worst {worst / 1e6:.1f} ms"
+                f"median skew {median / NS_PER_MS:.1f} ms, worst {worst / NS_PER_MS:.1f} ms"
                 if median is not None and worst is not None
                 else "no pairs"
             )

@@ -39,7 +39,7 @@ PROPERTY = settings(max_examples=120, deadline=None)
 
 @st.composite
 def rigid_transforms(draw: st.DrawFn) -> np.ndarray:
-    """A random T_cam_lidar (4, 4): unit quaternion rotation, translation within 5 m."""
+    """A random lidar_to_camera (4, 4): unit quaternion rotation, translation within 5 m."""
     q = np.array(draw(st.lists(st.floats(-1, 1), min_size=4, max_size=4)))
     if np.linalg.norm(q) < 0.1:
         q = np.array([0.0, 0.0, 0.0, 1.0])

@@ -480,7 +480,7 @@ def kitti_object(frame: str) -> tuple[np.ndarray, np.ndarray, CameraCalibration,
     height, width = image.shape[:2]
     calib = object_calibration(root / "calib" / f"{frame}.txt", width, height)
     points, _ = read_velodyne(root / "velodyne" / f"{frame}.bin")
-    return points, calib.T_cam_lidar, calib.camera, root / "label_2" / f"{frame}.txt"
+    return points, calib.lidar_to_camera, calib.camera, root / "label_2" / f"{frame}.txt"
 
 
 def test_kitti_object_pedestrian_is_found_with_its_range() -> None:
@@ -509,7 +509,7 @@ def test_kitti_raw_frames_without_pedestrians_give_few_boxes() -> None:
     counts = []
     for path in scans:
         points, _ = read_velodyne(path)
-        counts.append(len(detect_geometric(points, calib.T_cam_lidar, calib.camera)))
+        counts.append(len(detect_geometric(points, calib.lidar_to_camera, calib.camera)))
     # measured 9 boxes in 20 frames (0.45 a frame): a post in the grass on the left at 28 m
     # (6 frames), distant fragments of vehicles at 34-38 m
     assert sum(counts) / len(counts) <= 1.0, counts

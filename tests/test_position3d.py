@@ -183,18 +183,18 @@ def test_kitti_object_000000_pedestrian_range_and_centroid() -> None:
     1.89 m tall box in the rectified camera frame; the points seen are the body, whose
     middle is half the height above that, so the centroid is compared with the box's
     centre (y - h / 2, y down), taken to the LiDAR frame with the inverse of
-    T_cam_lidar = R0_rect @ Tr_velo_to_cam."""
+    lidar_to_camera = R0_rect @ Tr_velo_to_cam."""
     root = shared_data("kitti-object", "training")
     calib = object_calibration(root / "calib" / "000000.txt", *KITTI_IMAGE_SIZE)
     points, _ = read_velodyne(root / "velodyne" / "000000.bin")
     label = (root / "label_2" / "000000.txt").read_text().split()
     height_m = float(label[8])
     x, y, z = (float(v) for v in label[11:14])
-    found = box_position(points, calib.T_cam_lidar, calib.camera, KITTI_BOX)
+    found = box_position(points, calib.lidar_to_camera, calib.camera, KITTI_BOX)
     assert found is not None
     assert found.range_m == pytest.approx(z, abs=0.3)
     centre_cam = np.array([x, y - height_m / 2, z, 1.0])
-    centre_lidar = (np.linalg.inv(calib.T_cam_lidar) @ centre_cam)[:3]
+    centre_lidar = (np.linalg.inv(calib.lidar_to_camera) @ centre_cam)[:3]
     assert np.linalg.norm(found.centroid_lidar - centre_lidar) < 0.5
     assert found.points >= 50  # a pedestrian at 8 m: a few hundred HDL-64E returns
 

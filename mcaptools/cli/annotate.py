@@ -12,6 +12,7 @@ from mcaptools.cli.apps import annotate_app
 from mcaptools.cli.console import EXIT_PARTIAL, err, guarded, out, progress_bar
 from mcaptools.cli.options import QuietOpt, with_pipeline_options
 from mcaptools.interrupt import stop_on_signals
+from mcaptools.units import NS_PER_MS
 
 if TYPE_CHECKING:
     from mcaptools.pipeline import PipelineConfig
@@ -68,8 +69,8 @@ def print_report(report: RunReport) -> None:
             str(stats.frames),
             str(stats.paired),
             str(stats.unpaired),
-            f"{median_ns / 1e6:.1f}" if median_ns is not None else "-",
-            f"{worst_ns / 1e6:.1f}" if worst_ns is not None else "-",
+            f"{median_ns / NS_PER_MS:.1f}" if median_ns is not None else "-",
+            f"{worst_ns / NS_PER_MS:.1f}" if worst_ns is not None else "-",
         )
     out().print(table)
     stages = Table(title="time per stage")

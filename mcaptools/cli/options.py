@@ -17,6 +17,8 @@ from typing import TYPE_CHECKING, Annotated, Any, TypeVar
 
 import typer
 
+from mcaptools.units import NS_PER_MS
+
 if TYPE_CHECKING:
     from mcaptools.detect.tiling import TileConfig
     from mcaptools.pipeline import PipelineConfig
@@ -218,7 +220,7 @@ def pipeline_config(
         ),
         cameras=tuple(camera or ()),
         lidar=lidar,
-        sync=SyncConfig(max_skew_ns=round(max_skew_ms * 1e6)),
+        sync=SyncConfig(max_skew_ns=round(max_skew_ms * NS_PER_MS)),
         depth_max_range_m=max_range,
         range_rows=range_rows,
         range_cols=range_cols,

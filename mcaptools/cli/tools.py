@@ -21,6 +21,7 @@ from mcaptools.cli.options import (
     TileOpt,
     tile_config,
 )
+from mcaptools.units import NS_PER_MS
 
 T = TypeVar("T")
 
@@ -31,7 +32,7 @@ class Lighting(str, Enum):
     night = "night"
 
 
-class Encoding(str, Enum):
+class EncodingChoice(str, Enum):
     foxglove = "foxglove"
     ros2 = "ros2"
 
@@ -45,8 +46,8 @@ def simulate(
         Lighting, typer.Option(help="day, dusk, or night (dark, noisy, lit by the headlights).")
     ] = Lighting.day,
     encoding: Annotated[
-        Encoding, typer.Option(help="foxglove (protobuf) or ros2 (CDR) messages.")
-    ] = Encoding.foxglove,
+        EncodingChoice, typer.Option(help="foxglove (protobuf) or ros2 (CDR) messages.")
+    ] = EncodingChoice.foxglove,
     pedestrians: Annotated[int, typer.Option(help="Pedestrians in the street.", min=0)] = 6,
     width: Annotated[int, typer.Option(help="Image width in pixels.", min=16)] = 640,
     height: Annotated[int, typer.Option(help="Image height in pixels.", min=16)] = 360,
@@ -76,7 +77,9 @@ def simulate(
 def convert_kitti(
     source: Annotated[Path, typer.Argument(metavar="DIR", help="KITTI folder.")],
     output_path: Annotated[Path, typer.Argument(metavar="OUT", help="Output MCAP.")],
-    encoding: Annotated[Encoding, typer.Option(help="foxglove or ros2.")] = Encoding.foxglove,
+    encoding: Annotated[
+        EncodingChoice, typer.Option(help="foxglove or ros2.")
+    ] = EncodingChoice.foxglove,
 ) -> None:
     from mcaptools.convert.kitti import convert_kitti as convert
 
@@ -94,7 +97,9 @@ def convert_kitti(
 def convert_mot(
     source: Annotated[Path, typer.Argument(metavar="DIR", help="MOTChallenge sequence folder.")],
     output_path: Annotated[Path, typer.Argument(metavar="OUT", help="Output MCAP.")],
-    encoding: Annotated[Encoding, typer.Option(help="foxglove or ros2.")] = Encoding.foxglove,
+    encoding: Annotated[
+        EncodingChoice, typer.Option(help="foxglove or ros2.")
+    ] = EncodingChoice.foxglove,
 ) -> None:
     from mcaptools.convert.mot import convert_mot as convert
 
@@ -111,7 +116,9 @@ def convert_mot(
 def convert_nuscenes(
     source: Annotated[Path, typer.Argument(metavar="DIR", help="Folder with the info file.")],
     output_path: Annotated[Path, typer.Argument(metavar="OUT", help="Output MCAP.")],
-    encoding: Annotated[Encoding, typer.Option(help="foxglove or ros2.")] = Encoding.foxglove,
+    encoding: Annotated[
+        EncodingChoice, typer.Option(help="foxglove or ros2.")
+    ] = EncodingChoice.foxglove,
 ) -> None:
     from mcaptools.convert.nuscenes import convert_nuscenes as convert
 
@@ -122,7 +129,7 @@ def _convert(
     convert: Callable[[Path, Path, str], object],
     source: Path,
     output_path: Path,
-    encoding: Encoding,
+    encoding: EncodingChoice,
 ) -> None:
     """Runs a dataset converter onto OUT atomically and says what it wrote."""
     summary = guarded(lambda: _atomic(output_path, lambda p: convert(source, p, encoding.value)))
@@ -185,7 +192,9 @@ def info(
     from mcaptools.info import inspect_log
     from mcaptools.io.sync import SyncConfig
 
-    log = guarded(lambda: inspect_log(input_path, SyncConfig(max_skew_ns=round(max_skew_ms * 1e6))))
+    log = guarded(
+        lambda: inspect_log(input_path, SyncConfig(max_skew_ns=round(max_skew_ms * NS_PER_MS)))
+    )
     survey = log.survey
     table = Table(
         title=f"{input_path} ({survey.size_bytes / 1e6:.1f} MB, "

@@ -17,8 +17,8 @@ from mcaptools.errors import DecodeError, InputError
 from mcaptools.io.decode.common import compressed_size, decode_compressed
 from mcaptools.io.logwriter import CompressedFormat, SensorLogWriter, compressed_format
 from mcaptools.types import CameraFrame, FloatArray, Transform, UInt8Array
+from mcaptools.units import NS_PER_S
 
-NS_PER_S = 1_000_000_000
 FRAME_PERIOD_NS = 100_000_000
 """10 Hz: the frame rate given to datasets that come without timestamps."""
 

@@ -4,7 +4,7 @@ Layouts (found automatically)
 -----------------------------
 * KITTI raw: `DIR/image_02/data/*.png` and `DIR/velodyne_points/data/*.bin`, with
   `calib_cam_to_cam.txt` and `calib_velo_to_cam.txt` in DIR, DIR/calib or the parent (date)
-  folder. Calibration: P = P_rect_02, R = I, and T_cam_lidar = R_rect_00 @ [R|T]_velo_to_cam,
+  folder. Calibration: P = P_rect_02, R = I, and lidar_to_camera = R_rect_00 @ [R|T]_velo_to_cam,
   static on /tf_static. Stamps: `image_02/timestamps.txt` and `velodyne_points/timestamps.txt`
   when present (one of them serves both sensors when the other is missing; the times are read
   as UTC), else 10 Hz by frame index from `FALLBACK_EPOCH_NS`.
@@ -49,7 +49,6 @@ import numpy as np
 
 from mcaptools.convert import (
     FRAME_PERIOD_NS,
-    NS_PER_S,
     ConvertSummary,
     ImageFile,
     ImageFormat,
@@ -59,6 +58,7 @@ from mcaptools.convert import (
 )
 from mcaptools.errors import InputError, UsageError
 from mcaptools.io.logwriter import SensorLogWriter
+from mcaptools.names import TF_STATIC_TOPIC, TF_TOPIC, TRUTH, LogEncoding
 from mcaptools.types import (
     Boxes,
     BoxesMessage,
@@ -68,15 +68,14 @@ from mcaptools.types import (
     LidarScan,
     Transform,
 )
+from mcaptools.units import NS_PER_S
 
 CAMERA_FRAME = "camera_2"
 LIDAR_FRAME = "velodyne"
 CAMERA_TOPIC = "/camera/camera_2/image"
 CALIBRATION_TOPIC = "/camera/camera_2/camera_info"
 LIDAR_TOPIC = "/lidar/velodyne/points"
-TRUTH_TOPIC = f"{CAMERA_TOPIC}/pedestrians/truth"
-TF_STATIC_TOPIC = "/tf_static"
-TF_TOPIC = "/tf"
+TRUTH_TOPIC = CAMERA_TOPIC + TRUTH
 
 FALLBACK_EPOCH_NS = calendar.timegm((2011, 9, 26, 0, 0, 0)) * NS_PER_S
 """Start of the made-up 10 Hz clock: midnight UTC of KITTI's first raw recording day."""
@@ -93,15 +92,13 @@ EXPECTED = (
     "(image_2/, velodyne/, calib/ and optionally label_2/, in the folder or its training/)"
 )
 
-Encoding = Literal["foxglove", "ros2"]
-
 
 @dataclass(frozen=True)
 class KittiCalibration:
-    """One camera's calibration and the rigid T_cam_lidar (4, 4) that goes with it."""
+    """One camera's calibration and the rigid lidar_to_camera (4, 4) that goes with it."""
 
     camera: CameraCalibration
-    T_cam_lidar: FloatArray
+    lidar_to_camera: FloatArray
 
 
 @dataclass(frozen=True)
@@ -151,7 +148,7 @@ def convert_kitti(
         return _write(source, writer, image_format)
 
 
-def _encoding(encoding: str) -> Encoding:
+def _encoding(encoding: str) -> LogEncoding:
     if encoding == "foxglove":
         return "foxglove"
     if encoding == "ros2":
@@ -342,7 +339,7 @@ def _camera(P: FloatArray, width: int, height: int) -> CameraCalibration:
 def raw_calibration(
     cam_to_cam: Path, velo_to_cam: Path, width: int, height: int
 ) -> KittiCalibration:
-    """P = P_rect_02, T_cam_lidar = R_rect_00 @ [R|T] of a KITTI raw day's calib files."""
+    """P = P_rect_02, lidar_to_camera = R_rect_00 @ [R|T] of a KITTI raw day's calib files."""
     cam = read_calib_file(cam_to_cam)
     velo = read_calib_file(velo_to_cam)
     rt = np.hstack([_entry(velo, "R", (3, 3), velo_to_cam), _entry(velo, "T", (3, 1), velo_to_cam)])
@@ -351,7 +348,7 @@ def raw_calibration(
 
 
 def object_calibration(path: Path, width: int, height: int) -> KittiCalibration:
-    """P = P2, T_cam_lidar = R0_rect @ Tr_velo_to_cam of a KITTI object frame's calib file."""
+    """P = P2, lidar_to_camera = R0_rect @ Tr_velo_to_cam of a KITTI object frame's calib file."""
     values = read_calib_file(path)
     T = _homogeneous(_entry(values, "R0_rect", (3, 3), path)) @ _homogeneous(
         _entry(values, "Tr_velo_to_cam", (3, 4), path)
@@ -488,7 +485,7 @@ class _LogBuilder:
 
     def _transform(self, position: int, stamp_ns: int, static: bool) -> Transform:
         camera_to_lidar = np.asarray(
-            np.linalg.inv(self.calibration(position).T_cam_lidar), np.float64
+            np.linalg.inv(self.calibration(position).lidar_to_camera), np.float64
         )
         return transform_from_matrix(LIDAR_FRAME, CAMERA_FRAME, camera_to_lidar, stamp_ns, static)
 

@@ -39,19 +39,20 @@ import calendar
 import configparser
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 
-from mcaptools.convert import NS_PER_S, ConvertSummary, read_image_file
+from mcaptools.convert import ConvertSummary, read_image_file
 from mcaptools.errors import InputError, UsageError
 from mcaptools.io.logwriter import SensorLogWriter
+from mcaptools.names import TRUTH, TRUTH_IGNORE, LogEncoding
 from mcaptools.types import Boxes, BoxesMessage, BoxSource, FloatArray, IntArray
+from mcaptools.units import NS_PER_S
 
 CAMERA_FRAME = "camera_front"
 CAMERA_TOPIC = "/camera/front/image"
-TRUTH_TOPIC = f"{CAMERA_TOPIC}/pedestrians/truth"
-IGNORE_TOPIC = f"{CAMERA_TOPIC}/pedestrians/truth_ignore"
+TRUTH_TOPIC = CAMERA_TOPIC + TRUTH
+IGNORE_TOPIC = CAMERA_TOPIC + TRUTH_IGNORE
 EPOCH_NS = calendar.timegm((2016, 3, 1, 0, 0, 0)) * NS_PER_S
 """Start of the made-up clock: 2016-03-01 UTC (the month MOT16 was published); MOTChallenge
 sequences carry no absolute times."""
@@ -69,8 +70,6 @@ EXPECTED = (
     "a MOTChallenge sequence folder: seqinfo.ini (frameRate, imWidth, imHeight), img1/000001.jpg "
     "... and optionally gt/gt.txt"
 )
-
-Encoding = Literal["foxglove", "ros2"]
 
 
 @dataclass(frozen=True)
@@ -135,7 +134,7 @@ def convert_mot(
     )
 
 
-def _encoding(encoding: str) -> Encoding:
+def _encoding(encoding: str) -> LogEncoding:
     if encoding == "foxglove":
         return "foxglove"
     if encoding == "ros2":

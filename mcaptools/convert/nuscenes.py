@@ -39,6 +39,7 @@ from mcaptools.convert import (
 )
 from mcaptools.errors import InputError, UsageError
 from mcaptools.io.logwriter import SensorLogWriter
+from mcaptools.names import BASE_FRAME, TF_STATIC_TOPIC, TF_TOPIC, TRUTH
 from mcaptools.types import (
     Boxes,
     BoxesMessage,
@@ -52,7 +53,7 @@ from mcaptools.types import (
 LIDAR_CHANNEL = "LIDAR_TOP"
 LIDAR_FRAME = "lidar_top"
 LIDAR_TOPIC = "/lidar/top/points"
-EGO_FRAME = "base_link"
+EGO_FRAME = BASE_FRAME
 MAP_FRAME = "map"
 PEDESTRIAN_LABEL = 7  # mmdet3d nuScenes category id (metainfo.categories.pedestrian)
 LIDAR_FIELDS = 5  # x, y, z, intensity, ring, float32
@@ -188,11 +189,11 @@ class _Builder:
         lidar2ego = _matrix(sample, self.info_path, "lidar_points", "lidar2ego")
         if not self._static_written:
             tf = transform_from_matrix(EGO_FRAME, LIDAR_FRAME, lidar2ego, stamp, True)
-            self._transforms(writer, "/tf_static", [tf], stamp)
+            self._transforms(writer, TF_STATIC_TOPIC, [tf], stamp)
             self._static_written = True
         ego = _matrix(sample, self.info_path, "ego2global")
         pose = transform_from_matrix(MAP_FRAME, EGO_FRAME, ego, stamp, False)
-        self._transforms(writer, "/tf", [pose], stamp)
+        self._transforms(writer, TF_TOPIC, [pose], stamp)
         name = _field(sample, self.info_path, "lidar_points", "lidar_path")
         path = self.locate(Path(name).name, LIDAR_CHANNEL)
         data = np.fromfile(path, dtype="<f4")
@@ -221,15 +222,13 @@ class _Builder:
         lidar2cam = _matrix(sample, self.info_path, "images", channel, "lidar2cam")
         cam_to_lidar = np.asarray(np.linalg.inv(lidar2cam), dtype=np.float64)
         tf = transform_from_matrix(LIDAR_FRAME, frame_id, cam_to_lidar, stamp, False)
-        self._transforms(writer, "/tf", [tf], stamp)
+        self._transforms(writer, TF_TOPIC, [tf], stamp)
         write_image_file(writer, image, topic, frame_id, stamp, self.image_format)
         boxes = pedestrian_boxes(sample.record.get("cam_instances", {}).get(channel, []))
-        writer.write_truth(
-            BoxesMessage(f"{topic}/pedestrians/truth", frame_id, stamp, stamp, boxes)
-        )
+        writer.write_truth(BoxesMessage(topic + TRUTH, frame_id, stamp, stamp, boxes))
         self.images += 1
         self.pedestrians += len(boxes)
-        self.topics.update({topic, info_topic, f"{topic}/pedestrians/truth"})
+        self.topics.update({topic, info_topic, topic + TRUTH})
 
     def _transforms(
         self, writer: SensorLogWriter, topic: str, tfs: list[Transform], stamp: int

@@ -244,16 +244,16 @@ class _Frame:
 
 def detect_geometric(
     points: Float32Array,
-    T_cam_lidar: FloatArray,
+    lidar_to_camera: FloatArray,
     calib: CameraCalibration,
     up: npt.ArrayLike = Z_UP,
     config: GeometricConfig | None = None,
 ) -> Boxes:
     """Pedestrian boxes in the image of `calib` from a LiDAR scan (N, 3) in its own frame;
-    `T_cam_lidar` (4, 4) maps LiDAR points into the camera."""
+    `lidar_to_camera` (4, 4) maps LiDAR points into the camera."""
     cfg = config or GeometricConfig()
     clusters = geometric_clusters(points, up, cfg)
-    return boxes_from_clusters(points, clusters, T_cam_lidar, calib, up, cfg)[0]
+    return boxes_from_clusters(points, clusters, lidar_to_camera, calib, up, cfg)[0]
 
 
 def geometric_clusters(
@@ -282,7 +282,7 @@ def geometric_clusters(
 def boxes_from_clusters(
     points: Float32Array,
     clusters: list[Cluster],
-    T_cam_lidar: FloatArray,
+    lidar_to_camera: FloatArray,
     calib: CameraCalibration,
     up: npt.ArrayLike = Z_UP,
     config: GeometricConfig | None = None,
@@ -295,7 +295,7 @@ def boxes_from_clusters(
     seen: list[Cluster] = []
     for cluster in clusters:
         q = cloud[cluster.index].astype(np.float64)
-        box = _box(q, cluster.ground_m, u, T_cam_lidar, calib, cfg)
+        box = _box(q, cluster.ground_m, u, lidar_to_camera, calib, cfg)
         if box is not None:
             rows.append(box)
             seen.append(cluster)
@@ -588,14 +588,14 @@ def _box(
     q: FloatArray,
     ground_m: float,
     up: FloatArray,
-    T_cam_lidar: FloatArray,
+    lidar_to_camera: FloatArray,
     calib: CameraCalibration,
     cfg: GeometricConfig,
 ) -> list[float] | None:
     """[x_min, y_min, x_max, y_max, range_m] of a cluster's points (M, 3) and their feet on
     the ground (step 7), or None when too few of its points land in the image."""
     feet = q - np.outer(q @ up - ground_m, up)
-    hit = project_points(np.vstack([q, feet]), T_cam_lidar, calib)
+    hit = project_points(np.vstack([q, feet]), lidar_to_camera, calib)
     body = hit.index < len(q)
     if np.count_nonzero(body) < cfg.min_points_in_image:
         return None

@@ -24,12 +24,14 @@ from mcaptools.depth import depth_to_jet
 from mcaptools.errors import InputError, OutputError
 from mcaptools.eval.truth import ByStamp, ignored
 from mcaptools.io.read import LogReader, RawMessage
+from mcaptools.names import DEPTH, DETECTIONS, TRACKS, TRUTH
 from mcaptools.types import Boxes, BoxesMessage, CameraFrame, Float32Array, UInt8Array
+from mcaptools.units import NS_PER_S
 
 Colour = tuple[int, int, int]
-DEPTH_SUFFIX = "/depth"
+DEPTH_SUFFIX = DEPTH
 DEPTH_ENCODING = "32FC1"
-BOXES_SUFFIXES = ("/pedestrians/truth", "/pedestrians/detections", "/pedestrians/tracks")
+BOXES_SUFFIXES = (TRUTH, DETECTIONS, TRACKS)
 
 
 @dataclass(frozen=True)
@@ -111,17 +113,17 @@ def compose(
     """(2H, W, 3) RGB: the annotated camera image above the jet depth image (black where
     the log has no depth image for the frame)."""
     top = np.ascontiguousarray(rgb, dtype=np.uint8).copy()
-    truth = boxes.get("/pedestrians/truth", Boxes.empty())
+    truth = boxes.get(TRUTH, Boxes.empty())
     mask = ignored(truth)
     _draw(top, truth.xyxy[~mask], config.truth, config.truth_px)
     _draw(top, truth.xyxy[mask], config.ignored_truth, config.truth_px)
     _draw(
         top,
-        boxes.get("/pedestrians/detections", Boxes.empty()).xyxy,
+        boxes.get(DETECTIONS, Boxes.empty()).xyxy,
         config.detection,
         config.box_px,
     )
-    tracks = boxes.get("/pedestrians/tracks", Boxes.empty())
+    tracks = boxes.get(TRACKS, Boxes.empty())
     _draw(top, tracks.xyxy, config.track, config.box_px)
     for box, track_id, range_m in zip(tracks.xyxy, tracks.track_id, tracks.range_m, strict=True):
         label = (
@@ -210,7 +212,7 @@ def _depth(data: bytes) -> tuple[int, Float32Array | None]:
         msg.ParseFromString(data)
     except ProtobufDecodeError:  # a damaged message: no depth for this frame, not a failure
         return -1, None
-    stamp = int(msg.timestamp.seconds) * 1_000_000_000 + int(msg.timestamp.nanos)
+    stamp = int(msg.timestamp.seconds) * NS_PER_S + int(msg.timestamp.nanos)
     if (
         msg.encoding != DEPTH_ENCODING
         or msg.step != 4 * msg.width

@@ -45,9 +45,9 @@ from scipy.optimize import linear_sum_assignment  # type: ignore[import-untyped]
 
 from mcaptools.boxes import iou_matrix
 from mcaptools.errors import UsageError
+from mcaptools.eval.matching import IOU_THRESHOLD
 from mcaptools.types import BoolArray, Boxes, FloatArray, IntArray
 
-IOU_THRESHOLD = 0.5
 """Match threshold of CLEAR MOT, identity and distractor removal (MOTChallenge's)."""
 HOTA_ALPHA_STEPS = 19
 """HOTA localisation thresholds: alpha = 0.05 * k for k = 1..19 (0.05 to 0.95)."""

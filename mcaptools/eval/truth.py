@@ -15,12 +15,13 @@ import numpy as np
 
 from mcaptools.errors import InputError
 from mcaptools.io.read import LogReader, RawMessage, RawMetadata
+from mcaptools.names import TRUTH, TRUTH_IGNORE
 from mcaptools.types import BoolArray, Boxes, BoxesMessage
 
 MIN_HEIGHT_PX = 25.0
 MIN_VISIBILITY = 0.5
-TRUTH_SUFFIX = "/pedestrians/truth"
-IGNORE_SUFFIX = "/pedestrians/truth_ignore"
+TRUTH_SUFFIX = TRUTH
+IGNORE_SUFFIX = TRUTH_IGNORE
 """Distractors (MOTChallenge: non-pedestrian classes, flag 0), beside the truth of a camera."""
 
 

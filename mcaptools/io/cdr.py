@@ -12,6 +12,7 @@ import numpy as np
 
 from mcaptools.errors import DecodeError
 from mcaptools.types import FloatArray
+from mcaptools.units import NS_PER_S
 
 HEADER_SIZE = 4
 """Bytes of the encapsulation header (0x00, kind, options x2) before the payload."""
@@ -116,9 +117,6 @@ class CdrReader:
         sec = self.int32()
         nanosec = self.uint32()
         return sec * NS_PER_S + nanosec
-
-
-NS_PER_S = 1_000_000_000
 
 
 class CdrBuilder:

@@ -30,11 +30,12 @@ from mcaptools import __version__
 from mcaptools.errors import OutputError, UsageError
 from mcaptools.io import ros2msg
 from mcaptools.io.decode.common import JPEG_SOI, PNG_SIGNATURE
+from mcaptools.names import TF_STATIC_TOPIC, LogEncoding
 from mcaptools.schemas.mcaptools.pedestrian_boxes_pb2 import PedestrianBoxes as PbBoxes
 from mcaptools.types import BoxesMessage, CameraCalibration, CameraFrame, LidarScan, Transform
+from mcaptools.units import NS_PER_S
 
 LIBRARY = f"mcaptools {__version__}"
-NS_PER_S = 1_000_000_000
 ROS2_PROFILE = "ros2"
 ROS2_SCHEMA_ENCODING = "ros2msg"
 CDR = "cdr"
@@ -42,7 +43,6 @@ PROTOBUF = "protobuf"
 FLOAT32_BYTES = 4
 XYZ = ("x", "y", "z")
 INTENSITY = "intensity"
-TF_STATIC_TOPIC = "/tf_static"
 TF_STATIC_QOS = (
     "- history: 3\n  depth: 0\n  reliability: 1\n  durability: 1\n"
     "  deadline:\n    sec: 2147483647\n    nsec: 4294967295\n"
@@ -136,7 +136,7 @@ class SensorLogWriter:
     def __init__(
         self,
         path: Path | str,
-        encoding: Literal["foxglove", "ros2"],
+        encoding: LogEncoding,
         *,
         compression: Literal["zstd", "lz4", "none"] = "zstd",
         chunk_size: int = 1 << 20,

@@ -25,6 +25,7 @@ from google.protobuf.timestamp_pb2 import Timestamp
 
 from mcaptools.schemas.mcaptools.pedestrian_boxes_pb2 import PedestrianBox, PedestrianBoxes
 from mcaptools.types import Boxes, Float32Array, UInt8Array
+from mcaptools.units import NS_PER_S
 
 __all__ = [
     "Cube",
@@ -39,8 +40,6 @@ __all__ = [
     "rgb_image",
     "scene_update",
 ]
-
-NS_PER_S = 1_000_000_000
 
 
 def timestamp(stamp_ns: int) -> Timestamp:

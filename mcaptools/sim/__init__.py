@@ -29,6 +29,7 @@ import numpy as np
 
 from mcaptools import __version__
 from mcaptools.errors import UsageError
+from mcaptools.names import BASE_FRAME, TF_STATIC_TOPIC, TRUTH, LogEncoding
 from mcaptools.sim.camera import CameraModel, RenderResult, render
 from mcaptools.sim.geometry import Primitive
 from mcaptools.sim.lidar import LidarModel, LidarReturns, cast_scan
@@ -46,6 +47,7 @@ from mcaptools.types import (
     LidarScan,
     Transform,
 )
+from mcaptools.units import NS_PER_MS, NS_PER_S
 
 if TYPE_CHECKING:
     from mcaptools.io.logwriter import SensorLogWriter
@@ -53,11 +55,8 @@ if TYPE_CHECKING:
 __all__ = ["SimConfig", "SimFrame", "SimSummary", "simulate_frames", "write_simulated_log"]
 
 METADATA_NAME = "mcaptools.simulate"
-BASE_FRAME = "base_link"
 #: Stamp of the log's start (2023-11-14T22:13:20Z); every stamp is an offset from it.
 START_NS = 1_700_000_000_000_000_000
-NS_PER_S = 1_000_000_000
-MS = 1_000_000
 #: Above this rate one frame's messages could fall among the next frame's (see SensorTiming).
 MAX_RATE_HZ = 100.0
 
@@ -83,7 +82,7 @@ class SimConfig:
     frames: int = 40
     rate_hz: float = 10.0
     lighting: Literal["day", "dusk", "night"] = "day"
-    encoding: Literal["foxglove", "ros2"] = "foxglove"
+    encoding: LogEncoding = "foxglove"
     width: int = 640
     height: int = 360
     pedestrians: int = 6
@@ -128,7 +127,7 @@ class SimConfig:
 
     @property
     def truth_topic(self) -> str:
-        return f"{self.camera_topic}/pedestrians/truth"
+        return self.camera_topic + TRUTH
 
     @property
     def lidar_topic(self) -> str:
@@ -209,10 +208,12 @@ def _stamps(config: SimConfig, rng: np.random.Generator) -> tuple[list[int], lis
     """Camera and LiDAR stamps (ns) of every frame."""
     timing = config.timing
     period_ns = NS_PER_S / config.rate_hz
-    nominal = START_NS + timing.first_frame_ms * MS + np.arange(config.frames) * period_ns
-    jitter = timing.jitter_ms * MS
+    nominal = START_NS + timing.first_frame_ms * NS_PER_MS + np.arange(config.frames) * period_ns
+    jitter = timing.jitter_ms * NS_PER_MS
     cam = nominal + rng.uniform(-jitter, jitter, config.frames)
-    lidar = nominal + timing.lidar_offset_ms * MS + rng.uniform(-jitter, jitter, config.frames)
+    lidar = (
+        nominal + timing.lidar_offset_ms * NS_PER_MS + rng.uniform(-jitter, jitter, config.frames)
+    )
     return [int(v) for v in np.round(cam)], [int(v) for v in np.round(lidar)]
 
 
@@ -261,7 +262,7 @@ def _frame(
         world_from_camera,
         TruthConfig(min_visibility=config.min_truth_visibility),
     )
-    cam_log_ns = cam_ns + int(config.timing.camera_latency_ms * MS)
+    cam_log_ns = cam_ns + int(config.timing.camera_latency_ms * NS_PER_MS)
     image = CameraFrame(config.camera_topic, config.camera_frame, cam_ns, cam_log_ns, rendered.rgb)
     truth = BoxesMessage(config.truth_topic, config.camera_frame, cam_ns, cam_log_ns, boxes)
 
@@ -270,7 +271,7 @@ def _frame(
     peds_lidar = world.pedestrians_at(t_lidar)
     prims = list(world.scene.primitives) + [p for ped in peds_lidar for p in ped.parts]
     returns = cast_scan(rig.lidar, world_from_lidar, prims, ground, lidar_rng)
-    lidar_log_ns = lidar_ns + int(config.timing.lidar_latency_ms * MS)
+    lidar_log_ns = lidar_ns + int(config.timing.lidar_latency_ms * NS_PER_MS)
     scan = LidarScan(
         config.lidar_topic,
         config.lidar_frame,
@@ -347,7 +348,7 @@ def write_simulated_log(
     truth_count = written = 0
     with SensorLogWriter(path, config.encoding) as writer:
         writer.add_metadata(METADATA_NAME, _metadata(config))
-        writer.write_transforms("/tf_static", static_transforms(config), START_NS)
+        writer.write_transforms(TF_STATIC_TOPIC, static_transforms(config), START_NS)
         calib = rig.camera.calibration(config.camera_frame)
         for frame in simulate_frames(config) if frames is None else frames:
             truth_count += len(frame.truth.boxes)

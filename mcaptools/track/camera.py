@@ -24,6 +24,7 @@ from mcaptools.types import (
     FloatArray,
     UInt8Array,
 )
+from mcaptools.units import NS_PER_S
 
 
 @dataclass(frozen=True)
@@ -62,7 +63,7 @@ class CameraTracking:
         previous_stamp = self.tracker.stamp_ns
         same_size = self.previous is not None and self.previous.shape == frame.rgb.shape
         if self.previous is not None and same_size and last and previous_stamp is not None:
-            dt_s = (frame.stamp_ns - previous_stamp) / 1e9
+            dt_s = (frame.stamp_ns - previous_stamp) / NS_PER_S
             if dt_s > 0:
                 ids = list(last)
                 v, ok = self.flow.velocities(

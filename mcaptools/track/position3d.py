@@ -39,8 +39,7 @@ import numpy as np
 from mcaptools.depth import project_points
 from mcaptools.errors import UsageError
 from mcaptools.types import BoolArray, CameraCalibration, Float32Array, FloatArray, IntArray
-
-NS_PER_S = 1e9
+from mcaptools.units import NS_PER_S
 
 
 @dataclass(frozen=True)
@@ -89,7 +88,7 @@ class Position3D:
 
 def box_position(
     points_lidar: Float32Array,
-    T_cam_lidar: FloatArray,
+    lidar_to_camera: FloatArray,
     calib: CameraCalibration,
     box_xyxy: Sequence[float] | FloatArray,
     config: PositionConfig | None = None,
@@ -98,19 +97,19 @@ def box_position(
     central part of a box [x_min, y_min, x_max, y_max] (pixels) of camera `calib`; None
     when too few points fall there."""
     box = np.asarray(box_xyxy, dtype=np.float64).reshape(1, 4)
-    return box_positions(points_lidar, T_cam_lidar, calib, box, config)[0]
+    return box_positions(points_lidar, lidar_to_camera, calib, box, config)[0]
 
 
 def box_positions(
     points_lidar: Float32Array,
-    T_cam_lidar: FloatArray,
+    lidar_to_camera: FloatArray,
     calib: CameraCalibration,
     boxes_xyxy: FloatArray,
     config: PositionConfig | None = None,
 ) -> list[Position3D | None]:
     """`box_position` of each box (N, 4), the scan projected once for all of them."""
     cfg = config or PositionConfig()
-    hit = project_points(points_lidar, T_cam_lidar, calib, max_depth_m=cfg.max_depth_m)
+    hit = project_points(points_lidar, lidar_to_camera, calib, max_depth_m=cfg.max_depth_m)
     xyz = np.asarray(points_lidar, dtype=np.float64).reshape(-1, 3)
     found: list[Position3D | None] = []
     for box in np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4):

@@ -20,7 +20,7 @@ current frame (`predicted_boxes()`), e.g. to search around them. With `track.flo
 
     boxes = tracker.last_boxes()                      # {track_id: (4,) xyxy}, previous frame
     ids = list(boxes)
-    dt_s = (stamp_ns - tracker.stamp_ns) / 1e9        # tracker.stamp_ns: None on frame one
+    dt_s = (stamp_ns - tracker.stamp_ns) / NS_PER_S      # tracker.stamp_ns: None on frame one
     v, ok = box_flow.velocities(prev_rgb, rgb, np.array([boxes[i] for i in ids]), dt_s)
     flow = {i: (v[k, 0], v[k, 1]) for k, i in enumerate(ids) if ok[k]}
     tracks = tracker.update(stamp_ns, detections.rgb, detections.depth, flow)
@@ -39,8 +39,7 @@ from mcaptools.boxes import iou_matrix
 from mcaptools.errors import UsageError
 from mcaptools.track.kalman import BoxFilter, BoxFilterFactory, KalmanConfig
 from mcaptools.types import Boxes, BoxSource, FloatArray, IntArray
-
-NS_PER_S = 1e9
+from mcaptools.units import NS_PER_S
 
 CHI2_4DOF_99 = 13.2767
 """99% quantile of chi-square with 4 degrees of freedom (a box observation)."""

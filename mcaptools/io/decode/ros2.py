@@ -16,7 +16,7 @@ from mcap_ros2._dynamic import generate_dynamic
 
 from mcaptools.errors import DecodeError
 from mcaptools.io import ros2msg
-from mcaptools.io.cdr import NS_PER_S, CdrReader
+from mcaptools.io.cdr import CdrReader
 from mcaptools.io.decode import Decoded, Decoder, DecoderKind
 from mcaptools.io.decode.common import (
     FieldSpec,
@@ -39,6 +39,7 @@ from mcaptools.types import (
     LidarScan,
     Transform,
 )
+from mcaptools.units import NS_PER_S
 
 DATATYPE_CODES: dict[int, str] = {
     1: "i1",
