@@ -783,6 +783,88 @@ def test_images_of_another_size_than_the_calibration(
     assert CAMERA in o.line and f"{2 * W}x{2 * H}" in o.line and f"{W}x{H}" in o.line
 
 
+def _png(rgb: np.ndarray) -> bytes:
+    import cv2
+
+    ok, buf = cv2.imencode(".png", rgb[:, :, ::-1])
+    assert ok
+    return bytes(buf.tobytes())
+
+
+def _lying_png(rgb: np.ndarray) -> bytes:
+    """The PNG of `rgb` as issue 14's 51-byte message: its first IDAT's length set to
+    0x80000000 and the file cut 18 bytes after the chunk starts (OpenCV 4.14 allocated and
+    zeroed the 2 GB the length claims, 2-4 s a frame, before failing)."""
+    good = _png(rgb)
+    idat = good.index(b"IDAT") - 4
+    return good[:idat] + (0x80000000).to_bytes(4, "big") + good[idat + 4 : idat + 18]
+
+
+def _compressed_log(path: Path, encoding: str, damaged: set[int]) -> tuple[Path, set[bytes]]:
+    """A PNG camera at 10 Hz with its LiDAR; the frames in `damaged` are `_lying_png`s. The
+    damaged images' bytes come back too."""
+    bad = set()
+    with SensorLogWriter(path, encoding, chunk_size=SMALL_CHUNKS) as w:  # type: ignore[arg-type]
+        _static_tf(w)
+        w.write_calibration("/camera/front/camera_info", calibration(), 0, 0)
+        for i in range(FRAMES):
+            t = 1_000 * MS + i * 100 * MS
+            w.write_scan(LidarScan(LIDAR, "lidar_top", t, t, wall_points(seed=i)))
+            rgb = np.full((H, W, 3), 20 * i, np.uint8)
+            rgb[10:30, 20:30] = 255
+            data = _lying_png(rgb) if i in damaged else _png(rgb)
+            if i in damaged:
+                bad.add(data)
+            w.write_compressed_image(CAMERA, "camera_front", t + MS, t + MS, "png", data)
+    return path, bad
+
+
+@pytest.fixture
+def imdecode_calls(monkeypatch: pytest.MonkeyPatch) -> list[bytes]:
+    """The bytes of each cv2.imdecode call (it still decodes)."""
+    import cv2
+
+    calls: list[bytes] = []
+    real = cv2.imdecode
+
+    def spy(buf: Any, flags: int) -> Any:
+        calls.append(bytes(buf))
+        return real(buf, flags)
+
+    monkeypatch.setattr(cv2, "imdecode", spy)
+    return calls
+
+
+@pytest.mark.parametrize("encoding", ["foxglove", "ros2"])
+def test_pngs_whose_idat_claims_gigabytes_are_undecodable_and_never_reach_opencv(
+    tmp_path: Path, blob_detector: BlobDetector, imdecode_calls: list[bytes], encoding: str
+) -> None:
+    """Issue 14: two frames of six are the 51-byte PNG's kind. They are counted and warned
+    about (exit 3), the other frames are processed; OpenCV is never handed them."""
+    src, bad = _compressed_log(tmp_path / "in.mcap", encoding, damaged={1, 4})
+    o = run(src, detector="blobs")
+    assert o.code == 3, o.stderr
+    assert f"2 on {CAMERA}" in o.line and str(src) in o.line
+    assert "PNG chunk IDAT at byte 33 claims 2147483648 bytes" in o.line, o.line
+    assert o.topics()[f"{CAMERA}/pedestrians/detections"] == FRAMES - 2
+    assert o.topics()[CAMERA] == FRAMES, "the damaged messages are still copied"
+    assert imdecode_calls and not bad & set(imdecode_calls)
+
+
+@pytest.mark.parametrize("encoding", ["foxglove", "ros2"])
+def test_every_png_claiming_gigabytes_is_unusable_input(
+    tmp_path: Path, blob_detector: BlobDetector, imdecode_calls: list[bytes], encoding: str
+) -> None:
+    """No frame decodable: exit 2, one line saying why, no OUT; OpenCV never called."""
+    src, _ = _compressed_log(tmp_path / "in.mcap", encoding, damaged=set(range(FRAMES)))
+    o = run(src, detector="blobs")
+    assert o.code == 2, o.stderr
+    assert CAMERA in o.line and str(src) in o.line
+    assert "PNG chunk IDAT at byte 33 claims 2147483648 bytes" in o.line, o.line
+    assert not o.out.exists()
+    assert imdecode_calls == []
+
+
 # --- calibration and transforms ------------------------------------------------------------------
 
 
