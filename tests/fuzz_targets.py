@@ -42,7 +42,7 @@ from mcap.writer import Writer as McapWriter
 
 from mcaptools.errors import DecodeError, McapToolsError
 from mcaptools.io import ros2msg
-from mcaptools.io.decode import Decoded, Decoder, decoder_for
+from mcaptools.io.decode import Decoded, Decoder, decoder_for, ros2
 from mcaptools.io.logwriter import SensorLogWriter
 from mcaptools.io.read import LogReader, RawMessage
 from mcaptools.schemas.mcaptools.pedestrian_boxes_pb2 import PedestrianBoxes as PbBoxes
@@ -55,6 +55,8 @@ from mcaptools.types import (
     LidarScan,
     Transform,
 )
+from tests import images
+from tests.image_mutations import mutate_image
 
 TOPIC = "/fuzz/topic"
 LOG_TIME_NS = 42
@@ -101,12 +103,31 @@ def _exif_rotated(jpeg: bytes) -> bytes:
 
 
 EXIF_ORIENTATION_TAG, EXIF_SHORT, EXIF_ROTATE_90 = 0x0112, 3, 6
+
+
+def _encoded_with(pixels: np.ndarray, ext: str, *params: int) -> bytes:
+    ok, buf = cv2.imencode(ext, pixels, list(params))
+    assert ok
+    return bytes(buf.tobytes())
+
+
 COMPRESSED = (
     ("png", _encoded(_rgb(6, 8), ".png")),
     ("jpeg", _encoded(_rgb(8, 16, 1), ".jpg")),
     ("jpeg", _exif_rotated(_encoded(_rgb(4, 12, 2), ".jpg"))),
     ("webp", _encoded(_rgb(5, 7, 3), ".webp")),
-)
+    ("png", _encoded_with(_rgb(5, 9, 4)[:, :, 0].astype(np.uint16) * 257, ".png")),
+    ("png", images.palette_png(11, 6, 4, transparent=True)[0]),
+    ("png", images.png(_rgb(9, 10, 5), 8, 2, interlace=True, idat_chunks=2)),
+    ("jpeg", _encoded_with(_rgb(16, 24, 6), ".jpg", cv2.IMWRITE_JPEG_PROGRESSIVE, 1)),
+    ("jpeg", _encoded_with(_rgb(9, 13, 7)[:, :, 0].copy(), ".jpg")),
+    ("jpeg", _encoded_with(_rgb(16, 32, 8), ".jpg", cv2.IMWRITE_JPEG_RST_INTERVAL, 1,
+                           cv2.IMWRITE_JPEG_SAMPLING_FACTOR, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420)),
+    ("webp", _encoded_with(_rgb(6, 9, 9), ".webp", cv2.IMWRITE_WEBP_QUALITY, 101)),
+)  # fmt: skip
+"""Seeds of the compressed-image targets: colour, grey 16-bit, palette and interlaced PNG;
+baseline, EXIF-rotated, progressive, grey and 4:2:0 JPEG with restart markers; lossy and
+lossless WebP."""
 RAW_LAYOUTS = (("rgb8", 4, 3, 12), ("bgra8", 3, 2, 13), ("mono8", 5, 4, 7))
 """(encoding, width, height, step): packed rows, padded rows."""
 CHANNELS = {"rgb8": 3, "bgr8": 3, "mono8": 1, "bgra8": 4, "rgba8": 4}
@@ -485,6 +506,32 @@ def _cdr_compressed(rng: random.Random) -> bytes:
     return ros2msg.encode_compressed_image(STAMP_NS, FRAME, rng.choice((fmt, "")), data)
 
 
+IMAGE_MUTATION_SHARE = 0.5
+"""Compressed-image cases whose image gets structure-aware edits (tests/image_mutations.py):
+chunk and segment lengths, image sizes, cuts; what byte flips rarely reach."""
+
+
+def _mutate_compressed_image(rng: random.Random, target: DecoderTarget, data: bytes) -> bytes:
+    """The image inside CompressedImage message `data` mutated by `mutate_image` (1-3 times,
+    then a byte-level edit in one case of five), the message framing kept sound."""
+    if target.message_class is not None:
+        msg = PbCompressedImage()
+        msg.ParseFromString(data)
+        fmt, image = msg.format, bytes(msg.data)
+    else:
+        _, _, fmt, view = ros2._compressed_fields(data)
+        image = bytes(view)
+    for _ in range(rng.randint(1, 3)):
+        image = mutate_image(rng, image)
+    if rng.random() < 0.2:
+        image = mutate(rng, image, max_mutations=2)
+    if target.message_class is None:
+        return ros2msg.encode_compressed_image(STAMP_NS, FRAME, fmt, image)
+    msg.data = image
+    out: bytes = msg.SerializeToString()
+    return out
+
+
 def _cdr_cloud(rng: random.Random) -> bytes:
     fields = [
         ros2msg.PointField(
@@ -566,7 +613,10 @@ CDR_GENERATORS: dict[str, Callable[[random.Random], bytes]] = {
 def mutate_message(rng: random.Random, target: DecoderTarget, data: bytes) -> bytes:
     """A field-level mutation of a valid message (sizes, encodings, types, strides, NaN/inf,
     missing or extra repeated values: protobuf fields edited, CDR messages generated with
-    random values); a byte-level mutation of `data` half the time."""
+    random values); a byte-level mutation of `data` half the time. A compressed image's
+    pixels get structure-aware edits (`IMAGE_MUTATION_SHARE`)."""
+    if target.name.endswith("CompressedImage") and rng.random() < IMAGE_MUTATION_SHARE:
+        return _mutate_compressed_image(rng, target, data)
     if rng.random() < 0.5:
         return mutate(rng, data)
     generate = CDR_GENERATORS.get(target.name.removeprefix("cdr:"))
@@ -775,8 +825,8 @@ MS = 1_000_000
 
 
 def write_small_log(path: Path, v: LogVariant) -> Path:
-    """A few-KiB log with every kind of message: tf_static, calibration, raw and PNG images,
-    scans, dynamic /tf, truth boxes, metadata and an attachment; several chunks."""
+    """A few-KiB log with every kind of message: tf_static, calibration, raw, PNG and JPEG
+    images, scans, dynamic /tf, truth boxes, metadata and an attachment; several chunks."""
     with SensorLogWriter(
         path,
         v.encoding,
@@ -796,7 +846,7 @@ def write_small_log(path: Path, v: LogVariant) -> Path:
                     "/lidar/top/points", "lidar_top", t, t, points, np.arange(20, dtype=np.float32)
                 )
             )
-            for camera, fmt in (("front", "raw"), ("rear", "png")):
+            for camera, fmt in (("front", "raw"), ("rear", "png"), ("left", "jpeg")):
                 stamp = t + 3 * MS
                 rgb = _rgb(12, 16, i)
                 w.write_image(
