@@ -303,6 +303,30 @@ def test_a_chunk_index_naming_an_unknown_channel_is_no_key_error(
     assert sum(1 for _ in reader.stream()) > 0
 
 
+CHUNK_INDEX_START_AT = 8 + 8
+"""Chunk index body: message start and end time, then the chunk's start offset."""
+
+
+@pytest.mark.parametrize("offset", [(1 << 63) - 16, (1 << 63) + 5])
+def test_a_chunk_index_pointing_far_past_the_file_is_no_seek_error(
+    logs: dict[str, bytes], tmp_path: Path, offset: int
+) -> None:
+    """A broken record makes the stream go on at the next chunk the index knows; an index
+    entry damaged to far past the file made that seek raise OSError (EINVAL, found by
+    benchmarks/fuzz.py --seed 5) or ValueError (past 2^63)."""
+    data = bytearray(logs["ros2-chunked-none-indexed"])
+    chunks = [start for op, start, _ in _records(bytes(data)) if op == CHUNK]
+    indexes = [start for op, start, _ in _records(bytes(data)) if op == CHUNK_INDEX]
+    assert len(chunks) > 2 and len(indexes) == len(chunks)
+    for at in indexes[1:]:  # every later chunk's start offset: past any file
+        struct.pack_into("<Q", data, at + 9 + CHUNK_INDEX_START_AT, offset)
+    struct.pack_into("<Q", data, chunks[1] + 1, (1 << 62))  # the second chunk's length lies
+    path = tmp_path / "index.mcap"
+    path.write_bytes(bytes(data))
+    outcome = check_file(path)
+    assert outcome.truncated is not None and outcome.messages > 0
+
+
 READ_PEAK_SCRIPT = """
 import sys
 from pathlib import Path

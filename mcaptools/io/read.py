@@ -404,8 +404,10 @@ class LogReader:
             except StopIteration:
                 return
             except READ_ERRORS as err:
-                resume = next((c for c in self._chunk_starts if c > start), None)
-                if resume is not None:  # the index knows where the next chunk is: go on there
+                # the index knows where the next chunk is (inside the file: a damaged index
+                # can point anywhere, past 2^63 too, where seek fails): go on there
+                resume = next((c for c in self._chunk_starts if start < c < self.size_bytes), None)
+                if resume is not None:
                     if note:
                         self.skipped_spans.append((start, resume, _why(err)))
                     f.seek(resume)
