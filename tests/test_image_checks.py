@@ -239,7 +239,7 @@ DAMAGED: list[tuple[str, bytes, str]] = [
     ("cut inside IDAT", PNG[: IEND - 10], "claims .* are left: damaged or cut short"),
     ("no IEND", PNG[:IEND], "PNG has no IEND: damaged or cut short"),
     ("chunk header cut", PNG[: IEND + 5], r"PNG is cut short inside the chunk at byte \d+"),
-    ("IHDR twice", PNG[:IDAT] + PNG[8:IDAT] + PNG[IDAT:], "IHDR must come first, once"),
+    ("IHDR twice", PNG[:IDAT] + PNG[8:IDAT] + PNG[IDAT:], "PNG has a second IHDR at byte 33"),
     ("chunk type not letters", PNG[: IDAT + 4] + b"ID\x00T" + PNG[IDAT + 8 :],
      "PNG chunk type b'ID\\\\x00T' at byte 33 is not 4 letters"),
     ("bit depth 7", _png_lie(16, 12, 7), "bit depth 7 with colour type 2 is no PNG"),

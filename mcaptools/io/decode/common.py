@@ -280,43 +280,30 @@ def check_png(view: memoryview) -> None:
     of a palette image, IDAT chunks that can hold the declared pixels (`DEFLATE_MAX_RATIO`),
     no animation (acTL of more than one frame), and IEND. Bytes after IEND are ignored, as
     decoders do."""
-    n = len(view)
     at = len(PNG_SIGNATURE)
-    filtered = idat = 0
-    needs_palette = False
+    length, kind = _png_chunk(view, at)
+    if kind != b"IHDR":
+        raise DecodeError(f"PNG chunk {kind.decode('latin-1')} at byte {at}: IHDR must be first")
+    filtered, needs_palette = _png_filtered_bytes(view[at + 8 : at + 8 + length], at)
+    idat = 0
     while True:
-        if at == n:
-            raise DecodeError("PNG has no IEND: damaged or cut short")
-        if at + PNG_CHUNK_OVERHEAD > n:
-            raise DecodeError(f"PNG is cut short inside the chunk at byte {at}")
-        length, kind = struct.unpack_from(">I4s", view, at)
-        name = kind.decode("latin-1")
-        if not kind.isalpha():
-            raise DecodeError(f"PNG chunk type {kind!r} at byte {at} is not 4 letters: damaged")
-        left = n - at - PNG_CHUNK_OVERHEAD
-        if length > min(left, PNG_MAX_CHUNK_BYTES):
-            raise DecodeError(
-                f"PNG chunk {name} at byte {at} claims {length} bytes, {left} are left: "
-                "damaged or cut short"
-            )
-        if (at == len(PNG_SIGNATURE)) != (kind == b"IHDR"):
-            raise DecodeError(f"PNG chunk {name} at byte {at}: IHDR must come first, once")
-        if kind == b"IHDR":
-            filtered, needs_palette = _png_filtered_bytes(view[at + 8 : at + 8 + length], at)
-        elif kind == b"PLTE":
-            needs_palette = False
-        elif kind == b"IDAT":
+        at += PNG_CHUNK_OVERHEAD + length
+        length, kind = _png_chunk(view, at)
+        if kind == b"IDAT":  # most chunks of a big image: the fewest tests first
             if needs_palette:
                 raise DecodeError(f"PNG palette image has no PLTE before its IDAT at byte {at}")
             idat += length
+        elif kind == b"IEND":
+            break
+        elif kind == b"PLTE":
+            needs_palette = False
+        elif kind == b"IHDR":
+            raise DecodeError(f"PNG has a second IHDR at byte {at}: damaged")
         elif kind == b"acTL" and length >= 4 and _u32(view, at + 8) > 1:
             raise DecodeError(
                 f"PNG is animated ({_u32(view, at + 8)} frames, acTL at byte {at}): a camera "
                 "frame is one image, and OpenCV decodes an animation through 3 more of them"
             )
-        elif kind == b"IEND":
-            break
-        at += PNG_CHUNK_OVERHEAD + length
     if idat == 0:
         raise DecodeError("PNG has no IDAT chunk: no pixels")
     if idat * DEFLATE_MAX_RATIO < filtered:
@@ -325,6 +312,26 @@ def check_png(view: memoryview) -> None:
             f"{idat} bytes, which inflate to at most {idat * DEFLATE_MAX_RATIO}: damaged or "
             "a lie about its size"
         )
+
+
+def _png_chunk(view: memoryview, at: int) -> tuple[int, bytes]:
+    """(data length, type) of the chunk at `at`; DecodeError unless the whole chunk is inside
+    the data, at most 2^31-1 bytes, and its type is 4 letters."""
+    n = len(view)
+    if at + PNG_CHUNK_OVERHEAD > n:
+        if at == n:
+            raise DecodeError("PNG has no IEND: damaged or cut short")
+        raise DecodeError(f"PNG is cut short inside the chunk at byte {at}")
+    length, kind = struct.unpack_from(">I4s", view, at)
+    left = n - at - PNG_CHUNK_OVERHEAD
+    if length > left or length > PNG_MAX_CHUNK_BYTES:
+        raise DecodeError(
+            f"PNG chunk {kind.decode('latin-1')} at byte {at} claims {length} bytes, {left} "
+            "are left: damaged or cut short"
+        )
+    if not kind.isalpha():
+        raise DecodeError(f"PNG chunk type {kind!r} at byte {at} is not 4 letters: damaged")
+    return length, kind
 
 
 def _u32(view: memoryview, at: int) -> int:
