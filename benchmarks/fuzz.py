@@ -26,8 +26,8 @@ log), with a .txt saying why; its slowest and biggest cases (over 50 ms, 20 MB) 
 <target>-slowest and -biggest.
 
 Prints a Markdown table per seed: per target, cases, decoded (or read clean), crashes, hangs,
-the worst resident growth (MB) and time (ms) of one case; with several --seeds, then a table
-of the seeds.
+the worst resident growth (MB) and time (ms) of one case; with several --seeds, then the same
+table over all seeds and a table of the seeds.
 """
 
 from __future__ import annotations
@@ -329,8 +329,8 @@ def _table(tallies: dict[str, Tally], wall_s: float) -> str:
 
 def fuzz_seed(
     seed: int, args: argparse.Namespace, limits: Limits, crash_dir: Path
-) -> tuple[Tally, float]:
-    """Runs --cases cases from `seed`, prints its table; the totals and the wall seconds."""
+) -> tuple[dict[str, Tally], float]:
+    """Runs --cases cases from `seed`, prints its table; the tallies and the wall seconds."""
     rng = random.Random(seed)
     share = {"all": 0.5, "decoders": 1.0, "file": 0.0}[args.target]
     n_decoders = round(args.cases * share)
@@ -349,12 +349,9 @@ def fuzz_seed(
           f"limits {limits.resident_mb:.0f} MB resident and {limits.slow_ms:.0f} ms a case, "
           f"peak address space grew {grew_mb} MB (cap {args.memory_gb} GiB)\n")  # fmt: skip
     print(_table(tallies, wall) + "\n", flush=True)
-    total = Tally()
-    for t in tallies.values():
-        total.add(t)
-    if total.crashes + total.hangs:
+    if any(t.crashes + t.hangs for t in tallies.values()):
         print(f"reproducers in {crash_dir}\n")
-    return total, wall
+    return tallies, wall
 
 
 def main() -> int:
@@ -376,9 +373,16 @@ def main() -> int:
     rows = ["| seed | cases | crashes | hangs | worst MB | worst ms | wall s |",
             "|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
     everything = Tally()
+    per_target: dict[str, Tally] = {}
+    wall_s = 0.0
     for seed in seeds:
         crash_dir = args.crash_dir / f"seed-{seed}" if len(seeds) > 1 else args.crash_dir
-        total, wall = fuzz_seed(seed, args, limits, crash_dir)
+        tallies, wall = fuzz_seed(seed, args, limits, crash_dir)
+        wall_s += wall
+        total = Tally()
+        for name, t in tallies.items():
+            total.add(t)
+            per_target.setdefault(name, Tally()).add(t)
         everything.add(total)
         rows.append(
             f"| {seed} | {total.cases} | {total.crashes} | {total.hangs} | "
@@ -389,6 +393,8 @@ def main() -> int:
             f"| **all** | {everything.cases} | {everything.crashes} | {everything.hangs} | "
             f"{everything.worst_mb:.1f} | {everything.worst_ms:.0f} | |"
         )
+        print(f"all seeds ({', '.join(map(str, seeds))}), per target:\n")
+        print(_table(per_target, wall_s) + "\n")
         print("\n".join([*rows, "", *_kinds(everything.kinds)]))
     return 1 if everything.crashes + everything.hangs else 0
 

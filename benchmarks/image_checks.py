@@ -16,6 +16,12 @@ Cost: on a KITTI frame (1242x375 PNG) and a nuScenes CAM_FRONT frame (1600x900 J
 memoryview as the ROS 2 decoder hands it), `compressed_size`, `cv2.imdecode` and the whole
 `decode_compressed`.
 
+At the cap (MAX_COMPRESSED_PIXELS, 4096x4096): ms and resident peak growth of
+decode_compressed on the costliest legitimate images of that size (1-bit and 16-bit RGBA
+PNG, sequential and progressive 4:4:4 JPEG, lossless and animated WebP), and on the lies the
+checks refuse, against cv2.imdecode on the same bytes: a progressive JPEG with its last scan
+repeated 250 times, an arithmetic-coded JPEG declaring 4096x4096, an animated 16-bit PNG.
+
 Issue 14's reproducer (the 51-byte PNG inside a sensor_msgs/CompressedImage): wall time and
 resident peak growth (VmHWM, reset first) of the ROS 2 decoder on it, and of cv2.imdecode on
 its PNG bytes alone (what the decoder did before the checks: ~2 GB, seconds).
@@ -26,9 +32,11 @@ from __future__ import annotations
 import argparse
 import platform
 import statistics
+import struct
 import sys
 import sysconfig
 import time
+import zlib
 from collections import Counter
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -187,6 +195,53 @@ def measure_reproducer() -> None:
         print(f"| {what} | {ms:.2f} | {mb:.1f} | {outcome} |")
 
 
+def _at_the_cap() -> Iterator[tuple[str, bytes]]:
+    side = 4096
+    flat, flat4 = np.zeros((side, side, 3), np.uint8), np.zeros((side, side, 4), np.uint16)
+    photo = cv2.resize(np.random.default_rng(0).integers(0, 256, (64, 64, 3), np.uint8),
+                       (side, side))  # fmt: skip
+    s444 = (cv2.IMWRITE_JPEG_SAMPLING_FACTOR, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444)
+    yield "PNG 1-bit grey, flat", images.png(np.zeros((side, side, 1), np.uint8), 1, 0)
+    yield "PNG 16-bit RGBA, flat", images.encoded(flat4, ".png", (cv2.IMWRITE_PNG_COMPRESSION, 9))
+    yield "JPEG sequential 4:4:4", images.encoded(photo, ".jpg", s444)
+    progressive = images.encoded(photo, ".jpg", (*s444, cv2.IMWRITE_JPEG_PROGRESSIVE, 1))
+    yield "JPEG progressive 4:4:4 (10 scans)", progressive
+    yield "WebP lossless, flat", images.encoded(flat, ".webp", (cv2.IMWRITE_WEBP_QUALITY, 101))
+    anim = cv2.Animation()
+    anim.frames = [np.full((side, side, 3), 40 * i, np.uint8) for i in range(3)]
+    anim.durations = [10, 10, 10]
+    ok, buf = cv2.imencodeanimation(".webp", anim)
+    assert ok
+    yield "WebP animated, 3 frames", buf.tobytes()
+    black = images.encoded(flat, ".jpg", (*s444, cv2.IMWRITE_JPEG_PROGRESSIVE, 1))
+    last = black.rindex(b"\xff\xda")
+    yield "lie: progressive JPEG, last scan x250", black[:-2] + black[last:-2] * 250 + black[-2:]
+    small = images.encoded(photo[:64, :64], ".jpg", (cv2.IMWRITE_JPEG_RST_INTERVAL, 1))
+    sof = small.index(b"\xff\xc0")
+    lie = bytearray(small)
+    lie[sof + 1], lie[sof + 5 : sof + 9] = 0xC9, struct.pack(">HH", side, side)
+    yield "lie: arithmetic JPEG declaring 4096x4096", bytes(lie)
+    rows = zlib.compress(bytes((1 + 8 * side) * side), 9)
+    actl = images.chunk(b"acTL", struct.pack(">II", 2, 0)) + images.chunk(
+        b"fcTL", struct.pack(">IIIIIHHBB", 0, side, side, 0, 0, 1, 10, 0, 0)
+    )
+    yield "lie: animated 16-bit RGBA PNG", (
+        images.PNG_SIGNATURE + images.ihdr(side, side, 16, 6) + actl
+        + images.chunk(b"IDAT", rows) + images.chunk(b"IEND", b"")
+    )  # fmt: skip
+
+
+def measure_cap() -> None:
+    print("\n| at the cap (4096x4096) | bytes | decode_compressed ms | +MB | outcome | "
+          "cv2.imdecode ms | +MB |\n|---|---:|---:|---:|---|---:|---:|")  # fmt: skip
+    for what, data in _at_the_cap():
+        buf = np.frombuffer(data, np.uint8)
+        ms, mb, outcome = _cost(lambda d=data: decode_compressed(d, "x"))  # type: ignore[misc]
+        raw_ms, raw_mb, _ = _cost(lambda b=buf: cv2.imdecode(b, OPENCV_BGR))  # type: ignore[misc]
+        print(f"| {what} | {len(data)} | {ms:.0f} | {mb:.0f} | {outcome[:70]} | {raw_ms:.0f} | "
+              f"{raw_mb:.0f} |")  # fmt: skip
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     site = Path(sysconfig.get_paths()["purelib"])
@@ -197,6 +252,7 @@ def main() -> int:
           f"OpenCV {cv2.__version__}\n")  # fmt: skip
     failures = check_corpus(args.roots)
     measure_cost(args.repeat)
+    measure_cap()
     measure_reproducer()
     return 1 if failures else 0
 
