@@ -213,6 +213,11 @@ def _at_the_cap() -> Iterator[tuple[str, bytes]]:
     ok, buf = cv2.imencodeanimation(".webp", anim)
     assert ok
     yield "WebP animated, 3 frames", buf.tobytes()
+    s420 = (cv2.IMWRITE_JPEG_SAMPLING_FACTOR, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420)
+    p420 = images.encoded(photo, ".jpg", (*s420, cv2.IMWRITE_JPEG_PROGRESSIVE, 1))
+    last = p420.rindex(b"\xff\xda")
+    flood = p420[:-2] + p420[last:-2] * 11 + p420[-2:]
+    yield "JPEG progressive 4:2:0, last scan x11 (21 scans: the most that passes)", flood
     black = images.encoded(flat, ".jpg", (*s444, cv2.IMWRITE_JPEG_PROGRESSIVE, 1))
     last = black.rindex(b"\xff\xda")
     yield "lie: progressive JPEG, last scan x250", black[:-2] + black[last:-2] * 250 + black[-2:]

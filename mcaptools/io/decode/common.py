@@ -389,11 +389,12 @@ MAX_JPEG_SCANS = 256
 audit of libjpeg-turbo): each scan makes libjpeg pass over every block of its components
 again, and a scan can be a few bytes long. Encoders write 6 to 18 (libjpeg's scripts; one
 splitting every coefficient ~200)."""
-MAX_JPEG_SCAN_BLOCKS = 1 << 25
+MAX_JPEG_SCAN_BLOCKS = 1 << 23
 """Most scans x blocks a progressive JPEG may cost: ten scans (libjpeg's script) of the
-largest image decoded (8192x8192, 3 full-size components). An extra scan costs 25-70 ns a
-block (BENCHMARKS.md): a 205 kB 4096x4096 JPEG with its last scan repeated 250 times took
-5.3 s; this caps a flood at about what the largest legitimate image costs."""
+largest image decoded (4096x4096, 3 full-size components: 786,432 blocks). An extra scan
+costs 25-70 ns a block (BENCHMARKS.md): a 205 kB 4096x4096 JPEG with its last scan repeated
+250 times took 3.6-5.3 s; this caps a flood at about what the largest legitimate image
+costs (0.3-0.6 s)."""
 MAX_ARITHMETIC_JPEG_PIXELS = 1 << 23
 """Most pixels x scans of an arithmetic-coded JPEG decoded (8.4 Mpx: a 3840x2160 frame in one
 scan). Arithmetic coding can spend a tiny fraction of a bit on a block, so its bytes bound
