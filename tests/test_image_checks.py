@@ -13,7 +13,7 @@ import struct
 import zlib
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -117,8 +117,8 @@ PROGRESSIVE = images.encoded(_rgb(16, 24), ".jpg", (cv2.IMWRITE_JPEG_PROGRESSIVE
 WEBP = images.encoded(_rgb(9, 7), ".webp")
 
 
-def _with_u32(data: bytes, at: int, value: int, order: str = "big") -> bytes:
-    return data[:at] + value.to_bytes(4, order) + data[at + 4 :]  # type: ignore[arg-type]
+def _with_u32(data: bytes, at: int, value: int, order: Literal["big", "little"] = "big") -> bytes:
+    return data[:at] + value.to_bytes(4, order) + data[at + 4 :]
 
 
 def _png_lie(width: int, height: int, depth: int = 8, colour: int = 2) -> bytes:
@@ -144,6 +144,15 @@ def _jpeg_sof(data: bytes, change: Callable[[bytearray], None], marker: int = 0x
 def _set(offset: int, *values: int) -> Callable[[bytearray], None]:
     def change(body: bytearray) -> None:
         body[offset : offset + len(values)] = bytes(values)
+
+    return change
+
+
+def _components(raw: bytes) -> Callable[[bytearray], None]:
+    """The frame header's component count and components replaced by `raw`."""
+
+    def change(body: bytearray) -> None:
+        body[5:] = raw
 
     return change
 
@@ -261,10 +270,8 @@ DAMAGED: list[tuple[str, bytes, str]] = [
     ("second SOI", _after_sof(b"\xff\xd8"), "JPEG has a second start of image at byte"),
     ("EOI before any scan", JPEG[:SOF_END] + b"\xff\xd9", r"ends \(EOI at byte .*\) before any"),
     ("second frame header", _after_sof(JPEG[SOF_END - 19 : SOF_END]), "a second frame header"),
-    ("no components", _jpeg_sof(JPEG, lambda b: b.__setitem__(slice(5, None), b"\x00")),
-     "declares 0 components"),
-    ("5 components",
-     _jpeg_sof(JPEG, lambda b: b.__setitem__(slice(5, None), b"\x05" + b"\x01\x11\x00" * 5)),
+    ("no components", _jpeg_sof(JPEG, _components(b"\x00")), "declares 0 components"),
+    ("5 components", _jpeg_sof(JPEG, _components(b"\x05" + b"\x01\x11\x00" * 5)),
      "declares 5 components"),
     ("component count against length", _jpeg_sof(JPEG, _set(5, 4)), "declares 4 components"),
     ("sampling 0", _jpeg_sof(JPEG, _set(7, 0x00)), "component 1 has sampling 0x0"),
@@ -333,12 +340,12 @@ def test_a_scan_flood_within_the_scan_limit_is_bounded_by_blocks(
 
 
 def test_deflate_at_its_best_still_passes_the_idat_bound() -> None:
-    """An all-zero image compressed as hard as zlib can: its ratio comes near 1032:1 (within
-    1%), and passes."""
+    """An all-zero image compressed as hard as zlib can: its ratio (1028:1) comes within 1% of
+    deflate's 1032:1, and passes."""
     w, h = 4096, 1024
     rows = bytes((1 + 3 * w) * h)
     idat = zlib.compress(rows, 9)
-    assert len(rows) / len(idat) > 0.99 * DEFLATE_MAX_RATIO / 1.01
+    assert 0.99 * DEFLATE_MAX_RATIO < len(rows) / len(idat) <= DEFLATE_MAX_RATIO
     png = PNG_SIGNATURE + ihdr(w, h, 8, 2) + chunk(b"IDAT", idat) + chunk(b"IEND", b"")
     assert decode_compressed(png, "png").shape == (h, w, 3)
 
