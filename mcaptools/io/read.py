@@ -470,8 +470,10 @@ class LogReader:
                 return
             except READ_ERRORS as err:
                 where = diagnose(f, start, self.size_bytes, self._channels, err) if note else None
-                resume = next((c for c in self._chunk_starts if c > start), None)
-                if resume is not None:  # the index knows where the next chunk is: go on there
+                # the index knows where the next chunk is (inside the file: a damaged index
+                # can point anywhere, past 2^63 too, where seek fails): go on there
+                resume = next((c for c in self._chunk_starts if start < c < self.size_bytes), None)
+                if resume is not None:
                     if where is not None:
                         self.skipped_spans.append((where.offset, resume, where.why))
                     f.seek(resume)
