@@ -50,11 +50,12 @@ sys.path.insert(0, str(REPO))
 from mcaptools.errors import DecodeError  # noqa: E402
 from mcaptools.io import ros2msg  # noqa: E402
 from mcaptools.io.decode import decoder_for  # noqa: E402
-from mcaptools.io.decode.common import (  # noqa: E402
+from mcaptools.io.decode.compressed import (  # noqa: E402
     check_compressed,
     compressed_size,
     decode_compressed,
 )
+from mcaptools.io.encode import ros2 as encode_ros2  # noqa: E402
 from tests import images  # noqa: E402
 from tests.test_image_checks import REPRODUCER  # noqa: E402
 
@@ -184,7 +185,7 @@ def measure_reproducer() -> None:
     name = ros2msg.COMPRESSED_IMAGE
     decoder = decoder_for("cdr", name, "ros2msg", ros2msg.full_definition(name).encode())
     assert decoder is not None
-    message = ros2msg.encode_compressed_image(0, "camera", "png", REPRODUCER)
+    message = encode_ros2.compressed_image(0, "camera", "png", REPRODUCER)
     buf = np.frombuffer(REPRODUCER, np.uint8)
     print("\n| issue 14's 51-byte PNG | ms | resident peak +MB | outcome |\n|---|---:|---:|---|")
     for what, fn in (

@@ -19,7 +19,7 @@ message has the log time and the stamp of the camera frame (or scan) it annotate
 from __future__ import annotations
 
 from mcaptools.fuse import FrameDetections
-from mcaptools.io import protos
+from mcaptools.io.encode import foxglove as protos
 from mcaptools.io.write import AnnotatedWriter
 from mcaptools.names import (
     DEPTH,

@@ -33,8 +33,8 @@ from typing import Any, Literal
 
 from mcaptools.convert.mot import MOT_ORIGIN_PX
 from mcaptools.errors import InputError, UsageError
+from mcaptools.io.atomic import atomic_path
 from mcaptools.io.read import LogReader, LogSurvey, RawMessage
-from mcaptools.io.write import atomic_path
 from mcaptools.types import BoxesMessage, ImageHeader
 
 Format = Literal["mot", "coco"]

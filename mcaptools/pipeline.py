@@ -25,9 +25,10 @@ from mcaptools.detect.geometric import GeometricConfig, detect_geometric
 from mcaptools.detect.tiling import detect_tiled
 from mcaptools.errors import InputError
 from mcaptools.fuse import FrameDetections, FusionConfig, detect_both, frame_detections
+from mcaptools.io.atomic import atomic_output
 from mcaptools.io.read import LogReader, LogSurvey, RawMessage, ReorderConfig
 from mcaptools.io.sync import ScanMatcher, SyncConfig, SyncedPair
-from mcaptools.io.write import AnnotatedWriter, RunInfo, atomic_output
+from mcaptools.io.write import AnnotatedWriter, RunInfo
 from mcaptools.report import (
     CameraStats,
     RunReport,

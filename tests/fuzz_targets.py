@@ -43,8 +43,9 @@ from mcap.writer import Writer as McapWriter
 from mcaptools.errors import DecodeError, McapToolsError
 from mcaptools.io import ros2msg
 from mcaptools.io.decode import Decoded, Decoder, decoder_for, ros2
-from mcaptools.io.logwriter import SensorLogWriter
+from mcaptools.io.encode import ros2 as encode_ros2
 from mcaptools.io.read import LogReader, RawMessage
+from mcaptools.io.sensorlog import SensorLogWriter
 from mcaptools.schemas.mcaptools.pedestrian_boxes_pb2 import PedestrianBoxes as PbBoxes
 from mcaptools.types import (
     Boxes,
@@ -249,7 +250,7 @@ def _foxglove_seeds() -> dict[str, list[bytes]]:
 def _ros_clouds() -> list[bytes]:
     f32 = ros2msg.PointFieldType.FLOAT32
     fields = [ros2msg.PointField(n, 4 * i, f32) for i, n in enumerate(("x", "y", "z", "intensity"))]
-    flat = ros2msg.encode_point_cloud2(
+    flat = encode_ros2.point_cloud2(
         STAMP_NS,
         FRAME,
         height=1,
@@ -262,7 +263,7 @@ def _ros_clouds() -> list[bytes]:
     # organised 2 x 3, big-endian, 4 bytes of padding after each row
     rows = np.frombuffer(_cloud_bytes(6, big_endian=True), np.uint8).reshape(2, 48)
     padded = np.concatenate([rows, np.zeros((2, 4), np.uint8)], axis=1).tobytes()
-    organised = ros2msg.encode_point_cloud2(
+    organised = encode_ros2.point_cloud2(
         STAMP_NS,
         FRAME,
         height=2,
@@ -279,7 +280,7 @@ def _ros_clouds() -> list[bytes]:
 
 def _ros_seeds() -> dict[str, list[bytes]]:
     raw = [
-        ros2msg.encode_image(
+        encode_ros2.image(
             STAMP_NS,
             FRAME,
             height=h,
@@ -293,13 +294,13 @@ def _ros_seeds() -> dict[str, list[bytes]]:
     return {
         ros2msg.IMAGE: raw,
         ros2msg.COMPRESSED_IMAGE: [
-            ros2msg.encode_compressed_image(STAMP_NS, FRAME, fmt, data) for fmt, data in COMPRESSED
+            encode_ros2.compressed_image(STAMP_NS, FRAME, fmt, data) for fmt, data in COMPRESSED
         ],
         ros2msg.POINT_CLOUD2: _ros_clouds(),
-        ros2msg.CAMERA_INFO: [ros2msg.encode_camera_info(STAMP_NS, _calibration())],
-        ros2msg.TF_MESSAGE: [ros2msg.encode_tf_message(_transforms())],
+        ros2msg.CAMERA_INFO: [encode_ros2.camera_info(STAMP_NS, _calibration())],
+        ros2msg.TF_MESSAGE: [encode_ros2.tf_message(_transforms())],
         ros2msg.PEDESTRIAN_BOXES: [
-            ros2msg.encode_pedestrian_boxes(STAMP_NS, FRAME, _boxes(n)) for n in (0, 3)
+            encode_ros2.pedestrian_boxes(STAMP_NS, FRAME, _boxes(n)) for n in (0, 3)
         ],
     }
 
@@ -495,7 +496,7 @@ def _cdr_image(rng: random.Random) -> bytes:
     h, w = _size(rng), _size(rng)
     encoding = rng.choice(INTERESTING_STRINGS)
     step = rng.choice((0, w, 3 * w, 4 * w + 1, _size(rng))) % (1 << 32)
-    return ros2msg.encode_image(
+    return encode_ros2.image(
         STAMP_NS, FRAME, height=h, width=w, encoding=encoding, step=step, data=_blob(rng, h * step)
     )
 
@@ -503,7 +504,7 @@ def _cdr_image(rng: random.Random) -> bytes:
 def _cdr_compressed(rng: random.Random) -> bytes:
     fmt, data = rng.choice(COMPRESSED)
     data = mutate(rng, data) if rng.random() < 0.7 else data
-    return ros2msg.encode_compressed_image(STAMP_NS, FRAME, rng.choice((fmt, "")), data)
+    return encode_ros2.compressed_image(STAMP_NS, FRAME, rng.choice((fmt, "")), data)
 
 
 IMAGE_MUTATION_SHARE = 0.5
@@ -526,7 +527,7 @@ def _mutate_compressed_image(rng: random.Random, target: DecoderTarget, data: by
     if rng.random() < 0.2:
         image = mutate(rng, image, max_mutations=2)
     if target.message_class is None:
-        return ros2msg.encode_compressed_image(STAMP_NS, FRAME, fmt, image)
+        return encode_ros2.compressed_image(STAMP_NS, FRAME, fmt, image)
     msg.data = image
     out: bytes = msg.SerializeToString()
     return out
@@ -545,7 +546,7 @@ def _cdr_cloud(rng: random.Random) -> bytes:
     h, w = _size(rng), _size(rng)
     step = rng.choice((12, 16, 0, _size(rng)))
     row_step = rng.choice((w * step, w * step + 4, _size(rng))) % (1 << 32)
-    return ros2msg.encode_point_cloud2(
+    return encode_ros2.point_cloud2(
         STAMP_NS,
         FRAME,
         height=h,
@@ -569,11 +570,11 @@ def _cdr_camera_info(rng: random.Random) -> bytes:
         _floats(rng, rng.randrange(16)),
         rng.choice(INTERESTING_STRINGS),
     )
-    return ros2msg.encode_camera_info(STAMP_NS, c)
+    return encode_ros2.camera_info(STAMP_NS, c)
 
 
 def _cdr_tf(rng: random.Random) -> bytes:
-    return ros2msg.encode_tf_message(
+    return encode_ros2.tf_message(
         [
             Transform(
                 rng.choice(INTERESTING_STRINGS),
@@ -597,7 +598,7 @@ def _cdr_boxes(rng: random.Random) -> bytes:
         range_m=_floats(rng, n),
         visibility=_floats(rng, n),
     )
-    return ros2msg.encode_pedestrian_boxes(rng.randrange(1 << 60), FRAME, boxes)
+    return encode_ros2.pedestrian_boxes(rng.randrange(1 << 60), FRAME, boxes)
 
 
 CDR_GENERATORS: dict[str, Callable[[random.Random], bytes]] = {

@@ -7,7 +7,7 @@ from typing import Literal
 
 import numpy as np
 
-from mcaptools.io.logwriter import SensorLogWriter
+from mcaptools.io.sensorlog import SensorLogWriter
 from mcaptools.types import CameraCalibration, CameraFrame, LidarScan, Transform
 
 MS = 1_000_000

@@ -67,7 +67,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from typer.testing import CliRunner, Result
 
 from mcaptools.cli import annotate_app
-from mcaptools.io.logwriter import SensorLogWriter
+from mcaptools.io.sensorlog import SensorLogWriter
 from mcaptools.types import CameraFrame, LidarScan
 from tests.doubles import BlobDetector
 from tests.logs import MS, H, W, calibration, wall_points, write_log

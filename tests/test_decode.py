@@ -33,6 +33,7 @@ from mcap_ros2.writer import Writer as Ros2Writer
 from mcaptools.errors import DecodeError
 from mcaptools.io import ros2msg
 from mcaptools.io.decode import Decoder, decoder_for
+from mcaptools.io.encode import ros2 as encode_ros2
 from mcaptools.schemas.mcaptools.pedestrian_boxes_pb2 import PedestrianBoxes as PbBoxes
 from mcaptools.types import (
     Boxes,
@@ -184,7 +185,7 @@ def foxglove_raw(case: RawCase) -> bytes:
 
 def ros_raw(case: RawCase) -> bytes:
     h, w = case.rgb.shape[:2]
-    return ros2msg.encode_image(
+    return encode_ros2.image(
         STAMP_NS, FRAME, height=h, width=w, encoding=case.encoding, step=case.step, data=case.data
     )
 
@@ -227,7 +228,7 @@ def test_step_smaller_than_a_row_is_rejected() -> None:
 
 @pytest.mark.parametrize("encoding", ["16UC1", "32FC1", "mono16", "bayer_rggb8", ""])
 def test_non_colour_encodings_are_not_images(encoding: str) -> None:
-    data = ros2msg.encode_image(
+    data = encode_ros2.image(
         STAMP_NS, FRAME, height=2, width=2, encoding=encoding, step=8, data=bytes(16)
     )
     with pytest.raises(DecodeError, match="unsupported encoding"):
@@ -279,7 +280,7 @@ def _decode_compressed(encoding: str, fmt: str, data: bytes) -> CameraFrame:
         stamp(msg.timestamp)
         out = fox("foxglove.CompressedImage").decode(msg.SerializeToString(), TOPIC, LOG_TIME)
     else:
-        raw = ros2msg.encode_compressed_image(STAMP_NS, FRAME, fmt, data)
+        raw = encode_ros2.compressed_image(STAMP_NS, FRAME, fmt, data)
         out = ros(ros2msg.COMPRESSED_IMAGE).decode(raw, TOPIC, LOG_TIME)
     assert isinstance(out, CameraFrame)
     assert (out.frame_id, out.stamp_ns) == (FRAME, STAMP_NS)
@@ -375,7 +376,7 @@ def clouds(draw: st.DrawFn, organised: bool) -> CloudCase:
 
 def ros_cloud(case: CloudCase) -> bytes:
     fields = [ros2msg.PointField(n, off, ROS_DATATYPE[code]) for n, off, code in case.fields]
-    return ros2msg.encode_point_cloud2(
+    return encode_ros2.point_cloud2(
         STAMP_NS, FRAME, height=case.height, width=case.width, fields=fields,
         point_step=case.point_step, row_step=case.row_step, data=case.data,
         is_bigendian=case.big_endian, is_dense=False,
@@ -535,7 +536,7 @@ def _check_calibration(out: Any, calib: CameraCalibration) -> None:
 
 def test_camera_info_round_trip() -> None:
     calib = _calibration()
-    out = ros(ros2msg.CAMERA_INFO).decode(ros2msg.encode_camera_info(STAMP_NS, calib), TOPIC, 0)
+    out = ros(ros2msg.CAMERA_INFO).decode(encode_ros2.camera_info(STAMP_NS, calib), TOPIC, 0)
     _check_calibration(out, calib)
 
 
@@ -584,7 +585,7 @@ def _check_transforms(out: Any, expected: list[Transform]) -> None:
 
 
 def test_tf_message_round_trip() -> None:
-    out = ros(ros2msg.TF_MESSAGE).decode(ros2msg.encode_tf_message(_transforms()), TOPIC, 0)
+    out = ros(ros2msg.TF_MESSAGE).decode(encode_ros2.tf_message(_transforms()), TOPIC, 0)
     _check_transforms(out, _transforms())
 
 
@@ -642,7 +643,7 @@ def _check_boxes(out: Any, boxes: Boxes) -> None:
 
 @pytest.mark.parametrize("boxes", [_boxes(), Boxes.empty()])
 def test_pedestrian_boxes_round_trip(boxes: Boxes) -> None:
-    raw = ros2msg.encode_pedestrian_boxes(STAMP_NS, FRAME, boxes)
+    raw = encode_ros2.pedestrian_boxes(STAMP_NS, FRAME, boxes)
     _check_boxes(ros(ros2msg.PEDESTRIAN_BOXES).decode(raw, TOPIC, LOG_TIME), boxes)
     pb = PbBoxes(frame_id=FRAME)
     stamp(pb.timestamp)
@@ -660,7 +661,7 @@ def test_boxes_with_unparsable_schema_raise_decode_error() -> None:
     d = decoder_for("cdr", ros2msg.PEDESTRIAN_BOXES, "ros2msg", b"this is not a ros2msg %%%")
     assert d is not None
     with pytest.raises(DecodeError, match="cannot be parsed"):
-        d.decode(ros2msg.encode_pedestrian_boxes(0, FRAME, _boxes()), TOPIC, 0)
+        d.decode(encode_ros2.pedestrian_boxes(0, FRAME, _boxes()), TOPIC, 0)
 
 
 # -- cross-checks against mcap_ros2 -----------------------------------------------------------
@@ -816,30 +817,30 @@ def _our_encoding(name: str, msg: dict[str, Any]) -> bytes:
     h = msg.get("header", {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": ""})
     ns = _ns(type("S", (), h["stamp"]))
     if name == ros2msg.IMAGE:
-        return ros2msg.encode_image(ns, h["frame_id"], height=msg["height"], width=msg["width"],
+        return encode_ros2.image(ns, h["frame_id"], height=msg["height"], width=msg["width"],
                                     encoding=msg["encoding"], step=msg["step"],
                                     data=msg["data"])  # fmt: skip
     if name == ros2msg.COMPRESSED_IMAGE:
-        return ros2msg.encode_compressed_image(ns, h["frame_id"], msg["format"], msg["data"])
+        return encode_ros2.compressed_image(ns, h["frame_id"], msg["format"], msg["data"])
     if name == ros2msg.POINT_CLOUD2:
         fields = [
             ros2msg.PointField(f["name"], f["offset"], f["datatype"], f["count"])
             for f in msg["fields"]
         ]
-        return ros2msg.encode_point_cloud2(
+        return encode_ros2.point_cloud2(
             ns, h["frame_id"], height=msg["height"], width=msg["width"], fields=fields,
             point_step=msg["point_step"], row_step=msg["row_step"], data=msg["data"],
             is_bigendian=msg["is_bigendian"], is_dense=msg["is_dense"],
         )  # fmt: skip
     if name == ros2msg.CAMERA_INFO:
-        return ros2msg.encode_camera_info(ns, replace(_calibration(), frame_id=h["frame_id"]))
+        return encode_ros2.camera_info(ns, replace(_calibration(), frame_id=h["frame_id"]))
     if name == ros2msg.TF_MESSAGE:
-        return ros2msg.encode_tf_message(_transforms()[:1])
+        return encode_ros2.tf_message(_transforms()[:1])
     b = msg["boxes"][0]
     boxes = Boxes.create([[b["x_min"], b["y_min"], b["x_max"], b["y_max"]]], score=[b["score"]],
                          track_id=[b["track_id"]], source=[b["source"]], range_m=[b["range_m"]],
                          visibility=[b["visibility"]])  # fmt: skip
-    return ros2msg.encode_pedestrian_boxes(ns, h["frame_id"], boxes)
+    return encode_ros2.pedestrian_boxes(ns, h["frame_id"], boxes)
 
 
 @pytest.mark.parametrize("index", range(len(ROS2_SCHEMAS)))

@@ -24,7 +24,7 @@ from mcaptools.eval.mrfppi import curve_from_scores
 from mcaptools.eval.plots import PlotConfig, plot_mr_fppi
 from mcaptools.eval.report import FRAMES_DIR, PLOT_NAME, evaluate_log, write_report
 from mcaptools.eval.truth import ignored
-from mcaptools.io.logwriter import SensorLogWriter
+from mcaptools.io.sensorlog import SensorLogWriter
 from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.types import Boxes, BoxesMessage, CameraFrame, LidarScan, Transform
 from tests.conftest import SAMPLE_LOGS

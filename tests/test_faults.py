@@ -28,10 +28,10 @@ from mcap.reader import make_reader
 from mcaptools.info import inspect_log
 from mcaptools.io import read as read_module
 from mcaptools.io import write as write_module
-from mcaptools.io.logwriter import SensorLogWriter
+from mcaptools.io.atomic import atomic_path, host_tag, remove_stale_partials
 from mcaptools.io.read import ReorderConfig
+from mcaptools.io.sensorlog import SensorLogWriter
 from mcaptools.io.sync import SyncConfig
-from mcaptools.io.write import host_tag, remove_stale_partials
 from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.stats import MAX_SKEW_BINS, SkewStats
 from mcaptools.types import CameraFrame, LidarScan, Transform
@@ -296,7 +296,7 @@ def test_only_partials_of_dead_processes_of_this_host_are_removed(tmp_path: Path
 
 def test_the_temporary_file_names_this_host_and_process(tmp_path: Path) -> None:
     out = tmp_path / "out.mcap"
-    with write_module.atomic_path(out) as tmp:
+    with atomic_path(out) as tmp:
         fields = tmp.name.removeprefix(".out.mcap.").removesuffix(".partial").split(".")
         assert fields[:2] == [host_tag(), str(os.getpid())] and len(fields) == 3
         tmp.write_bytes(b"done")

@@ -30,7 +30,8 @@ from hypothesis import strategies as st
 from mcaptools.errors import DecodeError, InputError
 from mcaptools.io import ros2msg
 from mcaptools.io.decode import Decoder, decoder_for
-from mcaptools.io.decode.common import MAX_COMPRESSED_PIXELS
+from mcaptools.io.decode.compressed import MAX_COMPRESSED_PIXELS
+from mcaptools.io.encode import ros2 as encode_ros2
 from mcaptools.io.read import LogReader
 from mcaptools.types import CameraCalibration, CameraFrame, LidarScan
 from tests.fuzz_targets import (
@@ -390,7 +391,7 @@ BOMBS = {
 VM_PEAK_SCRIPT = """
 import json, sys
 from mcaptools.errors import DecodeError
-from mcaptools.io.decode.common import decode_compressed
+from mcaptools.io.decode.compressed import decode_compressed
 def peak():
     return next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmPeak"))
 before, errors = peak(), []
@@ -430,7 +431,7 @@ def test_png_or_jpeg_claiming_more_than_the_cap_is_refused_by_header_and_decode(
 def _compressed_message(target: DecoderTarget, data: bytes) -> bytes:
     if target.name.startswith("protobuf"):
         return PbCompressedImage(format="png", data=data).SerializeToString()
-    return ros2msg.encode_compressed_image(0, "f", "png", data)
+    return encode_ros2.compressed_image(0, "f", "png", data)
 
 
 @pytest.mark.parametrize("target", [t for t in TARGETS if t.name.endswith("CompressedImage")])
@@ -465,7 +466,7 @@ def _ros_info(calib: CameraCalibration) -> tuple[Decoder, bytes]:
     name = ros2msg.CAMERA_INFO
     d = decoder_for("cdr", name, "ros2msg", ros2msg.full_definition(name).encode())
     assert d is not None
-    return d, ros2msg.encode_camera_info(0, calib)
+    return d, encode_ros2.camera_info(0, calib)
 
 
 @pytest.mark.parametrize("matrix", ["K", "P", "R"])

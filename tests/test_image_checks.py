@@ -24,7 +24,7 @@ from mcap.reader import make_reader
 from mcaptools.errors import DecodeError
 from mcaptools.io import ros2msg
 from mcaptools.io.decode import Decoder, decoder_for
-from mcaptools.io.decode.common import (
+from mcaptools.io.decode.compressed import (
     DEFLATE_MAX_RATIO,
     MAX_ARITHMETIC_JPEG_PIXELS,
     MAX_JPEG_SCAN_BLOCKS,
@@ -33,6 +33,7 @@ from mcaptools.io.decode.common import (
     compressed_size,
     decode_compressed,
 )
+from mcaptools.io.encode import ros2 as encode_ros2
 from mcaptools.types import CameraFrame
 from tests import images
 from tests.images import PNG_SIGNATURE, chunk, ihdr
@@ -77,7 +78,7 @@ def image_decoders() -> Iterator[tuple[str, Decoder, Callable[[bytes], bytes]]]:
         return out
 
     def ros_msg(data: bytes) -> bytes:
-        return ros2msg.encode_compressed_image(5, "cam", "png", data)
+        return encode_ros2.compressed_image(5, "cam", "png", data)
 
     yield "foxglove.CompressedImage", fox, fox_msg
     yield name, ros, ros_msg

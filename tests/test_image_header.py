@@ -12,7 +12,8 @@ from hypothesis import strategies as st
 from mcaptools.errors import DecodeError
 from mcaptools.io import ros2msg
 from mcaptools.io.decode import Decoder
-from mcaptools.io.decode.common import compressed_size
+from mcaptools.io.decode.compressed import compressed_size
+from mcaptools.io.encode import ros2 as encode_ros2
 from mcaptools.types import CameraFrame, ImageHeader
 from tests.test_decode import (
     FOXGLOVE_SCHEMAS,
@@ -58,7 +59,7 @@ def compressed(encoding: str, fmt: str, data: bytes) -> tuple[Decoder, bytes]:
         msg = PbCompressedImage(frame_id=FRAME, format=fmt, data=data)
         stamp(msg.timestamp)
         return fox("foxglove.CompressedImage"), msg.SerializeToString()
-    raw = ros2msg.encode_compressed_image(STAMP_NS, FRAME, fmt, data)
+    raw = encode_ros2.compressed_image(STAMP_NS, FRAME, fmt, data)
     return ros(ros2msg.COMPRESSED_IMAGE), raw
 
 

@@ -11,8 +11,8 @@ from hypothesis import strategies as st
 from mcap.writer import CompressionType, IndexType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
-from mcaptools.io.logwriter import SensorLogWriter
 from mcaptools.io.read import LogReader, RawAttachment, RawMessage, ReorderConfig
+from mcaptools.io.sensorlog import SensorLogWriter
 from mcaptools.types import CameraCalibration, Transform
 from tests.logs import calibration
 

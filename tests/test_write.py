@@ -19,8 +19,9 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 
 from mcaptools.errors import OutputError
+from mcaptools.io.atomic import atomic_output
 from mcaptools.io.read import LogReader
-from mcaptools.io.write import AnnotatedWriter, RunInfo, _Worker, atomic_output
+from mcaptools.io.write import AnnotatedWriter, RunInfo, _Worker
 
 
 @dataclass(frozen=True)

@@ -138,7 +138,7 @@ def _convert(
 
 def _atomic(out: Path, write: Callable[[Path], T]) -> T:
     """Runs a writer of a whole file on a temporary path, renamed onto `out` when done."""
-    from mcaptools.io.write import atomic_path
+    from mcaptools.io.atomic import atomic_path
 
     with atomic_path(out) as tmp:
         return write(tmp)

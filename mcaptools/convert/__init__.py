@@ -1,6 +1,6 @@
 """Dataset converters: folders of a public driving dataset -> an input-style MCAP drive log.
 
-Each converter streams its frames through `mcaptools.io.logwriter.SensorLogWriter` (so the
+Each converter streams its frames through `mcaptools.io.sensorlog.SensorLogWriter` (so the
 log looks like what a robot records: images, scans, calibration, transforms, and ground truth
 where the dataset has labels) and returns a `ConvertSummary`.
 """
@@ -14,8 +14,8 @@ from typing import Literal
 import numpy as np
 
 from mcaptools.errors import DecodeError, InputError
-from mcaptools.io.decode.common import compressed_size, decode_compressed
-from mcaptools.io.logwriter import CompressedFormat, SensorLogWriter, compressed_format
+from mcaptools.io.decode.compressed import compressed_size, decode_compressed
+from mcaptools.io.sensorlog import CompressedFormat, SensorLogWriter, compressed_format
 from mcaptools.types import CameraFrame, FloatArray, Transform, UInt8Array
 from mcaptools.units import NS_PER_S
 

@@ -57,7 +57,7 @@ from mcaptools.convert import (
     write_image_file,
 )
 from mcaptools.errors import InputError, UsageError
-from mcaptools.io.logwriter import SensorLogWriter
+from mcaptools.io.sensorlog import SensorLogWriter
 from mcaptools.names import TF_STATIC_TOPIC, TF_TOPIC, TRUTH, LogEncoding
 from mcaptools.types import (
     Boxes,

@@ -44,7 +44,7 @@ import numpy as np
 
 from mcaptools.convert import ConvertSummary, read_image_file
 from mcaptools.errors import InputError, UsageError
-from mcaptools.io.logwriter import SensorLogWriter
+from mcaptools.io.sensorlog import SensorLogWriter
 from mcaptools.names import TRUTH, TRUTH_IGNORE, LogEncoding
 from mcaptools.types import Boxes, BoxesMessage, BoxSource, FloatArray, IntArray
 from mcaptools.units import NS_PER_S

@@ -38,7 +38,7 @@ from mcaptools.convert import (
     write_image_file,
 )
 from mcaptools.errors import InputError, UsageError
-from mcaptools.io.logwriter import SensorLogWriter
+from mcaptools.io.sensorlog import SensorLogWriter
 from mcaptools.names import BASE_FRAME, TF_STATIC_TOPIC, TF_TOPIC, TRUTH
 from mcaptools.types import (
     Boxes,

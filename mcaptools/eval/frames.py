@@ -205,8 +205,8 @@ def _take(
 
 
 def _depth(data: bytes) -> tuple[int, Float32Array | None]:
-    """(stamp, (H, W) metres) of a foxglove.RawImage 32FC1 as `protos.depth_image` writes it;
-    depth None when the message is not one."""
+    """(stamp, (H, W) metres) of a foxglove.RawImage 32FC1 as `encode.foxglove.depth_image`
+    writes it; depth None when the message is not one."""
     msg = RawImage()
     try:
         msg.ParseFromString(data)

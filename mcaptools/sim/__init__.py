@@ -50,7 +50,7 @@ from mcaptools.types import (
 from mcaptools.units import NS_PER_MS, NS_PER_S
 
 if TYPE_CHECKING:
-    from mcaptools.io.logwriter import SensorLogWriter
+    from mcaptools.io.sensorlog import SensorLogWriter
 
 __all__ = ["SimConfig", "SimFrame", "SimSummary", "simulate_frames", "write_simulated_log"]
 
@@ -342,7 +342,7 @@ def write_simulated_log(
 ) -> SimSummary:
     """Simulate and write the log to `path`; returns what was written. `frames` (default:
     `simulate_frames(config)`) are the frames to write, e.g. frames a test has altered."""
-    from mcaptools.io.logwriter import SensorLogWriter
+    from mcaptools.io.sensorlog import SensorLogWriter
 
     rig = _rig(config)
     truth_count = written = 0

@@ -20,8 +20,6 @@ from mcaptools.io.decode.common import (
     PointLayout,
     apply_pose,
     check_raw_layout,
-    compressed_size,
-    decode_compressed,
     extract_points,
     finite_matrices,
     finite_rows,
@@ -29,6 +27,7 @@ from mcaptools.io.decode.common import (
     pixels_to_rgb,
     unit_quaternion,
 )
+from mcaptools.io.decode.compressed import compressed_size, decode_compressed
 from mcaptools.schemas.mcaptools.pedestrian_boxes_pb2 import PedestrianBoxes as PbBoxes
 from mcaptools.types import (
     Boxes,

@@ -22,14 +22,13 @@ from mcaptools.io.decode.common import (
     FieldSpec,
     PointLayout,
     check_raw_layout,
-    compressed_size,
-    decode_compressed,
     extract_points,
     finite_matrices,
     guarded,
     pixels_to_rgb,
     unit_quaternion,
 )
+from mcaptools.io.decode.compressed import compressed_size, decode_compressed
 from mcaptools.types import (
     Boxes,
     BoxesMessage,

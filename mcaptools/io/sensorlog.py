@@ -8,20 +8,14 @@ channel from 0 and publish_time equals log_time. The output depends only on the 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any, Literal
+from typing import IO, Literal
 
 import cv2
 import numpy as np
-from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration as PbCalibration
-from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage as PbCompressedImage
-from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms as PbFrameTransforms
-from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
-from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud as PbPointCloud
-from foxglove_schemas_protobuf.RawImage_pb2 import RawImage as PbRawImage
 from mcap.writer import CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
 from mcap_protobuf.schema import build_file_descriptor_set
@@ -29,11 +23,10 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from mcaptools import __version__
 from mcaptools.errors import OutputError, UsageError
 from mcaptools.io import ros2msg
-from mcaptools.io.decode.common import JPEG_SOI, PNG_SIGNATURE
+from mcaptools.io.decode.compressed import JPEG_SOI, PNG_SIGNATURE
+from mcaptools.io.encode import foxglove, ros2
 from mcaptools.names import TF_STATIC_TOPIC, LogEncoding
-from mcaptools.schemas.mcaptools.pedestrian_boxes_pb2 import PedestrianBoxes as PbBoxes
 from mcaptools.types import BoxesMessage, CameraCalibration, CameraFrame, LidarScan, Transform
-from mcaptools.units import NS_PER_S
 
 LIBRARY = f"mcaptools {__version__}"
 ROS2_PROFILE = "ros2"
@@ -67,12 +60,6 @@ _SIGNATURES: dict[CompressedFormat, bytes] = {"png": PNG_SIGNATURE, "jpeg": JPEG
 class _Channel:
     channel_id: int
     schema_name: str
-
-
-def _timestamp(msg_field: Any, stamp_ns: int) -> None:
-    sec, nanos = divmod(int(stamp_ns), NS_PER_S)
-    msg_field.seconds = sec
-    msg_field.nanos = nanos
 
 
 def _check_rgb(frame: CameraFrame) -> None:
@@ -208,7 +195,7 @@ class SensorLogWriter:
                 data = ros2msg.full_definition(name).encode("utf-8")
                 schema_id = self._writer.register_schema(name, ROS2_SCHEMA_ENCODING, data)
             else:
-                fds = build_file_descriptor_set(_PROTOBUF_CLASSES[name])
+                fds = build_file_descriptor_set(foxglove.SCHEMAS[name])
                 schema_id = self._writer.register_schema(name, PROTOBUF, fds.SerializeToString())
             self._schemas[name] = schema_id
         return schema_id
@@ -255,21 +242,11 @@ class SensorLogWriter:
         self, topic: str, calib: CameraCalibration, stamp_ns: int, log_time_ns: int
     ) -> None:
         if self._ros2():
-            data = ros2msg.encode_camera_info(stamp_ns, calib)
+            data = ros2.camera_info(stamp_ns, calib)
             self._write(topic, ros2msg.CAMERA_INFO, data, log_time_ns)
             return
-        msg = PbCalibration(
-            frame_id=calib.frame_id,
-            width=calib.width,
-            height=calib.height,
-            distortion_model=calib.distortion_model,
-            D=np.asarray(calib.D, dtype=np.float64).ravel().tolist(),
-            K=np.asarray(calib.K, dtype=np.float64).ravel().tolist(),
-            R=np.asarray(calib.R, dtype=np.float64).ravel().tolist(),
-            P=np.asarray(calib.P, dtype=np.float64).ravel().tolist(),
-        )
-        _timestamp(msg.timestamp, stamp_ns)
-        self._write(topic, "foxglove.CameraCalibration", msg.SerializeToString(), log_time_ns)
+        data = foxglove.camera_calibration(stamp_ns, calib)
+        self._write(topic, "foxglove.CameraCalibration", data, log_time_ns)
 
     def write_image(self, frame: CameraFrame, fmt: Literal["raw", "png", "jpeg"] = "raw") -> None:
         """One camera image; raw is rgb8, png/jpeg are compressed with OpenCV."""
@@ -301,94 +278,59 @@ class SensorLogWriter:
         """
         _check_compressed(topic, stamp_ns, fmt, data)
         if self._ros2():
-            encoded = ros2msg.encode_compressed_image(stamp_ns, frame_id, fmt, data)
+            encoded = ros2.compressed_image(stamp_ns, frame_id, fmt, data)
             self._write(topic, ros2msg.COMPRESSED_IMAGE, encoded, log_time_ns)
             return
-        msg = PbCompressedImage(frame_id=frame_id, format=fmt, data=data)
-        _timestamp(msg.timestamp, stamp_ns)
-        self._write(topic, "foxglove.CompressedImage", msg.SerializeToString(), log_time_ns)
+        encoded = foxglove.compressed_image(stamp_ns, frame_id, fmt, data)
+        self._write(topic, "foxglove.CompressedImage", encoded, log_time_ns)
 
     def _write_raw(self, frame: CameraFrame) -> None:
-        height, width = frame.rgb.shape[:2]
-        pixels = np.ascontiguousarray(frame.rgb).tobytes()
         if self._ros2():
-            data = ros2msg.encode_image(
+            height, width = frame.rgb.shape[:2]
+            data = ros2.image(
                 frame.stamp_ns, frame.frame_id, height=height, width=width,
-                encoding="rgb8", step=3 * width, data=pixels,
+                encoding="rgb8", step=3 * width, data=np.ascontiguousarray(frame.rgb).tobytes(),
             )  # fmt: skip
             self._write(frame.topic, ros2msg.IMAGE, data, frame.log_time_ns)
             return
-        msg = PbRawImage(
-            frame_id=frame.frame_id, width=width, height=height, encoding="rgb8",
-            step=3 * width, data=pixels,
-        )  # fmt: skip
-        _timestamp(msg.timestamp, frame.stamp_ns)
-        self._write(frame.topic, "foxglove.RawImage", msg.SerializeToString(), frame.log_time_ns)
+        data = foxglove.rgb_image(frame.rgb, frame.frame_id, frame.stamp_ns)
+        self._write(frame.topic, "foxglove.RawImage", data, frame.log_time_ns)
 
     def write_scan(self, scan: LidarScan) -> None:
         """One LiDAR scan: fields x, y, z (+ intensity) float32, unorganised."""
         names, packed = _packed_points(scan)
-        stride = FLOAT32_BYTES * len(names)
         if self._ros2():
+            stride = FLOAT32_BYTES * len(names)
             fields = [
                 ros2msg.PointField(n, i * FLOAT32_BYTES, ros2msg.PointFieldType.FLOAT32)
                 for i, n in enumerate(names)
             ]
             n_points = len(packed) // stride
-            data = ros2msg.encode_point_cloud2(
+            data = ros2.point_cloud2(
                 scan.stamp_ns, scan.frame_id, height=1, width=n_points, fields=fields,
                 point_step=stride, row_step=n_points * stride, data=packed,
             )  # fmt: skip
             self._write(scan.topic, ros2msg.POINT_CLOUD2, data, scan.log_time_ns)
             return
-        msg = PbPointCloud(frame_id=scan.frame_id, point_stride=stride, data=packed)
-        _timestamp(msg.timestamp, scan.stamp_ns)
-        msg.pose.orientation.w = 1.0
-        for i, n in enumerate(names):
-            msg.fields.add(name=n, offset=i * FLOAT32_BYTES, type=PackedElementField.FLOAT32)
-        self._write(scan.topic, "foxglove.PointCloud", msg.SerializeToString(), scan.log_time_ns)
+        data = foxglove.point_cloud(scan.stamp_ns, scan.frame_id, names, packed)
+        self._write(scan.topic, "foxglove.PointCloud", data, scan.log_time_ns)
 
     def write_transforms(
         self, topic: str, transforms: Sequence[Transform], log_time_ns: int
     ) -> None:
         """foxglove: one foxglove.FrameTransforms; ros2: one tf2_msgs/msg/TFMessage."""
         if self._ros2():
-            data = ros2msg.encode_tf_message(transforms)
+            data = ros2.tf_message(transforms)
             self._write(topic, ros2msg.TF_MESSAGE, data, log_time_ns)
             return
-        msg = PbFrameTransforms()
-        for t in transforms:
-            ft = msg.transforms.add(parent_frame_id=t.parent_frame, child_frame_id=t.child_frame)
-            _timestamp(ft.timestamp, t.stamp_ns)
-            ft.translation.x, ft.translation.y, ft.translation.z = (float(v) for v in t.translation)
-            q = ft.rotation
-            q.x, q.y, q.z, q.w = (float(v) for v in t.rotation)
-        self._write(topic, "foxglove.FrameTransforms", msg.SerializeToString(), log_time_ns)
+        data = foxglove.frame_transforms(transforms)
+        self._write(topic, "foxglove.FrameTransforms", data, log_time_ns)
 
     def write_truth(self, msg: BoxesMessage) -> None:
         """Pedestrian boxes (mcaptools.PedestrianBoxes) on `msg.topic`."""
         if self._ros2():
-            data = ros2msg.encode_pedestrian_boxes(msg.stamp_ns, msg.frame_id, msg.boxes)
+            data = ros2.pedestrian_boxes(msg.stamp_ns, msg.frame_id, msg.boxes)
             self._write(msg.topic, ros2msg.PEDESTRIAN_BOXES, data, msg.log_time_ns)
             return
-        pb = PbBoxes(frame_id=msg.frame_id)
-        _timestamp(pb.timestamp, msg.stamp_ns)
-        b = msg.boxes
-        for i in range(len(b)):
-            x_min, y_min, x_max, y_max = (float(v) for v in b.xyxy[i])
-            pb.boxes.add(
-                track_id=int(b.track_id[i]), x_min=x_min, y_min=y_min, x_max=x_max, y_max=y_max,
-                score=float(b.score[i]), source=int(b.source[i]), range_m=float(b.range_m[i]),
-                visibility=float(b.visibility[i]),
-            )  # fmt: skip
+        pb = foxglove.pedestrian_boxes(msg.boxes, msg.frame_id, msg.stamp_ns)
         self._write(msg.topic, "mcaptools.PedestrianBoxes", pb.SerializeToString(), msg.log_time_ns)
-
-
-_PROTOBUF_CLASSES: dict[str, Callable[..., Any]] = {
-    "foxglove.RawImage": PbRawImage,
-    "foxglove.CompressedImage": PbCompressedImage,
-    "foxglove.PointCloud": PbPointCloud,
-    "foxglove.CameraCalibration": PbCalibration,
-    "foxglove.FrameTransforms": PbFrameTransforms,
-    "mcaptools.PedestrianBoxes": PbBoxes,
-}

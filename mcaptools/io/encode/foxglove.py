@@ -1,16 +1,26 @@
-"""Vocabulary -> the protobuf messages of the annotation channels (Foxglove schemas, ours)."""
+"""Vocabulary -> protobuf messages with Foxglove's schemas and ours (mcaptools.PedestrianBoxes):
+one encoder per message, the twins of `io/decode/foxglove.py`'s decoders. The annotation
+channels' (depth images, boxes, drawings, cubes) and the input-style sensor messages
+(`io/sensorlog.py`: camera images, calibration, point clouds, transforms). `SCHEMAS` gives the
+message class of each schema name, for registering a channel."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration as PbCalibration
 from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.CubePrimitive_pb2 import CubePrimitive
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
 from foxglove_schemas_protobuf.Point2_pb2 import Point2
+from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
 from foxglove_schemas_protobuf.Pose_pb2 import Pose
 from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
@@ -24,18 +34,23 @@ from google.protobuf.duration_pb2 import Duration
 from google.protobuf.timestamp_pb2 import Timestamp
 
 from mcaptools.schemas.mcaptools.pedestrian_boxes_pb2 import PedestrianBox, PedestrianBoxes
-from mcaptools.types import Boxes, Float32Array, UInt8Array
+from mcaptools.types import Boxes, CameraCalibration, Float32Array, Transform, UInt8Array
 from mcaptools.units import NS_PER_S
 
 __all__ = [
+    "SCHEMAS",
     "Cube",
     "ImageAnnotations",
     "PedestrianBoxes",
     "RawImage",
     "SceneUpdate",
     "box_annotations",
+    "camera_calibration",
+    "compressed_image",
     "depth_image",
+    "frame_transforms",
     "pedestrian_boxes",
+    "point_cloud",
     "raw_image_bytes",
     "rgb_image",
     "scene_update",
@@ -232,3 +247,67 @@ def scene_update(cubes: list[Cube], stamp_ns: int, lifetime_ns: int) -> SceneUpd
             )
         )
     return msg
+
+
+# -- the sensor messages of input-style logs -----------------------------------------------
+
+
+def compressed_image(stamp_ns: int, frame_id: str, fmt: str, data: bytes) -> bytes:
+    """A foxglove.CompressedImage of `data` as given (`fmt`: png, jpeg)."""
+    msg = CompressedImage(timestamp=timestamp(stamp_ns), frame_id=frame_id, format=fmt, data=data)
+    return msg.SerializeToString()
+
+
+def camera_calibration(stamp_ns: int, calib: CameraCalibration) -> bytes:
+    """A foxglove.CameraCalibration."""
+    msg = PbCalibration(
+        timestamp=timestamp(stamp_ns),
+        frame_id=calib.frame_id,
+        width=calib.width,
+        height=calib.height,
+        distortion_model=calib.distortion_model,
+        D=np.asarray(calib.D, dtype=np.float64).ravel().tolist(),
+        K=np.asarray(calib.K, dtype=np.float64).ravel().tolist(),
+        R=np.asarray(calib.R, dtype=np.float64).ravel().tolist(),
+        P=np.asarray(calib.P, dtype=np.float64).ravel().tolist(),
+    )
+    return msg.SerializeToString()
+
+
+FLOAT32_BYTES = 4
+
+
+def point_cloud(stamp_ns: int, frame_id: str, names: list[str], packed: bytes) -> bytes:
+    """A foxglove.PointCloud of float32 fields `names` packed point by point, identity pose."""
+    stride = FLOAT32_BYTES * len(names)
+    msg = PointCloud(timestamp=timestamp(stamp_ns), frame_id=frame_id, point_stride=stride)
+    msg.data = packed
+    msg.pose.orientation.w = 1.0
+    for i, n in enumerate(names):
+        msg.fields.add(name=n, offset=i * FLOAT32_BYTES, type=PackedElementField.FLOAT32)
+    return msg.SerializeToString()
+
+
+def frame_transforms(transforms: Sequence[Transform]) -> bytes:
+    """A foxglove.FrameTransforms."""
+    msg = FrameTransforms()
+    for t in transforms:
+        ft = msg.transforms.add(parent_frame_id=t.parent_frame, child_frame_id=t.child_frame)
+        ft.timestamp.CopyFrom(timestamp(t.stamp_ns))
+        ft.translation.x, ft.translation.y, ft.translation.z = (float(v) for v in t.translation)
+        q = ft.rotation
+        q.x, q.y, q.z, q.w = (float(v) for v in t.rotation)
+    return msg.SerializeToString()
+
+
+SCHEMAS: dict[str, type[Any]] = {
+    "foxglove.RawImage": RawImage,
+    "foxglove.CompressedImage": CompressedImage,
+    "foxglove.PointCloud": PointCloud,
+    "foxglove.CameraCalibration": PbCalibration,
+    "foxglove.FrameTransforms": FrameTransforms,
+    "foxglove.ImageAnnotations": ImageAnnotations,
+    "foxglove.SceneUpdate": SceneUpdate,
+    "mcaptools.PedestrianBoxes": PedestrianBoxes,
+}
+"""The message class of each schema name this package writes."""

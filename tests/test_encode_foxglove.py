@@ -7,7 +7,7 @@ from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from hypothesis import given
 from hypothesis import strategies as st
 
-from mcaptools.io import protos
+from mcaptools.io.encode import foxglove as protos
 
 
 def reference(pixels: np.ndarray, encoding: str, step: int, frame_id: str, stamp_ns: int) -> bytes:

@@ -22,7 +22,7 @@ from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 from mcaptools import __version__
 from mcaptools.errors import UsageError
 from mcaptools.io.decode import decoder_for
-from mcaptools.io.logwriter import SensorLogWriter
+from mcaptools.io.sensorlog import SensorLogWriter
 from mcaptools.types import (
     Boxes,
     BoxesMessage,
