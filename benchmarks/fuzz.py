@@ -4,14 +4,15 @@
                               [--target all|decoders|file] [--hang-s 5] [--memory-gb 4]
                               [--resident-mb 256] [--slow-ms 1000]
 
-The targets, mutations and properties are those of tests/test_fuzz.py (tests/fuzz_targets.py):
-each decoder (encoding, schema) pair on mutated valid messages (byte- and field-level, and for
-compressed images structure-aware edits from tests/image_mutations.py: PNG chunk lengths and
-types, IHDR fields, IDAT cut or duplicated; JPEG frame sizes and components, segment lengths,
-scan headers, cuts, extra scans; WebP RIFF and chunk sizes) and random bytes; each small log
-variant (foxglove/ros2 x zstd/lz4/uncompressed/unchunked x indexed or not) mutated and read by
-LogReader (survey, stream, decode, decode_header): its bytes damaged (flips, inserts, deletes,
-truncations), or, in 30% of the cases, rewritten soundly with some message payloads damaged
+The targets, mutations and properties are those of tests/test_fuzz.py
+(tests/support/fuzz_targets.py): each decoder (encoding, schema) pair on mutated valid messages
+(byte- and field-level, and for compressed images structure-aware edits from
+tests/support/image_mutations.py: PNG chunk lengths and types, IHDR fields, IDAT cut or
+duplicated; JPEG frame sizes and components, segment lengths, scan headers, cuts, extra scans;
+WebP RIFF and chunk sizes) and random bytes; each small log variant (foxglove/ros2 x
+zstd/lz4/uncompressed/unchunked x indexed or not) mutated and read by LogReader (survey,
+stream, decode, decode_header): its bytes damaged (flips, inserts, deletes, truncations), or,
+in 30% of the cases, rewritten soundly with some message payloads damaged
 (then nothing may be lost but those messages).
 
 A *crash* is an exception that is not the allowed kind, a malformed decoded value, or a case
@@ -50,7 +51,7 @@ from types import FrameType
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from tests.fuzz_targets import (  # noqa: E402
+from tests.support.fuzz_targets import (  # noqa: E402
     DecoderTarget,
     FuzzError,
     MessageMutation,

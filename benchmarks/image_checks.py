@@ -3,7 +3,7 @@ they cost a frame against the decode.
 
     python benchmarks/image_checks.py [--roots DIR ...] [--repeat 300]
 
-Corpus: every image tests/images.py makes (OpenCV-written PNG/JPEG/WebP in many flavours at
+Corpus: every image tests/support/images.py makes (OpenCV-written PNG/JPEG/WebP in many flavours at
 sizes from 1x1 to 1600x900, hand-built palette/interlaced/low-bit PNGs) and every PNG, JPEG
 and WebP file under --roots (default: ../shared/data, /usr/share, this Python's
 site-packages). An image counts as legitimate when OpenCV decodes it to the size in its
@@ -56,7 +56,7 @@ from mcaptools.io.decode.compressed import (  # noqa: E402
     decode_compressed,
 )
 from mcaptools.io.encode import ros2 as encode_ros2  # noqa: E402
-from tests import images  # noqa: E402
+from tests.support import images  # noqa: E402
 from tests.test_image_checks import REPRODUCER  # noqa: E402
 
 DATA = REPO.parent / "shared" / "data"

@@ -1,6 +1,6 @@
 """Bad input, handled (issue 6): every broken log a fleet holds, through `ped-annotate`.
 
-Every case is made here from a tiny good log (tests/logs.py), broken in one way, and run
+Every case is made here from a tiny good log (tests/support/logs.py), broken in one way, and run
 through the CLI (in-process with CliRunner; a few in a subprocess). For each we check the
 contract of DESIGN.md: the exit code (0 done, 2 unusable input, 3 done but part of the input
 unreadable, 1 anything else), one line on stderr that names the file (and topic or byte where
@@ -69,8 +69,8 @@ from typer.testing import CliRunner, Result
 from mcaptools.cli import annotate_app
 from mcaptools.io.sensorlog import SensorLogWriter
 from mcaptools.types import CameraFrame, LidarScan
-from tests.doubles import BlobDetector
-from tests.logs import MS, H, W, calibration, wall_points, write_log
+from tests.support.doubles import BlobDetector
+from tests.support.logs import MS, H, W, calibration, wall_points, write_log
 
 CAMERA_OFFSET_NS = 3 * MS
 """write_log's default: each camera frame 3 ms after its scan."""
@@ -208,8 +208,8 @@ def layout(path: Path) -> list[Span]:
 
 
 def readable(spans: list[Span]) -> tuple[int, int]:
-    """Camera frames in `spans`, and those of them whose scan (3 ms before: tests/logs.py) is
-    there too: the frames that get a depth image."""
+    """Camera frames in `spans`, and those of them whose scan (3 ms before:
+    tests/support/logs.py) is there too: the frames that get a depth image."""
     images = [t for s in spans for t in s.image_times]
     scans = {t for s in spans for t in s.scan_times}
     return len(images), sum(t - CAMERA_OFFSET_NS in scans for t in images)
@@ -967,7 +967,7 @@ def test_every_image_undecodable_is_unusable_input(tmp_path: Path) -> None:
 
 @pytest.fixture
 def blob_detector(monkeypatch: pytest.MonkeyPatch) -> BlobDetector:
-    """`--detector blobs` loads tests.doubles.BlobDetector (fast, sees white rectangles)."""
+    """`--detector blobs` loads tests.support.doubles.BlobDetector (fast, sees white rectangles)."""
     import mcaptools.detect.loader as loader
 
     detector = BlobDetector()
@@ -1172,7 +1172,7 @@ def test_a_lidar_without_a_transform_with_a_detector(
 
 def _static_tf(w: SensorLogWriter) -> None:
     from mcaptools.types import Transform
-    from tests.logs import OPTICAL
+    from tests.support.logs import OPTICAL
 
     w.write_transforms(
         "/tf_static",

@@ -28,7 +28,7 @@ from mcaptools.cli import annotate_app, app
 from mcaptools.errors import UsageError
 from mcaptools.io.record import RESULT_NAME, read_run_records
 from mcaptools.pipeline import PipelineConfig
-from tests.logs import write_log
+from tests.support.logs import write_log
 
 runner = CliRunner(env={"COLUMNS": "200"})
 MCAPTOOLS = Path(sys.executable).parent / "mcaptools"

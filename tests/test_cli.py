@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from mcaptools.cli import annotate_app, app
-from tests.logs import write_log
+from tests.support.logs import write_log
 
 runner = CliRunner(env={"COLUMNS": "200"})
 

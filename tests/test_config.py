@@ -19,7 +19,7 @@ from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.track.flow import FlowConfig
 from mcaptools.track.position3d import PositionConfig
 from mcaptools.track.tracker import TrackerConfig
-from tests.logs import write_log
+from tests.support.logs import write_log
 
 BAD = [
     (GeometricConfig, {"max_range_m": 0.0}, "GeometricConfig.max_range_m must be > 0, got 0.0"),

@@ -28,9 +28,9 @@ from mcaptools.io.sensorlog import SensorLogWriter
 from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.types import Boxes, BoxesMessage, CameraFrame, LidarScan, Transform
 from tests.conftest import SAMPLE_LOGS
-from tests.doubles import BlobDetector
-from tests.logs import MS, OPTICAL, H, W, calibration, wall_points, write_log
 from tests.support.digest import boxes_messages
+from tests.support.doubles import BlobDetector
+from tests.support.logs import MS, OPTICAL, H, W, calibration, wall_points, write_log
 
 runner = CliRunner(env={"COLUMNS": "200"})
 CAM = "/camera/front/image"

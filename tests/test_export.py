@@ -5,7 +5,7 @@ MOT: `convert mot` of a synthetic sequence, exported again, gives back the gt ro
 converter keeps (class 1, flag 1) column for column: frame numbers from 1, 1-based pixels.
 COCO: the json's fields checked against the COCO conventions (bbox [x, y, w, h] from 0,
 area = w * h, unique ids, every annotation's image present). Tracks of a ped-annotate run
-(tests.doubles.BlobDetector) are exported and compared with the channel read directly.
+(tests.support.doubles.BlobDetector) are exported and compared with the channel read directly.
 """
 
 from __future__ import annotations
@@ -26,10 +26,10 @@ from mcaptools.export import export_log
 from mcaptools.io.read import LogReader, RawMessage
 from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.types import BoxesMessage, ImageHeader
-from tests.doubles import BlobDetector
-from tests.logs import H as LOG_H
-from tests.logs import W as LOG_W
-from tests.logs import write_log
+from tests.support.doubles import BlobDetector
+from tests.support.logs import H as LOG_H
+from tests.support.logs import W as LOG_W
+from tests.support.logs import write_log
 from tests.test_convert_mot import GT, H, W, write_sequence
 
 runner = CliRunner(env={"COLUMNS": "200"})

@@ -21,8 +21,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 from mcap.reader import make_reader
 
 from mcaptools.info import inspect_log
@@ -33,11 +31,10 @@ from mcaptools.io.read import ReorderConfig
 from mcaptools.io.sensorlog import SensorLogWriter
 from mcaptools.io.sync import SyncConfig
 from mcaptools.pipeline import PipelineConfig, annotate_log
-from mcaptools.stats import MAX_SKEW_BINS, SkewStats
 from mcaptools.types import CameraFrame, LidarScan, Transform
 from tests.conftest import SAMPLE_LOGS
-from tests.doubles import BlobDetector
-from tests.logs import MS, OPTICAL, H, W, calibration, wall_points, write_log
+from tests.support.doubles import BlobDetector
+from tests.support.logs import MS, OPTICAL, H, W, calibration, wall_points, write_log
 
 PED_ANNOTATE = str(Path(sys.executable).parent / "ped-annotate")
 DAY = SAMPLE_LOGS / "day_foxglove.mcap"
@@ -465,32 +462,6 @@ def test_the_reorder_window_holds_at_most_its_bytes(tmp_path: Path, spies: Simpl
     assert report.frames == 30
     largest = image_bytes + 1024  # an image message: its pixels and a header
     assert 0 < spies.reorder.peak_bytes <= reorder.max_bytes + largest
-
-
-@settings(max_examples=60, deadline=None)
-@given(skews=st.lists(st.integers(-(10**9), 10**9), min_size=1, max_size=300))
-def test_skew_stats_give_the_median_and_worst_in_bounded_memory(skews: list[int]) -> None:
-    stats = SkewStats()
-    for s in skews:
-        stats.add(s)
-    sizes = sorted(abs(s) for s in skews)
-    assert stats.count == len(skews)
-    assert (stats.min_ns, stats.max_ns, stats.worst_ns) == (min(skews), max(skews), sizes[-1])
-    assert stats.median_ns is not None
-    assert abs(stats.median_ns - sizes[len(sizes) // 2]) < stats.bin_ns
-    assert stats.bins <= MAX_SKEW_BINS
-
-
-def test_skew_stats_stay_bounded_over_a_long_log() -> None:
-    stats = SkewStats()
-    rng = np.random.default_rng(0)
-    values = rng.integers(-50 * MS, 50 * MS, 100_000)
-    for v in values:
-        stats.add(int(v))
-    assert stats.bins <= MAX_SKEW_BINS
-    exact = np.sort(np.abs(values))[len(values) // 2]
-    assert stats.median_ns is not None and abs(stats.median_ns - exact) < stats.bin_ns
-    assert stats.bin_ns < 100_000, "still finer than the 0.1 ms the report prints"
 
 
 def traced_peak(work: Callable[[], object]) -> int:

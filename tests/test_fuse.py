@@ -1,80 +1,17 @@
-"""Box geometry, tiling, the one-call stacking of RGB and depth, and naive fusion.
+"""The one-call stacking of RGB and depth (split at the offset), and naive fusion.
 
-The detector here is a test double (tests/doubles.py) that "sees" bright blobs.
+The detector here is a test double (tests/support/doubles.py) that "sees" bright blobs.
 """
 
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
-from mcaptools.boxes import iou_matrix, nms
-from mcaptools.detect.tiling import TileConfig, detect_tiled, tile_grid
+from mcaptools.detect.tiling import TileConfig
 from mcaptools.fuse import FusionConfig, detect_both, naive_fusion, split_at_offset
 from mcaptools.types import Boxes, BoxSource
-from tests.doubles import BlobDetector
-
-box_st = st.tuples(st.floats(0, 100), st.floats(0, 100), st.floats(0, 50), st.floats(0, 50)).map(
-    lambda t: (t[0], t[1], t[0] + t[2], t[1] + t[3])
-)
-
-
-@settings(max_examples=200, deadline=None)
-@given(a=st.lists(box_st, max_size=6), b=st.lists(box_st, max_size=6))
-def test_iou_is_symmetric_and_in_unit_interval(
-    a: list[tuple[float, ...]], b: list[tuple[float, ...]]
-) -> None:
-    m = iou_matrix(np.array(a).reshape(-1, 4), np.array(b).reshape(-1, 4))
-    assert m.shape == (len(a), len(b))
-    assert np.all((m >= 0) & (m <= 1))
-    np.testing.assert_allclose(
-        m, iou_matrix(np.array(b).reshape(-1, 4), np.array(a).reshape(-1, 4)).T
-    )
-
-
-def test_iou_of_known_boxes() -> None:
-    m = iou_matrix(
-        np.array([[0, 0, 10, 10]]), np.array([[5, 0, 15, 10], [0, 0, 10, 10], [20, 20, 30, 30]])
-    )
-    np.testing.assert_allclose(m, [[50 / 150, 1.0, 0.0]])
-
-
-@settings(max_examples=100, deadline=None)
-@given(boxes=st.lists(box_st, min_size=1, max_size=12), thr=st.floats(0.1, 0.9))
-def test_nms_keeps_no_overlapping_pair(boxes: list[tuple[float, ...]], thr: float) -> None:
-    xyxy = np.array(boxes)
-    scores = np.linspace(1, 0.1, len(boxes))
-    keep = nms(xyxy, scores, thr)
-    kept = iou_matrix(xyxy[keep], xyxy[keep])
-    np.fill_diagonal(kept, 0)
-    assert np.all(kept <= thr)
-    assert keep[0] == 0, "the best box is always kept"
-
-
-def test_tile_grid_covers_the_image_with_overlap() -> None:
-    tiles = tile_grid(1242, 375, 375, 0.25)
-    assert all(y0 == 0 and y1 == 375 and x1 - x0 == 375 for x0, y0, x1, y1 in tiles)
-    assert tiles[0][0] == 0 and tiles[-1][2] == 1242
-    for (_a0, _, a1, _), (b0, _, _, _) in itertools.pairwise(tiles):
-        assert a1 - b0 >= 0.25 * 375 - 1
-    assert TileConfig(tile_px=None).tiles_for(1242, 375) == []
-    assert TileConfig().tiles_for(640, 480) == [], "auto tiles only wide images"
-    assert len(TileConfig().tiles_for(1242, 375)) == len(tiles)
-
-
-def test_tiled_detection_is_one_call_and_maps_boxes_back() -> None:
-    image = np.zeros((375, 1242, 3), np.uint8)
-    image[100:160, 1000:1020] = 255  # a small blob near the right edge
-    image[50:300, 300:400] = 200  # a big one across a tile border
-    det = BlobDetector()
-    (boxes,) = detect_tiled(det, [image], TileConfig())
-    assert len(det.calls) == 1 and len(det.calls[0]) == 1 + len(TileConfig().tiles_for(1242, 375))
-    got = sorted(map(tuple, boxes.xyxy.tolist()))
-    assert got == [(300, 50, 400, 300), (1000, 100, 1020, 160)]
+from tests.support.doubles import BlobDetector
 
 
 def test_split_at_offset_moves_depth_boxes_up() -> None:

@@ -1,6 +1,6 @@
 """Fuzzing in CI: every decoder and whole-file reading, on random bytes and mutated valid input.
 
-The targets, mutations and properties live in tests/fuzz_targets.py (benchmarks/fuzz.py runs
+The targets, mutations and properties live in tests/support/fuzz_targets.py (benchmarks/fuzz.py runs
 the same at 10,000+ cases). A few hundred cases here, derandomised so CI is reproducible;
 then one regression test for each class of crash the fuzzing found.
 """
@@ -34,7 +34,7 @@ from mcaptools.io.decode.compressed import MAX_COMPRESSED_PIXELS
 from mcaptools.io.encode import ros2 as encode_ros2
 from mcaptools.io.read import LogReader
 from mcaptools.types import CameraCalibration, CameraFrame, LidarScan
-from tests.fuzz_targets import (
+from tests.support.fuzz_targets import (
     COMPRESSED,
     LOG_TIME_NS,
     TOPIC,

@@ -35,8 +35,8 @@ from mcaptools.io.decode.compressed import (
 )
 from mcaptools.io.encode import ros2 as encode_ros2
 from mcaptools.types import CameraFrame
-from tests import images
-from tests.images import PNG_SIGNATURE, chunk, ihdr
+from tests.support import images
+from tests.support.images import PNG_SIGNATURE, chunk, ihdr
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data"

@@ -19,8 +19,8 @@ from mcaptools.info import inspect_log
 from mcaptools.io.sync import SyncConfig
 from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.schemas.mcaptools.pedestrian_boxes_pb2 import PedestrianBox, PedestrianBoxes
-from tests.doubles import BlobDetector
-from tests.logs import MS, WALL_M, H, W, write_log
+from tests.support.doubles import BlobDetector
+from tests.support.logs import MS, WALL_M, H, W, write_log
 
 
 def messages(path: Path, topic: str) -> list[tuple[int, bytes]]:

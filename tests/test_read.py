@@ -14,7 +14,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from mcaptools.io.read import LogReader, RawAttachment, RawMessage, ReorderConfig
 from mcaptools.io.sensorlog import SensorLogWriter
 from mcaptools.types import CameraCalibration, Transform
-from tests.logs import calibration
+from tests.support.logs import calibration
 
 NEVER = ReorderConfig(window_ns=10**18, max_messages=10**9)
 """A window no log fills: what leaves it early was released by the chunk index."""

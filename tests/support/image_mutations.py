@@ -1,4 +1,4 @@
-"""Structure-aware mutations of PNG, JPEG and WebP bytes, for tests/fuzz_targets.py.
+"""Structure-aware mutations of PNG, JPEG and WebP bytes, for tests/support/fuzz_targets.py.
 
 Random byte flips rarely hit the few bytes that make an image decoder reserve memory or loop:
 a PNG chunk length, the IHDR size, a JPEG frame's dimensions or a WebP RIFF size. These

@@ -56,8 +56,8 @@ from mcaptools.types import (
     LidarScan,
     Transform,
 )
-from tests import images
-from tests.image_mutations import mutate_image
+from tests.support import images
+from tests.support.image_mutations import mutate_image
 
 TOPIC = "/fuzz/topic"
 LOG_TIME_NS = 42
@@ -508,7 +508,7 @@ def _cdr_compressed(rng: random.Random) -> bytes:
 
 
 IMAGE_MUTATION_SHARE = 0.5
-"""Compressed-image cases whose image gets structure-aware edits (tests/image_mutations.py):
+"""Compressed-image cases whose image gets structure-aware edits (tests/support/image_mutations.py):
 chunk and segment lengths, image sizes, cuts; what byte flips rarely reach."""
 
 

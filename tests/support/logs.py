@@ -45,7 +45,7 @@ def write_log(
     blob: tuple[int, int, int, int] | None = None,
 ) -> Path:
     """A log at 10 Hz: camera frames `camera_offset_ns` after each scan; `blob` (x0, y0, x1,
-    y1) draws a white rectangle in every image (what tests.doubles.BlobDetector finds)."""
+    y1) draws a white rectangle in every image (what tests.support.doubles.BlobDetector finds)."""
     with SensorLogWriter(path, encoding, use_summary=use_summary, chunk_size=chunk_size) as w:
         if with_transforms:
             tfs = [
