@@ -17,20 +17,17 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
-from google.protobuf.message import DecodeError as ProtobufDecodeError
 
 from mcaptools.depth import depth_to_jet
 from mcaptools.errors import InputError, OutputError
 from mcaptools.eval.truth import ByStamp, ignored
+from mcaptools.io.decode.foxglove import depth_image
 from mcaptools.io.read import LogReader, RawMessage
 from mcaptools.names import DEPTH, DETECTIONS, TRACKS, TRUTH
 from mcaptools.types import Boxes, BoxesMessage, CameraFrame, Float32Array, UInt8Array
-from mcaptools.units import NS_PER_S
 
 Colour = tuple[int, int, int]
 DEPTH_SUFFIX = DEPTH
-DEPTH_ENCODING = "32FC1"
 BOXES_SUFFIXES = (TRUTH, DETECTIONS, TRACKS)
 
 
@@ -187,7 +184,7 @@ def _take(
                 frames[topic][header.stamp_ns].rgb = decoded.rgb
         return
     if topic.endswith(DEPTH_SUFFIX) and topic[: -len(DEPTH_SUFFIX)] in frames:
-        stamp, depth = _depth(item.data)
+        stamp, depth = depth_image(item.data)
         frame = frames[topic[: -len(DEPTH_SUFFIX)]].get(stamp)
         if frame is not None and depth is not None:
             frame.depth = depth
@@ -202,22 +199,3 @@ def _take(
         frame = frames[topic[: -len(suffix)]].get(decoded.stamp_ns)
         if frame is not None:
             frame.boxes[suffix] = decoded.boxes
-
-
-def _depth(data: bytes) -> tuple[int, Float32Array | None]:
-    """(stamp, (H, W) metres) of a foxglove.RawImage 32FC1 as `encode.foxglove.depth_image`
-    writes it; depth None when the message is not one."""
-    msg = RawImage()
-    try:
-        msg.ParseFromString(data)
-    except ProtobufDecodeError:  # a damaged message: no depth for this frame, not a failure
-        return -1, None
-    stamp = int(msg.timestamp.seconds) * NS_PER_S + int(msg.timestamp.nanos)
-    if (
-        msg.encoding != DEPTH_ENCODING
-        or msg.step != 4 * msg.width
-        or len(msg.data) != msg.step * msg.height
-    ):
-        return stamp, None
-    depth = np.frombuffer(msg.data, dtype="<f4").reshape(msg.height, msg.width)
-    return stamp, np.asarray(depth, np.float32)

@@ -12,6 +12,7 @@ from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform as PbFra
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms as PbFrameTransforms
 from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud as PbPointCloud
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage as PbRawImage
+from google.protobuf.message import DecodeError as ProtobufDecodeError
 
 from mcaptools.errors import DecodeError
 from mcaptools.io.decode import Decoded, Decoder, DecoderKind
@@ -34,12 +35,13 @@ from mcaptools.types import (
     BoxesMessage,
     CameraCalibration,
     CameraFrame,
+    Float32Array,
     ImageHeader,
     LidarScan,
     Transform,
 )
+from mcaptools.units import NS_PER_S
 
-NS_PER_S = 1_000_000_000
 NUMERIC_TYPE_CODES: dict[int, str] = {
     1: "u1",
     2: "i1",
@@ -214,3 +216,26 @@ def decoder_for(schema_name: str) -> Decoder | None:
     kind, fn = entry
     header = _HEADERS.get(schema_name)
     return Decoder(kind, guarded(schema_name, fn), guarded(schema_name, header) if header else None)
+
+
+DEPTH_ENCODING = "32FC1"
+"""The encoding of ped-annotate's depth images: little-endian float32 metres."""
+
+
+def depth_image(data: bytes) -> tuple[int, Float32Array | None]:
+    """(stamp, (H, W) metres) of a foxglove.RawImage 32FC1 as `encode.foxglove.depth_image`
+    writes it (ped-annotate's C/depth); depth None when the message is not one."""
+    msg = PbRawImage()
+    try:
+        msg.ParseFromString(data)
+    except ProtobufDecodeError:  # a damaged message: no depth for this frame, not a failure
+        return -1, None
+    stamp = int(msg.timestamp.seconds) * NS_PER_S + int(msg.timestamp.nanos)
+    if (
+        msg.encoding != DEPTH_ENCODING
+        or msg.step != 4 * msg.width
+        or len(msg.data) != msg.step * msg.height
+    ):
+        return stamp, None
+    depth = np.frombuffer(msg.data, dtype="<f4").reshape(msg.height, msg.width)
+    return stamp, np.asarray(depth, np.float32)
