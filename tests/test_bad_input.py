@@ -1045,22 +1045,6 @@ def _compressed_log(path: Path, encoding: str, damaged: set[int]) -> tuple[Path,
     return path, bad
 
 
-@pytest.fixture
-def imdecode_calls(monkeypatch: pytest.MonkeyPatch) -> list[bytes]:
-    """The bytes of each cv2.imdecode call (it still decodes)."""
-    import cv2
-
-    calls: list[bytes] = []
-    real = cv2.imdecode
-
-    def spy(buf: Any, flags: int) -> Any:
-        calls.append(bytes(buf))
-        return real(buf, flags)
-
-    monkeypatch.setattr(cv2, "imdecode", spy)
-    return calls
-
-
 @pytest.mark.parametrize("encoding", ["foxglove", "ros2"])
 def test_pngs_whose_idat_claims_gigabytes_are_undecodable_and_never_reach_opencv(
     tmp_path: Path, blob_detector: BlobDetector, imdecode_calls: list[bytes], encoding: str

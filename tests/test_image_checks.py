@@ -13,7 +13,7 @@ import struct
 import zlib
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -50,20 +50,6 @@ REPRODUCER = bytes.fromhex(
 )
 """The 51-byte PNG of issue 14: a 264x6 IHDR, then an IDAT whose length says 0x80000000 and
 18 bytes. OpenCV 4.14 allocated and zeroed the 2 GB it claims (2.2-3.7 s) before failing."""
-
-
-@pytest.fixture
-def imdecode_calls(monkeypatch: pytest.MonkeyPatch) -> list[bytes]:
-    """The bytes of each cv2.imdecode call (it still decodes)."""
-    calls: list[bytes] = []
-    real = cv2.imdecode
-
-    def spy(buf: Any, flags: int) -> Any:
-        calls.append(bytes(buf))
-        return real(buf, flags)
-
-    monkeypatch.setattr(cv2, "imdecode", spy)
-    return calls
 
 
 def image_decoders() -> Iterator[tuple[str, Decoder, Callable[[bytes], bytes]]]:

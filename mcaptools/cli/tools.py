@@ -37,9 +37,13 @@ class EncodingChoice(str, Enum):
     ros2 = "ros2"
 
 
+OutOpt = Annotated[Path, typer.Argument(metavar="OUT", help="Output MCAP.")]
+EncodingOpt = Annotated[EncodingChoice, typer.Option(help="foxglove or ros2.")]
+
+
 @app.command(help="Write a synthetic drive log with ground truth (deterministic by --seed).")
 def simulate(
-    output_path: Annotated[Path, typer.Argument(metavar="OUT", help="Output MCAP.")],
+    output_path: OutOpt,
     seed: Annotated[int, typer.Option(help="Random seed: same seed, same bytes.")] = 0,
     frames: Annotated[int, typer.Option(help="Camera frames (and LiDAR scans).", min=1)] = 40,
     lighting: Annotated[
@@ -76,10 +80,8 @@ def simulate(
 )
 def convert_kitti(
     source: Annotated[Path, typer.Argument(metavar="DIR", help="KITTI folder.")],
-    output_path: Annotated[Path, typer.Argument(metavar="OUT", help="Output MCAP.")],
-    encoding: Annotated[
-        EncodingChoice, typer.Option(help="foxglove or ros2.")
-    ] = EncodingChoice.foxglove,
+    output_path: OutOpt,
+    encoding: EncodingOpt = EncodingChoice.foxglove,
 ) -> None:
     from mcaptools.convert.kitti import convert_kitti as convert
 
@@ -96,10 +98,8 @@ def convert_kitti(
 )
 def convert_mot(
     source: Annotated[Path, typer.Argument(metavar="DIR", help="MOTChallenge sequence folder.")],
-    output_path: Annotated[Path, typer.Argument(metavar="OUT", help="Output MCAP.")],
-    encoding: Annotated[
-        EncodingChoice, typer.Option(help="foxglove or ros2.")
-    ] = EncodingChoice.foxglove,
+    output_path: OutOpt,
+    encoding: EncodingOpt = EncodingChoice.foxglove,
 ) -> None:
     from mcaptools.convert.mot import convert_mot as convert
 
@@ -115,10 +115,8 @@ def convert_mot(
 )
 def convert_nuscenes(
     source: Annotated[Path, typer.Argument(metavar="DIR", help="Folder with the info file.")],
-    output_path: Annotated[Path, typer.Argument(metavar="OUT", help="Output MCAP.")],
-    encoding: Annotated[
-        EncodingChoice, typer.Option(help="foxglove or ros2.")
-    ] = EncodingChoice.foxglove,
+    output_path: OutOpt,
+    encoding: EncodingOpt = EncodingChoice.foxglove,
 ) -> None:
     from mcaptools.convert.nuscenes import convert_nuscenes as convert
 
