@@ -5,7 +5,7 @@
 Each mutation replaces one piece of the product's code in place (it must be found exactly once),
 runs the test suite (by default all of it but the batch, fault and fuzz files, which test what
 happens around the pipeline, not its lines), records which tests fail, and puts the file back,
-also on Ctrl-C or an error. Prints a Markdown table: the mutation, the tests that failed, and
+also on Ctrl-C, SIGTERM or an error. Prints a Markdown table: the mutation, the tests that failed, and
 whether a pipeline-level test (one that runs ped-annotate on a log) was among them. A mutation
 no test catches is a hole in the suite; the script exits 1 if there is one. Run it from a clean
 checkout: it refuses files with uncommitted changes, so it can never lose work.
@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import re
 import shlex
+import signal
 import subprocess
 import sys
 import time
@@ -204,6 +205,8 @@ def main() -> int:
     parser.add_argument("--only", nargs="*", help="names of the mutations to run")
     parser.add_argument("--pytest-args", default=DEFAULT_PYTEST_ARGS)
     args = parser.parse_args()
+    # SIGTERM as an exception too, so that the mutated file is put back (`finally`)
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(f"stopped by signal {signum}"))
     chosen = [m for m in MUTATIONS if not args.only or m.name in args.only]
     dirty = sorted({m.path for m in chosen if _dirty(REPO / m.path)})
     if dirty:
