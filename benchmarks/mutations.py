@@ -5,10 +5,10 @@
 Each mutation replaces one piece of the product's code in place (it must be found exactly once),
 runs the test suite (by default all of it but the batch, fault and fuzz files, which test what
 happens around the pipeline, not its lines), records which tests fail, and puts the file back,
-also on Ctrl-C, SIGTERM or an error. Prints a Markdown table: the mutation, the tests that failed, and
-whether a pipeline-level test (one that runs ped-annotate on a log) was among them. A mutation
-no test catches is a hole in the suite; the script exits 1 if there is one. Run it from a clean
-checkout: it refuses files with uncommitted changes, so it can never lose work.
+also on Ctrl-C, SIGTERM or an error. Prints a Markdown table: the mutation, the tests that
+failed, and whether a pipeline-level test (one that runs ped-annotate on a log) was among them.
+A mutation no test catches is a hole in the suite; the script exits 1 if there is one. Run it
+from a clean checkout: it refuses files with uncommitted changes, so it can never lose work.
 """
 
 from __future__ import annotations
