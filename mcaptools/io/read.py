@@ -51,13 +51,15 @@ from mcaptools.errors import DecodeError, InputError
 from mcaptools.io.bounded import bounded
 from mcaptools.io.breaks import MCAP_MAGIC, Break, diagnose, first_line
 from mcaptools.io.decode import Decoded, Decoder, decoder_for
+from mcaptools.names import TF_STATIC_TOPIC
 from mcaptools.types import (
     CameraCalibration,
     ImageHeader,
     Transform,
 )
+from mcaptools.units import NS_PER_S
 
-STATIC_TRANSFORM_TOPICS = frozenset({"/tf_static"})
+STATIC_TRANSFORM_TOPICS = frozenset({TF_STATIC_TOPIC})
 
 # What a broken file can raise from inside the mcap library (truncation, bad lengths, bad CRCs;
 # found by tests/test_fuzz.py): a record cut short (struct.error), a length too large to
@@ -73,7 +75,6 @@ try:  # zstandard raises its own error on a corrupt chunk
     READ_ERRORS = (*READ_ERRORS, zstandard.ZstdError)
 except ImportError:  # pragma: no cover - zstandard is a dependency
     pass
-NS_PER_S = 1e9
 
 
 @dataclass(frozen=True)
