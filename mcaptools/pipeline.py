@@ -374,20 +374,15 @@ def annotate_log(
         run = _Run(reader, survey, sensors, config, writer, report, stages, detector)
         try:
             _stream_through(run, progress, total)
-        except InputError as err:  # unusable after all: what could not be read first
             record_losses(report, survey, reader)
-            if not report.partial:
-                raise
-            raise damage_first(in_path, report.lost(False), report.stop, err) from err
-        record_losses(report, survey, reader)
-        try:
             run.check_usable()
             if report.partial and report.frames == 0:  # nothing usable: no OUT
                 raise InputError(
                     f"{in_path}: no camera frame could be read",
                     "no camera frame could be read, so there is nothing to annotate",
                 )
-        except InputError as err:
+        except InputError as err:  # unusable after all: what could not be read, first
+            record_losses(report, survey, reader)
             if not report.partial:
                 raise
             raise damage_first(in_path, report.lost(False), report.stop, err) from err
