@@ -147,6 +147,7 @@ def test_both_sensors_update_the_filter_and_the_track_is_fused() -> None:
     frames = [(rgb(box(300, 300)), depth(box(306, 300))) for _ in range(10)]
     outs = run(Tracker(), iter(frames))
     assert list(outs[-1].source) == [BoxSource.FUSED]
+    assert outs[-1].score[0] == pytest.approx(1 - (1 - 0.9) * (1 - 0.7))  # both sensors' say
     cx = centre(outs[-1].xyxy[0])[0]
     assert 300 < cx < 303
     rgb_only = run(Tracker(), iter((r, NONE) for r, _ in frames))
@@ -282,6 +283,32 @@ def test_a_strong_box_below_the_birth_score_updates_tracks_but_starts_none() -> 
     outs = run(Tracker(), iter(started))
     assert ids(outs[-1]) == {1} and list(outs[-1].source) == [BoxSource.RGB]
     assert outs[-1].score[0] == pytest.approx(0.55)
+
+
+def test_a_confident_box_is_reported_from_its_first_frame_a_weaker_one_after_a_second_hit() -> None:
+    """ByteTrack's activation: a box at or above confirm_score is a reported track at once (so a
+    single-frame log gets tracks); one between birth_score and confirm_score waits for a
+    second hit, and one that is not seen again is never reported."""
+    cfg = TrackerConfig()
+    strong = run(Tracker(cfg), iter([(rgb(walker(0), score=cfg.confirm_score), NONE)]))
+    assert ids(strong[0]) == {1} and list(strong[0].source) == [BoxSource.RGB]
+    weak_score = (cfg.birth_score + cfg.confirm_score) / 2
+    weak = run(Tracker(cfg), iter((rgb(walker(k), score=weak_score), NONE) for k in range(3)))
+    assert [len(o) for o in weak] == [0, 1, 1]
+    once = run(Tracker(cfg), iter([(rgb(walker(0), score=weak_score), NONE), (NONE, NONE)]))
+    assert [len(o) for o in once] == [0, 0]
+    off = TrackerConfig(confirm_score=1.01)  # immediate reports off: every track waits
+    assert len(run(Tracker(off), iter([(rgb(walker(0), score=0.99), NONE)]))[0]) == 0
+
+
+def test_a_coasting_tracks_score_decays_with_each_missed_frame() -> None:
+    cfg = TrackerConfig(coast_score_decay=0.5, max_reported_misses=None)
+    frames = [(rgb(walker(k), score=0.9), NONE) for k in range(5)] + [(NONE, NONE)] * 3
+    outs = run(Tracker(cfg), iter(frames))
+    assert [float(o.score[0]) for o in outs[4:]] == pytest.approx([0.9, 0.45, 0.225, 0.1125])
+    assert [o.source[0] for o in outs[5:]] == [BoxSource.PREDICTED] * 3
+    with pytest.raises(UsageError, match="coast_score_decay"):
+        TrackerConfig(coast_score_decay=1.5)
 
 
 def test_ids_count_from_one_per_tracker_and_are_never_reused() -> None:

@@ -67,6 +67,16 @@ MinScoreOpt = Annotated[
         metavar="SCORE", min=0.0, max=1.0, help="Detections scored below this are dropped."
     ),
 ]
+ScoreCalibrationOpt = Annotated[
+    str,
+    typer.Option(
+        metavar="auto|none|FILE",
+        help="How the detector's scores become calibrated ones (the precision measured at "
+        "each score, the scale the tracker's thresholds are set on): auto: the bundled "
+        "detector's own, for a model file MODEL.calibration.json beside it (else raw); none: "
+        "raw scores; FILE: a calibration from mcaptools calibrate.",
+    ),
+]
 PersonClassOpt = Annotated[
     int | None,
     typer.Option(
@@ -196,6 +206,7 @@ def pipeline_config(
     detector: DetectorOpt = "ssdlite",
     device: DeviceOpt = Device.auto,
     min_score: MinScoreOpt = 0.3,
+    score_calibration: ScoreCalibrationOpt = "auto",
     person_class: PersonClassOpt = None,
     tile: TileOpt = "auto",
     fusion: FusionOpt = FusionChoice.kalman,
@@ -210,7 +221,9 @@ def pipeline_config(
 
     return PipelineConfig(
         detector=detector,
-        detector_config=DetectorConfig(min_score=min_score, device=device.value),
+        detector_config=DetectorConfig(
+            min_score=min_score, device=device.value, calibration=score_calibration
+        ),
         person_class=person_class,
         fusion=FusionConfig(
             fusion=fusion.value,

@@ -18,6 +18,7 @@ from mcaptools.cli.options import (
     DeviceOpt,
     MinScoreOpt,
     PersonClassOpt,
+    ScoreCalibrationOpt,
     TileOpt,
     tile_config,
 )
@@ -150,6 +151,7 @@ def detect(
     min_score: MinScoreOpt = 0.3,
     device: DeviceOpt = Device.auto,
     person_class: PersonClassOpt = None,
+    score_calibration: ScoreCalibrationOpt = "auto",
     as_json: Annotated[
         bool,
         typer.Option(
@@ -164,7 +166,7 @@ def detect(
     from mcaptools.detect import DetectorConfig
     from mcaptools.detect.images import detect_image_files
 
-    config = DetectorConfig(min_score=min_score, device=device.value)
+    config = DetectorConfig(min_score=min_score, device=device.value, calibration=score_calibration)
     found = guarded(
         lambda: detect_image_files(images, detector, config, tile_config(tile), person_class)
     )
@@ -178,6 +180,53 @@ def detect(
         for b in boxes:
             table.add_row(*(f"{v:.1f}" for v in b["box"]), f"{b['score']:.3f}")
         out().print(table)
+
+
+@app.command(
+    help="Fit a detector's score calibration on logs with ground truth (a truth channel, as "
+    "mcaptools simulate and convert write): its camera detections, with raw scores, matched "
+    "to the truth at IoU 0.5; the file maps each raw score to the precision measured there. "
+    "Pass it with --score-calibration, or name it MODEL.calibration.json beside the model."
+)
+def calibrate(
+    logs: Annotated[list[Path], typer.Argument(metavar="LOG...", help="Logs with truth.")],
+    output_path: Annotated[
+        Path, typer.Option("--out", metavar="FILE", help="The calibration file to write.")
+    ],
+    detector: DetectorOpt = "ssdlite",
+    tile: TileOpt = "auto",
+    min_score: MinScoreOpt = 0.3,
+    device: DeviceOpt = Device.auto,
+    person_class: PersonClassOpt = None,
+) -> None:
+    from mcaptools.calibrate import calibrate_detector
+    from mcaptools.detect import DetectorConfig
+    from mcaptools.fuse import FusionConfig
+    from mcaptools.io.atomic import atomic_path
+    from mcaptools.pipeline import PipelineConfig
+
+    config = PipelineConfig(
+        detector=detector,
+        detector_config=DetectorConfig(min_score=min_score, device=device.value),
+        person_class=person_class,
+        fusion=FusionConfig(tile=tile_config(tile)),
+    )
+
+    def fit() -> None:
+        with atomic_path(output_path, tuple(logs)) as tmp:  # refuses OUT = a log at once
+            calibration = calibrate_detector(
+                logs, config, lambda log: err().print(f"{log}: done", markup=False)
+            )
+            tmp.write_text(calibration.to_json())
+        pairs = zip(calibration.raw, calibration.precision, strict=True)
+        out().print(
+            f"{output_path}: {calibration.boxes} detections, {calibration.hits} true; "
+            "raw -> precision: " + ", ".join(f"{r:.2f} -> {p:.2f}" for r, p in pairs),
+            markup=False,
+            soft_wrap=True,
+        )
+
+    guarded(fit)
 
 
 @app.command(help="Topics, counts, the sensors and calibrations found, and sync statistics.")

@@ -19,12 +19,16 @@ NO_DETECTOR = "none"
 
 @dataclass(frozen=True)
 class DetectorConfig:
-    """`min_score`: boxes below it are dropped. `nms_iou`: the detector's own NMS overlap.
-    `device`: auto (CUDA when available), cpu or cuda."""
+    """`min_score`: boxes below it (the detector's own, raw score) are dropped. `nms_iou`:
+    the detector's own NMS overlap. `device`: auto (CUDA when available), cpu or cuda.
+    `calibration`: how raw scores become calibrated ones (`detect/calibration.py`): auto (the
+    bundled detector's own; for a model file, `MODEL.calibration.json` beside it, else raw),
+    none (raw scores), or the path of a calibration file."""
 
     min_score: float = 0.3
     nms_iou: float = 0.6
     device: str = "auto"
+    calibration: str = "auto"
 
 
 class Detector(Protocol):

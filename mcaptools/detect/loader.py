@@ -4,11 +4,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mcaptools.detect import Detector, DetectorConfig
+from mcaptools.detect import NO_DETECTOR, Detector, DetectorConfig
+from mcaptools.detect.calibration import SUFFIX, CalibratedDetector, ScoreCalibration
 from mcaptools.errors import UsageError
 
 BUNDLED = "ssdlite"
 """The detector that ships inside the package."""
+BUNDLED_CALIBRATION = Path(__file__).parent / "weights" / f"ssdlite_person{SUFFIX}"
+"""The bundled detector's score calibration (`mcaptools calibrate`, see the file's fitted_on)."""
 ONNX_SUFFIXES = (".onnx",)
 TORCHSCRIPT_SUFFIXES = (".torchscript", ".pt", ".pth")
 
@@ -16,7 +19,37 @@ TORCHSCRIPT_SUFFIXES = (".torchscript", ".pt", ".pth")
 def load_detector(spec: str, config: DetectorConfig, person_class: int | None = None) -> Detector:
     """`ssdlite` (the bundled detector), or a YOLO model file: .onnx (YOLOv5/YOLOv8, on
     onnxruntime) or .torchscript/.pt/.pth (a TorchScript export). `person_class` picks the
-    person class of a YOLO model whose metadata does not name one."""
+    person class of a YOLO model whose metadata does not name one. Its scores are calibrated
+    as `config.calibration` says (`calibration_for`)."""
+    calibration = calibration_for(spec, config.calibration)
+    detector = _load(spec, config, person_class)
+    return detector if calibration is None else CalibratedDetector(detector, calibration)
+
+
+def calibration_for(spec: str, choice: str) -> ScoreCalibration | None:
+    """The score calibration of detector `spec`: none; the file `choice` names; or (auto) the
+    bundled one, or the `MODEL.calibration.json` beside a model file where there is one."""
+    if choice == "none":
+        return None
+    if choice != "auto":
+        return ScoreCalibration.load(Path(choice))
+    path = BUNDLED_CALIBRATION if spec == BUNDLED else Path(spec).with_suffix(SUFFIX)
+    return ScoreCalibration.load(path) if path.is_file() else None
+
+
+def uncalibrated_warning(spec: str, choice: str) -> str | None:
+    """What to tell the user whose model file runs on raw scores without asking to."""
+    if choice != "auto" or spec in (BUNDLED, NO_DETECTOR) or calibration_for(spec, choice):
+        return None
+    side = Path(spec).with_suffix(SUFFIX)
+    return (
+        f"{spec}: raw scores (no {side.name} beside it); the tracker's score thresholds are "
+        f"set for calibrated scores: mcaptools calibrate --detector {spec} LOGS... --out {side} "
+        "(LOGS with ground truth, e.g. from mcaptools simulate)"
+    )
+
+
+def _load(spec: str, config: DetectorConfig, person_class: int | None) -> Detector:
     if spec == BUNDLED:
         if person_class is not None:
             raise UsageError(

@@ -6,11 +6,13 @@ Per frame (`Tracker.update`):
 2. optical flow, measured in each track's box of the previous frame, updates its velocity;
 3. RGB boxes of high score are assigned to tracks (IoU cost, gated); then, as ByteTrack does,
    low-score RGB boxes to the tracks still unmatched, with a stricter IoU;
-4. matched tracks are updated with their RGB box; unmatched high-score RGB boxes start tracks;
+4. matched tracks are updated with their RGB box; unmatched high-score RGB boxes start tracks
+   (reported at once when their score reaches `confirm_score`, else after `min_hits`);
 5. depth boxes are assigned to all tracks (a track an RGB box updated can take a depth box
    too: both sensors update its filter, the track is FUSED); unmatched depth boxes start
    depth-only tracks, which are never reported until an RGB box confirms them;
-6. tracks that got no box coast (PREDICTED) and are deleted after `max_age` missed frames.
+6. tracks that got no box coast (PREDICTED, their score decaying per missed frame) and are
+   deleted after `max_age` missed frames.
 
 Call order for optical flow: `last_boxes()` (each live track's box in the previous frame:
 where flow features are picked in the previous image) -> measure flow between the previous
@@ -56,6 +58,11 @@ class TrackerConfig:
     below it they are dropped."""
     birth_score: float = 0.6
     """An unmatched RGB box starts a track only at or above this score."""
+    confirm_score: float = 0.8
+    """A track born of an RGB box at or above this score is reported at once, from its first
+    frame (as ByteTrack activates confident boxes); a weaker one waits for `min_hits`. Scores
+    are calibrated (`detect/calibration.py`: the precision measured at that score), so the
+    same thresholds hold for every detector; 1.01 turns immediate reports off."""
     min_iou: float = 0.2
     """First round: a track and an RGB box are paired only if their IoU is at least this."""
     low_score_min_iou: float = 0.5
@@ -69,7 +76,8 @@ class TrackerConfig:
     changed nothing, and it splits a track when occlusion halves its box (the box is within
     the IoU floor but many sigmas away in height: the track coasts and a second id is born)."""
     min_hits: int = 2
-    """Frames with an update a track needs before it is reported. 1 scores higher on
+    """Frames with an update a track not born confirmed (`confirm_score`) needs before it is
+    reported. 1 scores higher on
     MOT17-mini (IDF1 0.68 vs 0.61: its 4-8 frame sequences make a track's first frame
     12-25% of it), but on the full MOT17 detection files a one-hit track then coasts
     `max_age` frames as PREDICTED: 2 costs one frame of latency and keeps those out."""
@@ -88,6 +96,9 @@ class TrackerConfig:
     Measured (benchmarks/track.py data): on the simulated day/night logs, whose detections are
     sparse, reporting throughout gave 266 false positives and MOTA -0.332, 3 gives 35 and
     0.007 (HOTA 0.069 -> 0.102); MOT17-mini is unchanged (IDF1 0.607 -> 0.605)."""
+    coast_score_decay: float = 0.8
+    """A coasting (PREDICTED) track is reported with its last score times this per missed
+    frame: the longer nothing sees it, the less sure its box is."""
     tentative_max_age: int = 0
     """Missed frames a track not yet confirmed survives (0, as ByteTrack: fewer short-lived
     ids on the full MOT17 detection files, no change on MOT17-mini)."""
@@ -98,6 +109,10 @@ class TrackerConfig:
             raise UsageError(
                 f"TrackerConfig: need 0 <= low_score ({self.low_score}) <= "
                 f"high_score ({self.high_score})"
+            )
+        if not 0.0 <= self.coast_score_decay <= 1.0:
+            raise UsageError(
+                f"TrackerConfig.coast_score_decay must be in [0, 1], got {self.coast_score_decay}"
             )
         for name in ("min_hits", "min_rgb_hits", "max_age", "tentative_max_age"):
             if getattr(self, name) < 0:
@@ -165,16 +180,24 @@ class Track:
     depth_hits: int = 0
     misses: int = 0
     confirmed: bool = False
+    born_confirmed: bool = False
+    """Born of a box strong enough to be reported at once (`TrackerConfig.confirm_score`)."""
     score: float = 0.0
+    """The score of the frame's box; both sensors' (FUSED): 1 - (1 - s_rgb)(1 - s_depth), the
+    chance that at least one is right if each is, independently, as sure as its calibrated
+    score says. A frame with no box keeps the last one (reported decayed)."""
     range_m: float = 0.0
     seen_by: frozenset[BoxSource] = frozenset()
     """Sensors whose box updated the track in the current frame."""
 
     def observe(self, box: FloatArray, source: BoxSource, score: float, range_m: float) -> None:
+        """One box of the frame (the RGB one, if any, comes first)."""
         self.filter.update_box(box, source)
-        self.seen_by = self.seen_by | {source}
-        if source == BoxSource.RGB or BoxSource.RGB not in self.seen_by:
+        if self.seen_by:
+            self.score = 1.0 - (1.0 - self.score) * (1.0 - score)
+        else:
             self.score = score
+        self.seen_by = self.seen_by | {source}
         if range_m > 0:
             self.range_m = range_m
 
@@ -298,6 +321,9 @@ class Tracker:
             track.seen_by = frozenset({source})
             track.score = float(boxes.score[j])
             track.range_m = float(boxes.range_m[j])
+            track.born_confirmed = (
+                source == BoxSource.RGB and track.score >= self.config.confirm_score
+            )
             self._tracks.append(track)
 
     def _count_hits_and_misses(self) -> None:
@@ -311,7 +337,8 @@ class Tracker:
             t.hits += 1
             t.rgb_hits += BoxSource.RGB in t.seen_by
             t.depth_hits += BoxSource.DEPTH in t.seen_by
-            by_rgb = t.hits >= cfg.min_hits and t.rgb_hits >= cfg.min_rgb_hits
+            hits = t.hits >= cfg.min_hits or t.born_confirmed
+            by_rgb = hits and t.rgb_hits >= cfg.min_rgb_hits
             by_depth = (
                 cfg.depth_only_min_hits is not None
                 and t.rgb_hits == 0
@@ -332,7 +359,7 @@ class Tracker:
         shown = [t for t in self._tracks if t.confirmed and (limit is None or t.misses <= limit)]
         return Boxes.create(
             np.array([t.last_box for t in shown]).reshape(-1, 4),
-            score=[t.score for t in shown],
+            score=[t.score * self.config.coast_score_decay**t.misses for t in shown],
             track_id=[t.track_id for t in shown],
             source=[t.source for t in shown],
             range_m=[t.range_m for t in shown],

@@ -1,0 +1,64 @@
+"""`mcaptools calibrate`: a detector's score calibration, fitted on logs with ground truth.
+
+Each log goes through the pipeline's detection stage with the detector's raw scores (camera
+boxes only: `--fusion rgb`, the run's tiling), its detections are matched to the truth as
+`mcaptools eval` matches them (IoU 0.5, the reasonable subset; boxes on ignored truth left
+out), and `detect.calibration.fit_calibration` maps raw score -> the precision measured there.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from mcaptools.detect import Detector
+from mcaptools.detect.calibration import ScoreCalibration, fit_calibration
+from mcaptools.detect.loader import load_detector
+from mcaptools.eval.report import EvalConfig, evaluate_log
+from mcaptools.fuse import FusionConfig
+from mcaptools.pipeline import PipelineConfig, annotate_log
+
+
+def calibrate_detector(
+    logs: Sequence[Path],
+    config: PipelineConfig,
+    progress: Callable[[Path], None] | None = None,
+    detector: Detector | None = None,
+) -> ScoreCalibration:
+    """The calibration of `config.detector` (its options, tiling and device as `config` says)
+    fitted on `logs`, each of which needs a truth channel. `detector` overrides the one the
+    config names (it must give raw scores)."""
+    config = replace(
+        config,
+        detector_config=replace(config.detector_config, calibration="none"),
+        fusion=FusionConfig(fusion="rgb", tile=config.fusion.tile),
+        only_annotations=False,  # OUT keeps the truth channels
+    )
+    if detector is None:
+        detector = load_detector(config.detector, config.detector_config, config.person_class)
+    scores, hits, frames = [], [], 0
+    with tempfile.TemporaryDirectory(prefix="mcaptools-calibrate-") as work:
+        for i, log in enumerate(logs):
+            out = Path(work) / f"{i}.mcap"
+            report = annotate_log(log, out, config, detector=detector)
+            frames += report.frames
+            result = evaluate_log(out, EvalConfig(channel="detections")).overall
+            scores.append(result.scores)
+            hits.append(result.is_tp)
+            out.unlink()
+            if progress is not None:
+                progress(log)
+    names = ", ".join(p.name for p in logs[:4])
+    if len(logs) > 4:
+        names += f" and {len(logs) - 4} more"
+    return fit_calibration(
+        np.concatenate(scores),
+        np.concatenate(hits),
+        detector.name,
+        fitted_on=f"{len(logs)} logs, {frames} camera frames ({names}); "
+        f"min_score {config.detector_config.min_score}, tile {config.fusion.tile.tile_px}",
+    )
