@@ -22,6 +22,7 @@ from mcaptools import depth, interrupt
 from mcaptools.annotations import AnnotationChannels
 from mcaptools.detect import NO_DETECTOR, Detector, DetectorConfig
 from mcaptools.detect.geometric import GeometricConfig, detect_geometric
+from mcaptools.detect.loader import load_detector, uncalibrated_warning
 from mcaptools.detect.tiling import detect_tiled
 from mcaptools.errors import InputError
 from mcaptools.fuse import FrameDetections, FusionConfig, detect_both, frame_detections
@@ -350,8 +351,6 @@ def annotate_log(
             raise
         raise damage_first(in_path, reader.survey_damage, reader.survey_stop, err) from err
     if detector is None and config.detects:
-        from mcaptools.detect.loader import load_detector
-
         with stages("load"):
             detector = load_detector(config.detector, config.detector_config, config.person_class)
     report = RunReport(
@@ -363,6 +362,9 @@ def annotate_log(
     )
     if reader.lost_summary is not None:
         report.warnings.append(f"{in_path}: {lost_summary(reader.lost_summary)}")
+    if config.detects:
+        raw = uncalibrated_warning(config.detector, config.detector_config.calibration)
+        report.warnings += [raw] if raw else []
     total = sum(survey.count(c) for c in sensors.cameras)
     run_info = RunInfo(in_path, survey.size_bytes, config.to_dict())
     with (

@@ -25,6 +25,7 @@ import pytest
 import torch
 
 from mcaptools.detect import DetectorConfig
+from mcaptools.detect.calibration import CalibratedDetector
 from mcaptools.detect.loader import load_detector
 from mcaptools.detect.yolo import (
     Layout,
@@ -721,6 +722,9 @@ def test_the_real_yolo_on_the_day_sample_log(fall_detection: Path, tmp_path: Pat
     args += ["--detector", str(fall_detection), "--person-class", str(PERSON_CLASS)]
     result = CliRunner().invoke(annotate_app, args)
     assert result.exit_code == 0, result.output
+    # no best_fp16.calibration.json beside the model: raw scores, and the user is told how
+    assert f"raw scores (no {fall_detection.stem}.calibration.json" in result.output
+    assert "mcaptools calibrate" in result.output
     suffix = "/pedestrians/detections"
     boxes = read_boxes(out, ("/pedestrians/truth", suffix))
     truth = boxes.channels["/pedestrians/truth"][DAY_CAMERA]
@@ -735,4 +739,7 @@ def test_the_real_yolo_on_the_day_sample_log(fall_detection: Path, tmp_path: Pat
 def test_ssdlite_by_name() -> None:
     ssdlite = pytest.importorskip("mcaptools.detect.ssdlite")
     detector = load_detector("ssdlite", DetectorConfig(device="cpu"))
-    assert isinstance(detector, ssdlite.SSDLiteDetector)
+    assert isinstance(detector, CalibratedDetector)  # its own calibration, shipped beside it
+    assert isinstance(detector.inner, ssdlite.SSDLiteDetector)
+    raw = load_detector("ssdlite", DetectorConfig(device="cpu", calibration="none"))
+    assert isinstance(raw, ssdlite.SSDLiteDetector)
