@@ -344,7 +344,7 @@ def _unit(up: npt.ArrayLike) -> FloatArray:
     return u / norm
 
 
-def _horizontal_basis(up: FloatArray) -> FloatArray:
+def horizontal_basis(up: FloatArray) -> FloatArray:
     """(2, 3) two unit vectors perpendicular to `up` and to each other."""
     helper = np.array([1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     e1 = np.cross(up, helper)
@@ -355,7 +355,7 @@ def _horizontal_basis(up: FloatArray) -> FloatArray:
 def _ground_frame(p: FloatArray, up: FloatArray, cfg: GeometricConfig) -> _Frame:
     """The points within range that are neither ground nor noise, with their heights above
     the local ground (steps 1 and 2 of the module docstring)."""
-    bev = _horizontal_basis(up) @ p.T  # (2, N)
+    bev = horizontal_basis(up) @ p.T  # (2, N)
     r2 = bev[0] ** 2 + bev[1] ** 2
     keep = np.flatnonzero((r2 >= cfg.min_range_m**2) & (r2 < cfg.max_range_m**2))
     bev = np.take(bev, keep, axis=1) + cfg.max_range_m  # origin at the grids' corner
@@ -556,7 +556,7 @@ def _person(
     )
 
 
-def _membership(x: float, one_at: float, edge_at: float, edge: float) -> float:
+def membership(x: float, one_at: float, edge_at: float, edge: float) -> float:
     """1 at `one_at` and beyond (away from `edge_at`), `edge` at `edge_at`, linear between;
     clipped to [edge, 1]."""
     if one_at == edge_at:
@@ -570,13 +570,13 @@ def _score(top: float, length: float, support: float, cfg: GeometricConfig) -> f
     e = cfg.edge_score
     low, high = cfg.typical_height_m
     height = min(
-        _membership(top, low, cfg.min_height_m, e), _membership(top, high, cfg.max_height_m, e)
+        membership(top, low, cfg.min_height_m, e), membership(top, high, cfg.max_height_m, e)
     )
-    footprint = _membership(length, cfg.typical_length_m, cfg.max_length_m, e)
+    footprint = membership(length, cfg.typical_length_m, cfg.max_length_m, e)
     few, many = cfg.typical_support
     points = min(
-        _membership(support, few, cfg.min_support, e),
-        _membership(support, many, cfg.max_support, e),
+        membership(support, few, cfg.min_support, e),
+        membership(support, many, cfg.max_support, e),
     )
     return float((height * footprint * points) ** (1.0 / 3.0))
 
