@@ -1,0 +1,366 @@
+"""LiDAR-guided detection: person-shaped LiDAR clusters proposed to the camera, each judged by
+the sensor that can judge it (`--depth-detector guided`).
+
+The geometric branch (`mcaptools.detect.geometric`) gives the proposals: clusters shaped like a
+person, projected into the camera. Each is then
+
+1. **judged by the camera** when its box is at least `crop_min_height_px` tall: a square crop
+   of `crop_context` times the box height around it (`crop_window`) goes into the frame's one
+   detector call with the whole image and its tiles (`mcaptools.fuse.detect_guided`), the
+   detector scaling it to its input. A dark crop (mean luma below `dark_luma`) is
+   contrast-normalised first (`normalise_contrast`). A camera box of the crop, the whole image
+   or a tile overlapping the proposal by `confirm_iou` confirms it. Measured with truth boxes
+   on MOT17-mini (crops of 1.5x the box height into 300x300), SSDLite finds 52 of 78
+   pedestrians 100-200 px tall and 29 of 31 taller ones, but none 50-100 px tall: below the
+   threshold the camera cannot judge, so it is not asked.
+2. **judged by the LiDAR** when the camera cannot judge it (too small, out of the tiles'
+   reach, or dark): `shape_score`, the geometric detector's height, footprint and support
+   memberships with two more, verticality and a person-like profile.
+
+The outcome per proposal (`Judgement`):
+
+- confirmed by the camera: a camera (RGB) box, the detection, scored by the detector, AND the
+  proposal's depth box, scored by its shape score; a tracker given both fuses them (FUSED), and
+  `fused_boxes` gives the pair as one FUSED box, the camera's geometry, scored
+  1 - (1 - s_rgb)(1 - s_depth) (either sensor alone could be wrong; both rarely are);
+- tall and bright but not confirmed (the camera judged it and saw no person): dropped;
+- not judgeable by the camera: a DEPTH box when its shape score is at least
+  `lidar_min_score`, else dropped.
+
+Scores (the lead's tracker thresholds read them): RGB boxes keep the detector's score (its
+own calibration); DEPTH boxes carry the shape score, the geometric mean of five memberships in
+[0, 1], 1 for a typical person and `GeometricConfig.edge_score` at every gate.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from mcaptools.boxes import iou_matrix, nms
+from mcaptools.detect.geometric import Cluster, GeometricConfig, horizontal_basis, membership
+from mcaptools.detect.tiling import Tile
+from mcaptools.errors import UsageError
+from mcaptools.types import Boxes, BoxSource, FloatArray, UInt8Array
+
+Contrast = Literal["none", "clahe", "stretch"]
+CLAHE_CLIP = 3.0
+"""CLAHE's clip limit on the crop's luma (OpenCV's default is 40, far too strong for 8x8
+tiles of a small crop; 2-4 is the usual range)."""
+CLAHE_GRID = 4
+"""CLAHE's tiles per side of a crop."""
+STRETCH_PERCENTILES = (1.0, 99.0)
+"""The luma percentiles a percentile stretch maps to 0 and 255."""
+WIDTH_PERCENTILES = (10.0, 90.0)
+"""A band's width is read between these percentiles of its points along the long axis (not
+their extremes: a shoulder's point at the bottom of the head band would make it as wide as the
+body)."""
+MIN_SIGMA_M = 0.02
+"""Least horizontal spread (m) the verticality divides by."""
+
+
+@dataclass(frozen=True)
+class GuidedConfig:
+    """Every threshold of LiDAR-guided detection (the module docstring gives the steps)."""
+
+    crop_min_height_px: float = 100.0
+    """Proposals at least this tall (camera pixels) are shown to the camera in a crop."""
+    crop_context: float = 1.5
+    """A crop's side over its proposal's box height."""
+    max_crops: int = 4
+    """Most crops a frame (the best-scoring proposals first): each costs one detector view."""
+    confirm_iou: float = 0.3
+    """A camera box confirms a proposal when their IoU is at least this (a projected cluster
+    is a looser box than the detector's: feet dropped to the ground, points past the body)."""
+    contrast: Contrast = "none"
+    """How a dark crop is normalised before the detector sees it: none, clahe (on luma) or
+    stretch (luma percentiles `STRETCH_PERCENTILES` to 0..255)."""
+    dark_luma: float = 60.0
+    """A crop whose mean luma (0..255) is below this is dark: normalised by `contrast`, and a
+    camera miss there does not reject the proposal (the LiDAR judges it)."""
+    lidar_min_score: float = 0.85
+    """Least shape score of a DEPTH box the camera could not judge."""
+    # -- the shape score's two memberships beyond the geometric detector's ----------------
+    vertical_ratio: tuple[float, float] = (1.0, 2.0)
+    """Verticality: the points' spread along up over their widest horizontal spread (standard
+    deviations). A standing person ~3 (1.5 m of body over 0.5 m); a car's corner or a bush
+    ~1. Membership `edge_score` at the first, 1 from the second."""
+    profile_ratio: tuple[float, float] = (1.1, 0.75)
+    """Profile: the width of the top `GeometricConfig.split_band_m` (a head) over the width of
+    the middle of the body (a torso), along the cluster's long horizontal axis. A person
+    ~0.5, a post or a box ~1, a tree or a sign > 1. Membership `edge_score` at the first, 1
+    from the second."""
+    torso_band: tuple[float, float] = (0.4, 0.75)
+    """The middle of the body, as shares of the cluster's height above its ground."""
+    profile_min_points: int = 4
+    """Fewest points in each of the two bands to read a profile (a sparse cluster's profile
+    membership is 1: the other memberships judge it)."""
+
+    def __post_init__(self) -> None:
+        for name in ("crop_min_height_px", "crop_context"):
+            if not getattr(self, name) > 0:
+                raise UsageError(f"GuidedConfig.{name} must be > 0, got {getattr(self, name)}")
+        if self.max_crops < 0:
+            raise UsageError(f"GuidedConfig.max_crops must be >= 0, got {self.max_crops}")
+        for name in ("confirm_iou", "lidar_min_score"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise UsageError(
+                    f"GuidedConfig.{name} must be in [0, 1], got {getattr(self, name)}"
+                )
+        if self.contrast not in ("none", "clahe", "stretch"):
+            raise UsageError(
+                f"GuidedConfig.contrast must be none, clahe or stretch, got {self.contrast!r}"
+            )
+        if not self.vertical_ratio[0] < self.vertical_ratio[1]:
+            raise UsageError(f"GuidedConfig.vertical_ratio must rise, got {self.vertical_ratio}")
+        if not self.profile_ratio[0] > self.profile_ratio[1]:
+            raise UsageError(f"GuidedConfig.profile_ratio must fall, got {self.profile_ratio}")
+
+
+# -- the LiDAR's judgement ----------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ShapeScore:
+    """A cluster's memberships and their geometric mean `score`, all in [0, 1]: `cluster`
+    (the geometric detector's mean of height, footprint and support, `Cluster.score`),
+    `verticality` and `profile` (`GuidedConfig`)."""
+
+    cluster: float
+    verticality: float
+    profile: float
+
+    @property
+    def score(self) -> float:
+        return float((self.cluster**3 * self.verticality * self.profile) ** (1.0 / 5.0))
+
+
+def shape_score(
+    points: npt.ArrayLike,
+    cluster: Cluster,
+    up: FloatArray,
+    geometric: GeometricConfig,
+    config: GuidedConfig,
+) -> ShapeScore:
+    """How person-like a cluster is, from its points (the cloud (N, 3), in the LiDAR frame;
+    `up` a unit vector)."""
+    q = np.asarray(points, np.float64).reshape(-1, 3)[cluster.index]
+    height = q @ up
+    flat = q @ horizontal_basis(up).T  # (M, 2)
+    flat = flat - flat.mean(axis=0)
+    cov = np.atleast_2d(np.cov(flat.T)) if len(q) > 1 else np.zeros((2, 2))
+    eigen, axes = np.linalg.eigh(cov)
+    sigma_h = math.sqrt(max(float(eigen[-1]), 0.0))
+    sigma_up = float(np.std(height))
+    e = geometric.edge_score
+    low, high = config.vertical_ratio
+    vertical = membership(sigma_up / max(sigma_h, MIN_SIGMA_M), high, low, e)
+    along = flat @ axes[:, -1]  # the long horizontal axis
+    top = float(height.max())
+    ground = cluster.ground_m
+    head = height >= top - geometric.split_band_m
+    low_share, high_share = config.torso_band
+    middle = (height >= ground + low_share * (top - ground)) & (
+        height <= ground + high_share * (top - ground)
+    )
+    profile = 1.0
+    if min(np.count_nonzero(head), np.count_nonzero(middle)) >= config.profile_min_points:
+        ratio = _width(along[head]) / max(_width(along[middle]), MIN_SIGMA_M)
+        wide, narrow = config.profile_ratio
+        profile = membership(ratio, narrow, wide, e)
+    return ShapeScore(cluster.score, vertical, profile)
+
+
+def _width(along: FloatArray) -> float:
+    low, high = np.percentile(along, WIDTH_PERCENTILES)
+    return float(high - low)
+
+
+# -- the camera's judgement: crops --------------------------------------------------------
+
+
+def crop_window(box: npt.ArrayLike, width: int, height: int, context: float) -> Tile:
+    """The square crop (x0, y0, x1, y1) of side `context` x the box's height around the box
+    `box` [x_min, y_min, x_max, y_max], moved inside a `width` x `height` image (and cut to it
+    where it is bigger)."""
+    x_min, y_min, x_max, y_max = np.asarray(box, np.float64).reshape(4)
+    side = context * max(y_max - y_min, x_max - x_min, 1.0)
+    starts = []
+    for low, high, size in ((x_min, x_max, width), (y_min, y_max, height)):
+        start = (low + high) / 2.0 - side / 2.0
+        starts.append(min(max(start, 0.0), max(size - side, 0.0)))
+    x0, y0 = (round(s) for s in starts)
+    x1, y1 = min(round(starts[0] + side), width), min(round(starts[1] + side), height)
+    return int(x0), int(y0), int(x1), int(y1)
+
+
+def mean_luma(image: UInt8Array) -> float:
+    """Mean luma (Rec. 601, 0..255) of an RGB image."""
+    rgb = image.reshape(-1, 3).astype(np.float64)
+    return float((rgb @ np.array([0.299, 0.587, 0.114])).mean()) if len(rgb) else 0.0
+
+
+def normalise_contrast(image: UInt8Array, how: Contrast) -> UInt8Array:
+    """An RGB image with its luma spread by `how` (chroma kept): CLAHE or percentile stretch."""
+    if how == "none":
+        return image
+    ycc = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2YCrCb)
+    luma = ycc[:, :, 0]
+    if how == "clahe":
+        clahe = cv2.createCLAHE(clipLimit=CLAHE_CLIP, tileGridSize=(CLAHE_GRID, CLAHE_GRID))
+        ycc[:, :, 0] = clahe.apply(luma)
+    else:
+        low, high = np.percentile(luma, STRETCH_PERCENTILES)
+        scale = 255.0 / max(float(high - low), 1.0)
+        ycc[:, :, 0] = np.clip((luma.astype(np.float64) - low) * scale, 0, 255).astype(np.uint8)
+    return np.asarray(cv2.cvtColor(ycc, cv2.COLOR_YCrCb2RGB), np.uint8)
+
+
+@dataclass(frozen=True)
+class Crop:
+    """What the camera is shown of proposal `proposal`: `window` in camera pixels, the pixels
+    (contrast-normalised when `dark`)."""
+
+    proposal: int
+    window: Tile
+    image: UInt8Array
+    dark: bool
+
+
+def crops_for(proposals: Boxes, rgb: UInt8Array, config: GuidedConfig) -> list[Crop]:
+    """The crops of the proposals tall enough for the camera, best-scoring first, at most
+    `max_crops`."""
+    h, w = rgb.shape[:2]
+    tall = (proposals.xyxy[:, 3] - proposals.xyxy[:, 1]) >= config.crop_min_height_px
+    order = [int(i) for i in np.argsort(-proposals.score, kind="stable") if tall[i]]
+    out = []
+    for i in order[: config.max_crops]:
+        window = crop_window(proposals.xyxy[i], w, h, config.crop_context)
+        x0, y0, x1, y1 = window
+        pixels = rgb[y0:y1, x0:x1]
+        dark = mean_luma(pixels) < config.dark_luma
+        if dark:
+            pixels = normalise_contrast(pixels, config.contrast)
+        out.append(Crop(i, window, pixels, dark))
+    return out
+
+
+def from_crop(boxes: Boxes, window: Tile) -> Boxes:
+    """Boxes found in a crop (its pixels), in camera pixels."""
+    x0, y0 = window[0], window[1]
+    return boxes.with_columns(xyxy=boxes.xyxy + np.array([x0, y0, x0, y0], np.float64))
+
+
+# -- the verdict ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Judgement:
+    """The boxes of one frame after guided detection: `rgb` the camera's (whole image, tiles,
+    and the crop detections that confirmed a proposal), `depth` the proposals kept (scored by
+    their shape score), `pairs` (K, 2) the (rgb, depth) rows of each confirmed proposal."""
+
+    rgb: Boxes
+    depth: Boxes
+    pairs: npt.NDArray[np.int64]
+
+
+def judge(
+    proposals: Boxes,
+    crops: Sequence[Crop],
+    crop_boxes: Sequence[Boxes],
+    camera: Boxes,
+    config: GuidedConfig,
+    merge_iou: float,
+) -> Judgement:
+    """Each proposal confirmed, kept or dropped (module docstring). `proposals` are scored by
+    shape; `crop_boxes[k]` are the camera-pixel detections of `crops[k]`; `camera` the merged
+    boxes of the whole image and its tiles."""
+    crop_of = {c.proposal: (c, b) for c, b in zip(crops, crop_boxes, strict=True)}
+    confirming: list[Boxes] = []
+    kept_depth: list[int] = []
+    confirmed_by: list[int] = []  # per kept depth row: the row of `confirming`, or -1
+    for i in range(len(proposals)):
+        crop, found = crop_of.get(i, (None, Boxes.empty()))
+        candidates = Boxes.concat([found, camera])
+        best = _best_match(proposals.xyxy[i], candidates, config.confirm_iou)
+        if best is not None:
+            kept_depth.append(i)
+            confirmed_by.append(len(confirming))
+            confirming.append(candidates.take([best]))
+        elif crop is not None and not crop.dark:
+            continue  # the camera saw it well and saw no person
+        elif proposals.score[i] >= config.lidar_min_score:
+            kept_depth.append(i)
+            confirmed_by.append(-1)
+    rgb = _merge_keeping(camera, confirming, merge_iou)
+    depth = proposals.take(np.asarray(kept_depth, np.int64))
+    pairs = [
+        (rgb.row_of[k], d) for d, k in enumerate(confirmed_by) if k >= 0 and rgb.row_of[k] >= 0
+    ]
+    return Judgement(
+        rgb.boxes.with_columns(source=BoxSource.RGB),
+        depth.with_columns(source=BoxSource.DEPTH),
+        np.asarray(pairs, np.int64).reshape(-1, 2),
+    )
+
+
+def _best_match(box: FloatArray, candidates: Boxes, min_iou: float) -> int | None:
+    """The highest-scoring candidate overlapping `box` by at least `min_iou`, or None."""
+    if len(candidates) == 0:
+        return None
+    iou = iou_matrix(box.reshape(1, 4), candidates.xyxy)[0]
+    ok = np.flatnonzero(iou >= min_iou)
+    if ok.size == 0:
+        return None
+    return int(ok[np.argmax(candidates.score[ok])])
+
+
+@dataclass(frozen=True)
+class _Merged:
+    boxes: Boxes
+    row_of: list[int]
+    """Per confirming box: its row in `boxes`, or the row of the box that suppressed it."""
+
+
+def _merge_keeping(camera: Boxes, confirming: list[Boxes], iou: float) -> _Merged:
+    """The camera's boxes and the confirming ones, overlaps suppressed by NMS; where each
+    confirming box went."""
+    both = Boxes.concat([camera, *confirming])
+    if len(both) == 0:
+        return _Merged(both, [])
+    keep = nms(both.xyxy, both.score, iou)
+    kept = both.take(keep)
+    overlap = iou_matrix(both.xyxy[len(camera) :], kept.xyxy)
+    row_of = []
+    for k in range(len(confirming)):
+        rows = np.flatnonzero(keep == len(camera) + k)
+        if rows.size:
+            row_of.append(int(rows[0]))
+        else:  # suppressed: by the kept box it overlaps most
+            row_of.append(int(np.argmax(overlap[k])) if overlap.shape[1] else -1)
+    return _Merged(kept, row_of)
+
+
+def fused_boxes(judgement: Judgement) -> Boxes:
+    """The frame's boxes with each confirmed pair as ONE FUSED box (the camera's box, scored
+    1 - (1 - s_rgb)(1 - s_depth)), then the unconfirmed camera and depth boxes."""
+    rgb, depth, pairs = judgement.rgb, judgement.depth, judgement.pairs
+    score = rgb.score.copy()
+    source = rgb.source.copy()
+    range_m = rgb.range_m.copy()
+    for r in np.unique(pairs[:, 0]):
+        d = int(pairs[pairs[:, 0] == r, 1][np.argmax(depth.score[pairs[pairs[:, 0] == r, 1]])])
+        score[r] = 1.0 - (1.0 - score[r]) * (1.0 - depth.score[d])  # the best proposal only
+        source[r] = BoxSource.FUSED
+        range_m[r] = depth.range_m[d]
+    alone = np.setdiff1d(np.arange(len(depth)), pairs[:, 1])
+    return Boxes.concat(
+        [rgb.with_columns(score=score, source=source, range_m=range_m), depth.take(alone)]
+    )

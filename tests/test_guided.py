@@ -1,0 +1,230 @@
+"""LiDAR-guided detection: the shape score, crops and their mapping back, the verdicts, and the
+mode through the pipeline on real logs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mcaptools.detect.geometric import GeometricConfig, geometric_clusters
+from mcaptools.detect.guided import (
+    Crop,
+    GuidedConfig,
+    crop_window,
+    crops_for,
+    from_crop,
+    fused_boxes,
+    judge,
+    mean_luma,
+    normalise_contrast,
+    shape_score,
+)
+from mcaptools.errors import UsageError
+from mcaptools.types import Boxes, BoxSource
+
+from .conftest import shared_data
+from .test_geometric import CONFIG, Block, Ground, Post, person, scan
+
+UP = np.array([0.0, 0.0, 1.0])
+GUIDED = GuidedConfig()
+
+
+# -- the shape score ----------------------------------------------------------------------
+
+
+def scored(*shapes: object, config: GeometricConfig = CONFIG) -> list[float]:
+    points = scan(Ground(), *shapes)  # type: ignore[arg-type]
+    clusters = geometric_clusters(points, UP, config)
+    return [shape_score(points, c, UP, config, GUIDED).score for c in clusters]
+
+
+def test_a_standing_person_scores_near_one_on_every_membership() -> None:
+    points = scan(Ground(), person(8.0, 0.0))
+    (cluster,) = geometric_clusters(points, UP, CONFIG)
+    s = shape_score(points, cluster, UP, CONFIG, GUIDED)
+    assert s.verticality == 1.0 and s.profile == 1.0
+    assert s.score == pytest.approx(s.cluster ** (3 / 5)) and s.score > 0.85
+
+
+def test_a_crate_a_person_s_size_is_not_vertical() -> None:
+    # 0.9 x 0.8 x 1.1 m: passes the geometric gates, but it is as wide as it is tall
+    points = scan(Ground(), Block((8.0, -0.45, -1.73), (8.8, 0.45, -0.63)))
+    clusters = geometric_clusters(points, UP, CONFIG)
+    assert clusters, "the geometric branch proposes it"
+    s = shape_score(points, clusters[0], UP, CONFIG, GUIDED)
+    assert s.verticality < 0.6
+    assert s.score < GUIDED.lidar_min_score
+
+
+def test_a_post_with_a_sign_on_top_has_no_person_s_profile() -> None:
+    # a 0.1 m post, 1.8 m, and a 0.6 m wide sign over its top 0.3 m
+    sign = Block((8.0, -0.3, -1.73 + 1.5), (8.05, 0.3, -1.73 + 1.8))
+    pole = Post(8.0, 0.0, 0.05, -1.73, -1.73 + 1.5)
+    points = scan(Ground(), pole, sign)
+    clusters = geometric_clusters(points, UP, CONFIG)
+    assert clusters
+    s = shape_score(points, clusters[0], UP, CONFIG, GUIDED)
+    assert s.profile < 0.5
+    assert s.score < scored(person(8.0, 0.0))[0]
+
+
+def test_the_shape_score_is_in_zero_one() -> None:
+    for shapes in ((person(5.0, 1.0),), (person(20.0, -3.0),), (person(30.0, 4.0, height=1.2),)):
+        for value in scored(*shapes):
+            assert 0.0 <= value <= 1.0
+
+
+# -- crops ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("box", "context", "window"),
+    [
+        ((500, 100, 540, 220), 1.5, (430, 70, 610, 250)),  # 1.5 x 120 = 180, centred
+        ((500, 100, 540, 220), 3.0, (280, 0, 640, 360)),  # 360: moved up and left into it
+        ((5, 100, 45, 220), 1.5, (0, 70, 180, 250)),  # at the left edge: moved right
+        ((600, 200, 640, 320), 1.5, (460, 170, 640, 350)),  # at the right edge: moved left
+        ((300, 0, 400, 360), 1.5, (80, 0, 620, 360)),  # taller than the image: cut to it
+    ],
+)
+def test_a_crop_is_square_around_its_proposal_and_inside_the_image(
+    box: tuple[float, ...], context: float, window: tuple[int, ...]
+) -> None:
+    assert crop_window(box, 640, 360, context) == window
+
+
+def test_a_box_found_in_a_crop_comes_back_in_camera_pixels() -> None:
+    window = (430, 70, 610, 250)
+    found = Boxes.create([[20.0, 25.0, 60.0, 150.0]], score=[0.8])
+    back = from_crop(found, window)
+    np.testing.assert_allclose(back.xyxy, [[450.0, 95.0, 490.0, 220.0]])
+    assert back.score.tolist() == [0.8]
+
+
+def test_crops_go_to_tall_proposals_only_best_first_at_most_max_crops() -> None:
+    rgb = np.full((360, 640, 3), 128, np.uint8)
+    proposals = Boxes.create(
+        [[10, 10, 40, 60], [100, 50, 150, 200], [300, 40, 360, 220], [500, 60, 540, 180]],
+        score=[0.99, 0.7, 0.9, 0.8],
+    )
+    crops = crops_for(proposals, rgb, GuidedConfig(max_crops=2))
+    assert [c.proposal for c in crops] == [2, 3]  # 50 px is too small; 0.7 is third
+    assert all(not c.dark for c in crops)
+
+
+def test_a_dark_crop_is_normalised_and_flagged() -> None:
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 30, (360, 640, 3)).astype(np.uint8)
+    proposals = Boxes.create([[300, 40, 360, 220]], score=[0.9])
+    (plain,) = crops_for(proposals, rgb, GuidedConfig(contrast="none"))
+    (clahe,) = crops_for(proposals, rgb, GuidedConfig(contrast="clahe"))
+    assert plain.dark and clahe.dark
+    assert mean_luma(clahe.image) > mean_luma(plain.image) + 20
+
+
+@pytest.mark.parametrize("how", ["clahe", "stretch"])
+def test_contrast_normalisation_spreads_a_dark_image_s_luma(how: str) -> None:
+    ramp = np.tile(np.linspace(5, 40, 64).astype(np.uint8)[None, :, None], (64, 1, 3))
+    out = normalise_contrast(ramp, how)  # type: ignore[arg-type]
+    assert out.shape == ramp.shape and out.dtype == np.uint8
+    assert np.ptp(out) > 1.5 * np.ptp(ramp)
+    assert normalise_contrast(ramp, "none") is ramp
+
+
+# -- the verdicts ---------------------------------------------------------------------------
+
+
+def crop(i: int, dark: bool = False) -> Crop:
+    return Crop(i, (0, 0, 300, 300), np.zeros((300, 300, 3), np.uint8), dark)
+
+
+PERSON = [100.0, 50.0, 150.0, 200.0]
+THERE = Boxes.create([[102.0, 55.0, 148.0, 198.0]], score=[0.9])
+
+
+@pytest.mark.parametrize(
+    ("lidar_score", "crops", "crop_found", "camera", "rgb", "depth"),
+    [
+        # confirmed by its crop: a camera box and the depth box, paired
+        (0.5, [crop(0)], [THERE], Boxes.empty(), 1, 1),
+        # confirmed by the whole image or a tile, without a crop
+        (0.5, [], [], THERE, 1, 1),
+        # tall, bright, and the camera saw no person: dropped, whatever its shape
+        (0.99, [crop(0)], [Boxes.empty()], Boxes.empty(), 0, 0),
+        # tall but dark: the LiDAR judges it
+        (0.99, [crop(0, dark=True)], [Boxes.empty()], Boxes.empty(), 0, 1),
+        (0.5, [crop(0, dark=True)], [Boxes.empty()], Boxes.empty(), 0, 0),
+        # too small for the camera: the LiDAR judges it
+        (0.99, [], [], Boxes.empty(), 0, 1),
+        (0.5, [], [], Boxes.empty(), 0, 0),
+    ],
+)
+def test_each_proposal_is_judged_by_the_sensor_that_can(
+    lidar_score: float,
+    crops: list[Crop],
+    crop_found: list[Boxes],
+    camera: Boxes,
+    rgb: int,
+    depth: int,
+) -> None:
+    proposals = Boxes.create([PERSON], score=[lidar_score], source=[BoxSource.DEPTH])
+    verdict = judge(proposals, crops, crop_found, camera, GUIDED, merge_iou=0.5)
+    assert (len(verdict.rgb), len(verdict.depth)) == (rgb, depth)
+    assert len(verdict.pairs) == min(rgb, depth)
+    assert set(verdict.rgb.source) <= {BoxSource.RGB}
+    assert set(verdict.depth.source) <= {BoxSource.DEPTH}
+
+
+def test_a_crop_detection_away_from_its_proposal_does_not_confirm_it() -> None:
+    proposals = Boxes.create([PERSON], score=[0.5])
+    elsewhere = Boxes.create([[200.0, 50.0, 250.0, 200.0]], score=[0.9])
+    verdict = judge(proposals, [crop(0)], [elsewhere], Boxes.empty(), GUIDED, merge_iou=0.5)
+    assert (len(verdict.rgb), len(verdict.depth)) == (0, 0)
+
+
+def test_a_camera_box_away_from_every_proposal_stays_a_camera_box() -> None:
+    other = Boxes.create([[400.0, 50.0, 450.0, 200.0]], score=[0.7])
+    verdict = judge(Boxes.empty(), [], [], other, GUIDED, merge_iou=0.5)
+    assert len(verdict.rgb) == 1 and len(verdict.depth) == 0 and len(verdict.pairs) == 0
+
+
+def test_a_pair_both_sensors_confirm_is_one_fused_box_scored_by_both() -> None:
+    proposals = Boxes.create([PERSON, [400, 60, 430, 140]], score=[0.6, 0.9], range_m=[9.0, 30])
+    verdict = judge(proposals, [crop(0)], [THERE], Boxes.empty(), GUIDED, merge_iou=0.5)
+    fused = fused_boxes(verdict)
+    assert fused.source.tolist() == [BoxSource.FUSED, BoxSource.DEPTH]
+    assert fused.score.tolist() == pytest.approx([1 - 0.1 * 0.4, 0.9])
+    np.testing.assert_allclose(fused.xyxy[0], THERE.xyxy[0])  # the camera's geometry
+    assert fused.range_m[0] == 9.0  # the LiDAR's range
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"crop_context": 0.0},
+        {"crop_min_height_px": -1.0},
+        {"max_crops": -1},
+        {"confirm_iou": 1.5},
+        {"lidar_min_score": -0.1},
+        {"contrast": "gamma"},
+        {"vertical_ratio": (2.0, 1.0)},
+        {"profile_ratio": (0.5, 1.0)},
+    ],
+)
+def test_bad_config_values_are_refused(bad: dict[str, object]) -> None:
+    with pytest.raises(UsageError, match=next(iter(bad))):
+        GuidedConfig(**bad)  # type: ignore[arg-type]
+
+
+# -- the mode through the pipeline, on real logs -------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def kitti_raw_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from mcaptools.convert.kitti import convert_kitti
+
+    out = tmp_path_factory.mktemp("guided") / "kitti_raw.mcap"
+    convert_kitti(shared_data("kitti-raw-2011_09_26"), out)
+    return out
