@@ -19,12 +19,20 @@ import numpy as np
 from mcaptools import depth
 from mcaptools.boxes import clip_to_image, iou_matrix, nms
 from mcaptools.detect import Detector
+from mcaptools.detect.guided import (
+    GuidedConfig,
+    Judgement,
+    crops_for,
+    from_crop,
+    fused_boxes,
+    judge,
+)
 from mcaptools.detect.tiling import Tile, TileConfig, crop, from_tile, merge
 from mcaptools.types import Boxes, BoxSource, Float32Array, UInt8Array
 
 Fusion = Literal["rgb", "naive", "kalman"]
 Stack = Literal["vertical", "batch"]
-DepthDetector = Literal["image", "geometric"]
+DepthDetector = Literal["image", "geometric", "guided"]
 DepthView = Literal["grey", "jet"]
 
 
@@ -36,9 +44,10 @@ class FusionConfig:
     overlaps above `naive_iou` suppressed, no filter) or kalman (both sets go to the tracker,
     whose filters fuse them with optical flow; the detections channel holds both sets).
     `stack`: vertical or batch (see the module docstring). `depth_detector`: image (the
-    detector sees x_s) or geometric (LiDAR
-    clusters). `depth_view`: how x_s is drawn for the detector (grey or jet over
-    0..`depth_view_range_m`, points thickened by `depth_dilate_px`).
+    detector sees x_s), geometric (LiDAR clusters) or guided (LiDAR clusters judged by a
+    camera crop or by their shape, `mcaptools.detect.guided`). `depth_view`: how x_s is
+    drawn for the detector (grey or jet over 0..`depth_view_range_m`, points thickened by
+    `depth_dilate_px`).
     """
 
     fusion: Fusion = "kalman"
@@ -133,6 +142,30 @@ def detect_both(
     )
 
 
+def detect_guided(
+    detector: Detector,
+    rgb: UInt8Array,
+    proposals: Boxes,
+    config: FusionConfig,
+    guided: GuidedConfig,
+) -> Judgement:
+    """Guided detection of one frame from ONE detector call over the whole image, its tiles
+    and a crop around each proposal tall enough for the camera (`proposals`: the LiDAR's
+    boxes in camera pixels, scored by shape)."""
+    h, w = rgb.shape[:2]
+    tiles = config.tile.tiles_for(w, h)
+    crops = crops_for(proposals, rgb, guided)
+    images = [rgb, *(crop(rgb, t) for t in tiles), *(c.image for c in crops)]
+    results = detector.detect(images)
+    whole, in_tiles, in_crops = results[0], results[1 : 1 + len(tiles)], results[1 + len(tiles) :]
+    parts = [whole] + [
+        from_tile(b, t, w, h, config.tile.edge_px) for t, b in zip(tiles, in_tiles, strict=True)
+    ]
+    camera = merge(parts, config.tile.merge_iou)
+    crop_boxes = [from_crop(b, c.window) for c, b in zip(crops, in_crops, strict=True)]
+    return judge(proposals, crops, crop_boxes, camera, guided, config.tile.merge_iou)
+
+
 def naive_fusion(rgb: Boxes, depth_boxes: Boxes, iou: float) -> Boxes:
     """RGB and depth boxes united, overlaps suppressed by NMS (no filter, no tracking).
 
@@ -166,6 +199,19 @@ def fuse(rgb: Boxes, depth_boxes: Boxes, config: FusionConfig) -> Boxes:
     if config.fusion == "kalman":  # every detection of both sensors: the tracker fuses them
         return Boxes.concat([rgb, depth_boxes])
     return naive_fusion(rgb, depth_boxes, config.naive_iou)
+
+
+def guided_detections(
+    judgement: Judgement, x_s: Float32Array | None, config: FusionConfig
+) -> FrameDetections:
+    """The frame's detections from guided detection: the tracker gets a confirmed proposal's
+    camera box and depth box (and fuses them); naive fusion gives each pair as one FUSED box
+    with both scores combined (`mcaptools.detect.guided.fused_boxes`)."""
+    rgb, depth_boxes = with_ranges(judgement.rgb, x_s), with_ranges(judgement.depth, x_s)
+    if config.fusion == "naive":
+        judged = Judgement(rgb, depth_boxes, judgement.pairs)
+        return FrameDetections(rgb, depth_boxes, fused_boxes(judged))
+    return FrameDetections(rgb, depth_boxes, fuse(rgb, depth_boxes, config))
 
 
 def frame_detections(

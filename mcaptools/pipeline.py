@@ -18,13 +18,28 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from mcaptools import depth, interrupt
 from mcaptools.annotations import AnnotationChannels
 from mcaptools.detect import NO_DETECTOR, Detector, DetectorConfig
-from mcaptools.detect.geometric import GeometricConfig, detect_geometric
+from mcaptools.detect.geometric import (
+    GeometricConfig,
+    boxes_from_clusters,
+    detect_geometric,
+    geometric_clusters,
+)
+from mcaptools.detect.guided import GuidedConfig, shape_score
 from mcaptools.detect.tiling import detect_tiled
 from mcaptools.errors import InputError
-from mcaptools.fuse import FrameDetections, FusionConfig, detect_both, frame_detections
+from mcaptools.fuse import (
+    FrameDetections,
+    FusionConfig,
+    detect_both,
+    detect_guided,
+    frame_detections,
+    guided_detections,
+)
 from mcaptools.io.atomic import atomic_output
 from mcaptools.io.read import LogReader, LogSurvey, RawMessage, ReorderConfig
 from mcaptools.io.sync import ScanMatcher, SyncConfig, SyncedPair
@@ -84,7 +99,10 @@ class PipelineConfig:
     """Class index of people in the user's YOLO model; None = found by name in its metadata."""
     fusion: FusionConfig = field(default_factory=FusionConfig)
     geometric: GeometricConfig = field(default_factory=GeometricConfig)
-    """The LiDAR-cluster depth detector (`fusion.depth_detector == "geometric"`)."""
+    """The LiDAR-cluster depth detector (`fusion.depth_detector == "geometric"`, and the
+    proposals of "guided")."""
+    guided: GuidedConfig = field(default_factory=GuidedConfig)
+    """How guided detection judges the proposals (`fusion.depth_detector == "guided"`)."""
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     flow: FlowConfig = field(default_factory=FlowConfig)
     position: PositionConfig = field(default_factory=PositionConfig)
@@ -258,6 +276,15 @@ class _Run:
         camera_only = fusion.fusion == "rgb" or x_s is None
         if not camera_only and fusion.depth_detector == "image" and x_s is not None:
             rgb, depth_boxes = detect_both(self.detector, frame.rgb, x_s, fusion)
+        elif (
+            not camera_only
+            and fusion.depth_detector == "guided"
+            and scan is not None
+            and view is not None
+        ):
+            proposals = self.proposals(scan, view)
+            judged = detect_guided(self.detector, frame.rgb, proposals, fusion, self.config.guided)
+            return guided_detections(judged, x_s, fusion)
         else:
             (rgb,) = detect_tiled(self.detector, [frame.rgb], fusion.tile)
             rgb = rgb.with_columns(source=BoxSource.RGB)
@@ -271,6 +298,20 @@ class _Run:
         return detect_geometric(
             scan.points, view.lidar_to_camera, view.calibration, up, self.config.geometric
         )
+
+    def proposals(self, scan: LidarScan, view: CameraView) -> Boxes:
+        """The person-shaped clusters of the scan the camera sees, scored by shape."""
+        up = self.rig.up(scan.frame_id)
+        geometric = self.config.geometric
+        clusters = geometric_clusters(scan.points, up, geometric)
+        boxes, seen = boxes_from_clusters(
+            scan.points, clusters, view.lidar_to_camera, view.calibration, up, geometric
+        )
+        unit = np.asarray(up, np.float64) / np.linalg.norm(up)
+        scores = [
+            shape_score(scan.points, c, unit, geometric, self.config.guided).score for c in seen
+        ]
+        return boxes.with_columns(score=scores) if len(boxes) else boxes
 
     def track(
         self,

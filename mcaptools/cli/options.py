@@ -46,6 +46,7 @@ class StackChoice(str, Enum):
 class DepthDetectorChoice(str, Enum):
     image = "image"
     geometric = "geometric"
+    guided = "guided"
 
 
 DetectorOpt = Annotated[
@@ -180,7 +181,9 @@ DepthDetectorOpt = Annotated[
     DepthDetectorChoice,
     typer.Option(
         help="image: the detector also sees the LiDAR depth image (the paper's); "
-        "geometric: LiDAR clusters shaped like a person, projected into the camera."
+        "geometric: LiDAR clusters shaped like a person, projected into the camera; guided: "
+        "those clusters as proposals, each confirmed by the detector on a crop around it "
+        "(when tall enough for the camera) or by its LiDAR shape score."
     ),
 ]
 
