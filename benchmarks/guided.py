@@ -48,6 +48,8 @@ HEIGHT_BINS = ((25, 50), (50, 100), (100, 150), (150, 200), (200, 10_000))
 CONTEXTS = (1.5, 2.0, 3.0)
 DARKEN = 0.25
 """Darkened crops: pixels times this (a lit street at night is 4-8x darker than by day)."""
+CROPS_PER_BIN = 40
+"""Crops measured per height bin (the first in the sequences' order)."""
 TRUTH, DETECTIONS = "/pedestrians/truth", "/pedestrians/detections"
 
 
@@ -57,9 +59,14 @@ TRUTH, DETECTIONS = "/pedestrians/truth", "/pedestrians/detections"
 def crop_rows(detector: Detector) -> list[str]:
     """Found / crops per height bin, per context and contrast treatment."""
     samples = []
+    per_bin = np.zeros(len(HEIGHT_BINS), int)
     for _, rgb, truth, ignore in mot_frames():
         for box in truth.xyxy[~ignore]:
-            samples.append((rgb, box))
+            h = box[3] - box[1]
+            b = next((i for i, (lo, hi) in enumerate(HEIGHT_BINS) if lo <= h < hi), None)
+            if b is not None and per_bin[b] < CROPS_PER_BIN:
+                per_bin[b] += 1
+                samples.append((rgb, box))
     variants: list[tuple[str, float, float, str]] = [
         (f"context {c}x", c, 1.0, "none") for c in CONTEXTS
     ]
@@ -146,7 +153,7 @@ def evaluate(path: Path, camera: str | None = None) -> Counts:
     return count(matches)
 
 
-def variants(detector_spec: str) -> dict[str, PipelineConfig]:
+def variants() -> dict[str, PipelineConfig]:
     guided = FusionConfig(fusion="naive", depth_detector="guided")
     out = {
         "camera-only (--fusion rgb)": PipelineConfig(fusion=FusionConfig(fusion="rgb")),
@@ -177,7 +184,7 @@ def variants(detector_spec: str) -> dict[str, PipelineConfig]:
     return out
 
 
-def logs(work: Path) -> dict[str, tuple[Path, str | None]]:
+def logs(work: Path) -> dict[str, tuple[Path, dict[str, str | None]]]:
     from mcaptools.convert.kitti import convert_kitti
     from mcaptools.convert.nuscenes import convert_nuscenes
 
@@ -185,26 +192,29 @@ def logs(work: Path) -> dict[str, tuple[Path, str | None]]:
     convert_kitti(DATA / "kitti-object", work / "kitti_object.mcap")
     convert_nuscenes(DATA / "nuscenes-demo", work / "nuscenes.mcap")
     return {
-        "KITTI raw (no pedestrians)": (work / "kitti_raw.mcap", None),
-        "KITTI object": (work / "kitti_object.mcap", None),
-        "nuScenes, 6 cameras": (work / "nuscenes.mcap", None),
-        "nuScenes, CAM_FRONT": (work / "nuscenes.mcap", "/camera/front/image"),
-        "sample day_foxglove": (REPO / "sample_logs" / "day_foxglove.mcap", None),
-        "sample night_ros2": (REPO / "sample_logs" / "night_ros2.mcap", None),
+        "KITTI raw": (work / "kitti_raw.mcap", {"KITTI raw (no pedestrians)": None}),
+        "KITTI object": (work / "kitti_object.mcap", {"KITTI object": None}),
+        "nuScenes": (
+            work / "nuscenes.mcap",
+            {"nuScenes, 6 cameras": None, "nuScenes, CAM_FRONT": "/camera/front/image"},
+        ),
+        "day": (REPO / "sample_logs" / "day_foxglove.mcap", {"sample day_foxglove": None}),
+        "night": (REPO / "sample_logs" / "night_ros2.mcap", {"sample night_ros2": None}),
     }
 
 
-def log_rows(detector: Detector, detector_spec: str, work: Path, only: set[str]) -> list[Row]:
+def log_rows(detector: Detector, work: Path, only: set[str]) -> list[Row]:
     rows = []
-    for data, (log, camera) in logs(work).items():
-        for name, config in variants(detector_spec).items():
+    for log, views in logs(work).values():
+        for name, config in variants().items():
             if only and name not in only:
                 continue
             out = work / "out.mcap"
             report = annotate_log(log, out, config, detector=detector)
             ms = 1000 * report.wall_s / max(report.frames, 1)
-            rows.append(Row(data, name, evaluate(out, camera), ms))
-            print(rows[-1].markdown(), flush=True)
+            for data, camera in views.items():
+                rows.append(Row(data, name, evaluate(out, camera), ms))
+                print(rows[-1].markdown(), flush=True)
     return rows
 
 
@@ -267,7 +277,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         if not args.skip_logs:
             print("\nThe pipeline on logs (--fusion naive unless said):\n\n" + HEADER, flush=True)
-            log_rows(detector, args.detector, Path(tmp), set(args.only))
+            log_rows(detector, Path(tmp), set(args.only))
         if not args.skip_speed:
             if args.skip_logs:
                 logs(Path(tmp))

@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mcaptools.boxes import iou_matrix
+from mcaptools.detect import Detector, DetectorConfig
 from mcaptools.detect.geometric import GeometricConfig, geometric_clusters
 from mcaptools.detect.guided import (
     Crop,
@@ -22,6 +24,9 @@ from mcaptools.detect.guided import (
     shape_score,
 )
 from mcaptools.errors import UsageError
+from mcaptools.eval.truth import read_boxes
+from mcaptools.fuse import FusionConfig
+from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.types import Boxes, BoxSource
 
 from .conftest import shared_data
@@ -228,3 +233,60 @@ def kitti_raw_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("guided") / "kitti_raw.mcap"
     convert_kitti(shared_data("kitti-raw-2011_09_26"), out)
     return out
+
+
+@pytest.fixture(scope="module")
+def ssdlite() -> Detector:
+    from mcaptools.detect.ssdlite import SSDLiteDetector
+
+    return SSDLiteDetector(DetectorConfig(device="cpu"))
+
+
+def detections(path: Path) -> dict[int, Boxes]:
+    """The /pedestrians/detections boxes of a one-camera log by stamp."""
+    (by_stamp,) = (
+        read_boxes(path, ("/pedestrians/detections",)).channels["/pedestrians/detections"].values()
+    )
+    return by_stamp
+
+
+GUIDED_NAIVE = PipelineConfig(fusion=FusionConfig(fusion="naive", depth_detector="guided"))
+
+
+def test_on_kitti_raw_guided_adds_at_most_one_false_box_per_ten_frames(
+    kitti_raw_log: Path, ssdlite: Detector, tmp_path: Path
+) -> None:
+    # KITTI raw 2011_09_26 has no pedestrian in view: every box is false. The geometric branch
+    # alone gives 13 there (BENCHMARKS.md); guided keeps what the camera finds and adds
+    # LiDAR-only boxes only where the shape score is high (measured: 2 in 20 frames).
+    camera = tmp_path / "camera.mcap"
+    annotate_log(
+        kitti_raw_log, camera, PipelineConfig(fusion=FusionConfig(fusion="rgb")), detector=ssdlite
+    )
+    guided = tmp_path / "guided.mcap"
+    report = annotate_log(kitti_raw_log, guided, GUIDED_NAIVE, detector=ssdlite)
+    assert report.frames == 20
+    found = detections(guided)
+    camera_only = sum(len(b) for b in detections(camera).values())
+    depth_only = sum(int(np.count_nonzero(b.source == BoxSource.DEPTH)) for b in found.values())
+    assert depth_only <= report.frames // 10
+    assert sum(len(b) for b in found.values()) <= camera_only + report.frames // 10
+
+
+def test_the_kitti_object_pedestrian_is_confirmed_by_both_sensors(
+    ssdlite: Detector, tmp_path: Path
+) -> None:
+    from mcaptools.convert.kitti import convert_kitti
+
+    log = tmp_path / "kitti_object.mcap"
+    convert_kitti(shared_data("kitti-object"), log)
+    out = tmp_path / "out.mcap"
+    annotate_log(log, out, GUIDED_NAIVE, detector=ssdlite)
+    truth = read_boxes(log, ("/pedestrians/truth",)).channels["/pedestrians/truth"]
+    ((stamp, people),) = [(t, b) for by in truth.values() for t, b in by.items() if len(b)]
+    boxes = detections(out)[stamp]
+    fused = boxes.take(boxes.source == BoxSource.FUSED)
+    assert len(fused) == 1
+    assert iou_matrix(fused.xyxy, people.xyxy).max() >= 0.5
+    assert 0.9 < fused.score[0] <= 1.0  # both sensors are sure: 1 - (1 - s_rgb)(1 - s_depth)
+    assert fused.range_m[0] == pytest.approx(8.4, abs=0.5)
