@@ -78,7 +78,7 @@ class GuidedConfig:
     confirm_iou: float = 0.3
     """A camera box confirms a proposal when their IoU is at least this (a projected cluster
     is a looser box than the detector's: feet dropped to the ground, points past the body)."""
-    contrast: Contrast = "none"
+    contrast: Contrast = "clahe"
     """How a dark crop is normalised before the detector sees it: none, clahe (on luma) or
     stretch (luma percentiles `STRETCH_PERCENTILES` to 0..255)."""
     dark_luma: float = 60.0
