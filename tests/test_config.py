@@ -59,7 +59,7 @@ def _config_classes(cls: type[Any]) -> set[str]:
 def test_every_stage_config_is_reachable_from_the_pipeline_config() -> None:
     reachable = _config_classes(PipelineConfig)
     stages = {"SyncConfig", "ReorderConfig", "DetectorConfig", "FusionConfig", "TileConfig"}
-    stages |= {"GeometricConfig", "TrackerConfig", "KalmanConfig", "FlowConfig"}
+    stages |= {"GeometricConfig", "GuidedConfig", "TrackerConfig", "KalmanConfig", "FlowConfig"}
     stages |= {"PositionConfig", "VelocityConfig"}
     assert stages <= reachable, stages - reachable
 
