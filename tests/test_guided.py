@@ -290,3 +290,11 @@ def test_the_kitti_object_pedestrian_is_confirmed_by_both_sensors(
     assert iou_matrix(fused.xyxy, people.xyxy).max() >= 0.5
     assert 0.9 < fused.score[0] <= 1.0  # both sensors are sure: 1 - (1 - s_rgb)(1 - s_depth)
     assert fused.range_m[0] == pytest.approx(8.4, abs=0.5)
+
+
+def test_the_mode_is_an_option_of_the_command_line() -> None:
+    from mcaptools.cli.options import DepthDetectorChoice, pipeline_config
+
+    config = pipeline_config(depth_detector=DepthDetectorChoice.guided)
+    assert config.fusion.depth_detector == "guided"
+    assert config.guided == GuidedConfig()
