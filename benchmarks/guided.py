@@ -224,30 +224,43 @@ SPEED_REPEATS = 3
 
 
 def speed_rows(detector: Detector, work: Path) -> list[str]:
+    """Wall and CPU time per frame (the process's, so that other work on a shared machine
+    counts less; run with OMP_NUM_THREADS=1 for a one-core figure), runs alternating, the
+    median of SPEED_REPEATS."""
     log = work / "kitti_raw.mcap"
     chosen = {
         "camera-only (--fusion rgb)": PipelineConfig(fusion=FusionConfig(fusion="rgb")),
         "default (--fusion kalman, depth image)": PipelineConfig(),
-        "guided (--fusion kalman)": PipelineConfig(fusion=FusionConfig(depth_detector="guided")),
-        "guided (--fusion naive)": PipelineConfig(
-            fusion=FusionConfig(fusion="naive", depth_detector="guided")
+        "geometric (--fusion kalman)": PipelineConfig(
+            fusion=FusionConfig(depth_detector="geometric")
         ),
+        "guided (--fusion kalman)": PipelineConfig(fusion=FusionConfig(depth_detector="guided")),
         "guided (--fusion kalman), --tile none": PipelineConfig(
             fusion=FusionConfig(depth_detector="guided", tile=TileConfig(tile_px=None))
         ),
     }
-    seconds: dict[str, list[float]] = {name: [] for name in chosen}
+    wall: dict[str, list[float]] = {name: [] for name in chosen}
+    cpu: dict[str, list[float]] = {name: [] for name in chosen}
     frames = 1
     for _ in range(SPEED_REPEATS):
         for name, config in chosen.items():
+            start = time.process_time()
             report = annotate_log(log, work / "speed.mcap", config, detector=detector)
-            seconds[name].append(report.wall_s)
+            cpu[name].append(time.process_time() - start)
+            wall[name].append(report.wall_s)
             frames = max(report.frames, 1)
-    base = float(np.median(seconds["camera-only (--fusion rgb)"]))
-    lines = ["| variant | ms/frame (median of 3) | x camera-only |", "|---|---:|---:|"]
-    for name, values in seconds.items():
-        s = float(np.median(values))
-        lines.append(f"| {name} | {1000 * s / frames:.0f} | {s / base:.2f} |")
+    base_wall = float(np.median(wall["camera-only (--fusion rgb)"]))
+    base_cpu = float(np.median(cpu["camera-only (--fusion rgb)"]))
+    lines = [
+        "| variant | wall ms/frame | x camera-only | CPU ms/frame | x camera-only |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for name in chosen:
+        w, c = float(np.median(wall[name])), float(np.median(cpu[name]))
+        lines.append(
+            f"| {name} | {1000 * w / frames:.0f} | {w / base_wall:.2f} | "
+            f"{1000 * c / frames:.0f} | {c / base_cpu:.2f} |"
+        )
     return lines
 
 

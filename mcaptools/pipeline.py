@@ -24,6 +24,7 @@ from mcaptools import depth, interrupt
 from mcaptools.annotations import AnnotationChannels
 from mcaptools.detect import NO_DETECTOR, Detector, DetectorConfig
 from mcaptools.detect.geometric import (
+    Cluster,
     GeometricConfig,
     boxes_from_clusters,
     detect_geometric,
@@ -64,6 +65,7 @@ from mcaptools.types import (
     CameraCalibration,
     CameraFrame,
     Float32Array,
+    FloatArray,
     ImageHeader,
     LidarScan,
 )
@@ -185,6 +187,8 @@ class _Run:
             else {}
         )
         self.range_config: depth.RangeImageConfig | None = None
+        self._clusters: tuple[tuple[str, int, int], list[Cluster], list[float]] | None = None
+        """The last scan's clusters and shape scores (`scored_clusters`)."""
         for camera in sensors.cameras:
             report.cameras[camera] = CameraStats()
 
@@ -303,15 +307,27 @@ class _Run:
         """The person-shaped clusters of the scan the camera sees, scored by shape."""
         up = self.rig.up(scan.frame_id)
         geometric = self.config.geometric
-        clusters = geometric_clusters(scan.points, up, geometric)
+        clusters, scores = self.scored_clusters(scan, up)
         boxes, seen = boxes_from_clusters(
             scan.points, clusters, view.lidar_to_camera, view.calibration, up, geometric
         )
-        unit = np.asarray(up, np.float64) / np.linalg.norm(up)
-        scores = [
-            shape_score(scan.points, c, unit, geometric, self.config.guided).score for c in seen
-        ]
-        return boxes.with_columns(score=scores) if len(boxes) else boxes
+        score_of = {id(c): s for c, s in zip(clusters, scores, strict=True)}
+        return boxes.with_columns(score=[score_of[id(c)] for c in seen]) if len(boxes) else boxes
+
+    def scored_clusters(self, scan: LidarScan, up: FloatArray) -> tuple[list[Cluster], list[float]]:
+        """The scan's clusters and their shape scores, computed once per scan (every camera
+        paired with it proposes from the same clusters)."""
+        key = (scan.topic, scan.stamp_ns, scan.log_time_ns)
+        if self._clusters is None or self._clusters[0] != key:
+            geometric = self.config.geometric
+            clusters = geometric_clusters(scan.points, up, geometric)
+            unit = np.asarray(up, np.float64) / np.linalg.norm(up)
+            scores = [
+                shape_score(scan.points, c, unit, geometric, self.config.guided).score
+                for c in clusters
+            ]
+            self._clusters = (key, clusters, scores)
+        return self._clusters[1], self._clusters[2]
 
     def track(
         self,

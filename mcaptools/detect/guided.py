@@ -150,7 +150,7 @@ def shape_score(
 ) -> ShapeScore:
     """How person-like a cluster is, from its points (the cloud (N, 3), in the LiDAR frame;
     `up` a unit vector)."""
-    q = np.asarray(points, np.float64).reshape(-1, 3)[cluster.index]
+    q = np.asarray(points).reshape(-1, 3)[cluster.index].astype(np.float64)
     height = q @ up
     flat = q @ horizontal_basis(up).T  # (M, 2)
     flat = flat - flat.mean(axis=0)
