@@ -30,7 +30,7 @@ from mcaptools.detect.geometric import (
     detect_geometric,
     geometric_clusters,
 )
-from mcaptools.detect.guided import GuidedConfig, shape_score
+from mcaptools.detect.guided import GuidedConfig, shape_score, widened
 from mcaptools.detect.tiling import detect_tiled
 from mcaptools.errors import InputError
 from mcaptools.fuse import (
@@ -311,8 +311,12 @@ class _Run:
         boxes, seen = boxes_from_clusters(
             scan.points, clusters, view.lidar_to_camera, view.calibration, up, geometric
         )
+        if not len(boxes):
+            return boxes
         score_of = {id(c): s for c, s in zip(clusters, scores, strict=True)}
-        return boxes.with_columns(score=[score_of[id(c)] for c in seen]) if len(boxes) else boxes
+        boxes = boxes.with_columns(score=[score_of[id(c)] for c in seen])
+        calib = view.calibration
+        return widened(boxes, float(calib.P[0, 0]), calib.width, self.config.guided.min_width_m)
 
     def scored_clusters(self, scan: LidarScan, up: FloatArray) -> tuple[list[Cluster], list[float]]:
         """The scan's clusters and their shape scores, computed once per scan (every camera

@@ -22,6 +22,7 @@ from mcaptools.detect.guided import (
     mean_luma,
     normalise_contrast,
     shape_score,
+    widened,
 )
 from mcaptools.errors import UsageError
 from mcaptools.eval.truth import read_boxes
@@ -216,6 +217,7 @@ def test_a_pair_both_sensors_confirm_is_one_fused_box_scored_by_both() -> None:
         {"contrast": "gamma"},
         {"vertical_ratio": (2.0, 1.0)},
         {"profile_ratio": (0.5, 1.0)},
+        {"min_width_m": -0.1},
     ],
 )
 def test_bad_config_values_are_refused(bad: dict[str, object]) -> None:
@@ -298,3 +300,15 @@ def test_the_mode_is_an_option_of_the_command_line() -> None:
     config = pipeline_config(depth_detector=DepthDetectorChoice.guided)
     assert config.fusion.depth_detector == "guided"
     assert config.guided == GuidedConfig()
+
+
+def test_a_narrow_proposal_is_widened_to_a_person_s_width_at_its_range() -> None:
+    # f = 500 px: 0.6 m at 10 m is 30 px; at 5 m, 60 px (cut at the image's right edge)
+    boxes = Boxes.create(
+        [[100, 50, 110, 150], [200, 50, 260, 150], [620, 50, 630, 150]], range_m=[10, 10, 5]
+    )
+    out = widened(boxes, 500.0, 640, 0.6)
+    np.testing.assert_allclose(
+        out.xyxy, [[90, 50, 120, 150], [200, 50, 260, 150], [595, 50, 640, 150]]
+    )
+    assert widened(boxes, 500.0, 640, 0.0) is boxes

@@ -98,6 +98,11 @@ class GuidedConfig:
     from the second."""
     torso_band: tuple[float, float] = (0.4, 0.75)
     """The middle of the body, as shares of the cluster's height above its ground."""
+    min_width_m: float = 0.6
+    """A proposal's box is widened (about its centre) to at least this width at its range: a
+    sparse cluster's points span less than the person (simulated night log: the projected
+    points span a median 0.69 of the truth box's width), and a detector's box, like a labeller's,
+    holds the whole silhouette (about 0.4 of a person's height). 0: boxes as projected."""
     profile_min_points: int = 4
     """Fewest points in each of the two bands to read a profile (a sparse cluster's profile
     membership is 1: the other memberships judge it)."""
@@ -108,6 +113,8 @@ class GuidedConfig:
                 raise UsageError(f"GuidedConfig.{name} must be > 0, got {getattr(self, name)}")
         if self.max_crops < 0:
             raise UsageError(f"GuidedConfig.max_crops must be >= 0, got {self.max_crops}")
+        if not self.min_width_m >= 0:
+            raise UsageError(f"GuidedConfig.min_width_m must be >= 0, got {self.min_width_m}")
         for name in ("confirm_iou", "lidar_min_score"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise UsageError(
@@ -180,6 +187,19 @@ def shape_score(
 def _width(along: FloatArray) -> float:
     low, high = np.percentile(along, WIDTH_PERCENTILES)
     return float(high - low)
+
+
+def widened(boxes: Boxes, focal_px: float, width: int, min_width_m: float) -> Boxes:
+    """Boxes at least `min_width_m` wide at their `range_m` (a camera of focal length
+    `focal_px`, `width` pixels wide), widened about their centres and cut to the image."""
+    if len(boxes) == 0 or min_width_m <= 0:
+        return boxes
+    xyxy = boxes.xyxy.copy()
+    want = np.where(boxes.range_m > 0, min_width_m * focal_px / np.maximum(boxes.range_m, 1e-6), 0)
+    grow = np.maximum(want - (xyxy[:, 2] - xyxy[:, 0]), 0.0) / 2.0
+    xyxy[:, 0] = np.maximum(xyxy[:, 0] - grow, 0.0)
+    xyxy[:, 2] = np.minimum(xyxy[:, 2] + grow, float(width))
+    return boxes.with_columns(xyxy=xyxy)
 
 
 # -- the camera's judgement: crops --------------------------------------------------------
