@@ -154,32 +154,35 @@ def evaluate(path: Path, camera: str | None = None) -> Counts:
 
 
 def variants() -> dict[str, PipelineConfig]:
+    """The variants of the BENCHMARKS.md table: the default, then one change at a time from
+    the default as it was before the widening (`min_width_m` 0, contrast none)."""
     guided = FusionConfig(fusion="naive", depth_detector="guided")
+    before = GuidedConfig(min_width_m=0.0, contrast="none")
+    one_change = {
+        "context 2x": replace(before, crop_context=2.0),
+        "context 3x": replace(before, crop_context=3.0),
+        "CLAHE on dark crops": replace(before, contrast="clahe"),
+        "camera judges from 50 px": replace(before, crop_min_height_px=50),
+        "lidar_min_score 1.0": replace(before, lidar_min_score=1.0),
+    }
     out = {
         "camera-only (--fusion rgb)": PipelineConfig(fusion=FusionConfig(fusion="rgb")),
+        "camera-only, --tile none": PipelineConfig(
+            fusion=FusionConfig(fusion="rgb", tile=TileConfig(tile_px=None))
+        ),
         "geometric (naive)": PipelineConfig(
             fusion=FusionConfig(fusion="naive", depth_detector="geometric")
         ),
         "guided (naive), default": PipelineConfig(fusion=guided),
+        "guided, before widening (min_width_m 0, contrast none)": PipelineConfig(
+            fusion=guided, guided=before
+        ),
     }
-    for context in (2.0, 3.0):
-        out[f"guided, context {context}x"] = PipelineConfig(
-            fusion=guided, guided=GuidedConfig(crop_context=context)
-        )
-    out["guided, contrast clahe"] = PipelineConfig(
-        fusion=guided, guided=GuidedConfig(contrast="clahe")
-    )
-    out["guided, camera judges from 50 px"] = PipelineConfig(
-        fusion=guided, guided=GuidedConfig(crop_min_height_px=50)
-    )
-    out["guided, no LiDAR-only boxes"] = PipelineConfig(
-        fusion=guided, guided=GuidedConfig(lidar_min_score=1.0)
-    )
-    out["guided, --tile none"] = PipelineConfig(
-        fusion=replace(guided, tile=TileConfig(tile_px=None))
-    )
-    out["camera-only, --tile none"] = PipelineConfig(
-        fusion=FusionConfig(fusion="rgb", tile=TileConfig(tile_px=None))
+    out |= {
+        f"  ... {name}": PipelineConfig(fusion=guided, guided=g) for name, g in one_change.items()
+    }
+    out["  ... --tile none"] = PipelineConfig(
+        fusion=replace(guided, tile=TileConfig(tile_px=None)), guided=before
     )
     return out
 
