@@ -2,17 +2,19 @@
 the sensor that can judge it (`--depth-detector guided`).
 
 The geometric branch (`mcaptools.detect.geometric`) gives the proposals: clusters shaped like a
-person, projected into the camera. Each is then
+person, projected into the camera, each box widened to `min_width_m` at its range (`widened`:
+a sparse cluster's points span less than the person). Each is then
 
 1. **judged by the camera** when its box is at least `crop_min_height_px` tall: a square crop
    of `crop_context` times the box height around it (`crop_window`) goes into the frame's one
    detector call with the whole image and its tiles (`mcaptools.fuse.detect_guided`), the
    detector scaling it to its input. A dark crop (mean luma below `dark_luma`) is
    contrast-normalised first (`normalise_contrast`). A camera box of the crop, the whole image
-   or a tile overlapping the proposal by `confirm_iou` confirms it. Measured with truth boxes
-   on MOT17-mini (crops of 1.5x the box height into 300x300), SSDLite finds 52 of 78
-   pedestrians 100-200 px tall and 29 of 31 taller ones, but none 50-100 px tall: below the
-   threshold the camera cannot judge, so it is not asked.
+   or a tile overlapping the proposal by `confirm_iou` confirms it. Measured with truth
+   boxes on MOT17-mini (benchmarks/guided.py, BENCHMARKS.md; crops of 1.5x the box height),
+   SSDLite finds 42 of 80 pedestrians 100-200 px tall and 33 of 40 taller ones, but 9 of 40
+   at 50-100 px and none under 50: below the threshold a camera miss is no evidence, so the
+   camera is not asked.
 2. **judged by the LiDAR** when the camera cannot judge it (too small, out of the tiles'
    reach, or dark): `shape_score`, the geometric detector's height, footprint and support
    memberships with two more, verticality and a person-like profile.
