@@ -15,8 +15,8 @@ a sparse cluster's points span less than the person). Each is then
    SSDLite finds 42 of 80 pedestrians 100-200 px tall and 33 of 40 taller ones, but 9 of 40
    at 50-100 px and none under 50: below the threshold a camera miss is no evidence, so the
    camera is not asked.
-2. **judged by the LiDAR** when the camera cannot judge it (too small, out of the tiles'
-   reach, or dark): `shape_score`, the geometric detector's height, footprint and support
+2. **judged by the LiDAR** when the camera cannot judge it (too small for a crop, beyond
+   `max_crops`, or dark): `shape_score`, the geometric detector's height, footprint and support
    memberships with two more, verticality and a person-like profile.
 
 The outcome per proposal (`Judgement`):
