@@ -50,8 +50,9 @@ CAR_MATERIALS = {Material.CAR_BODY, Material.CAR_CABIN, Material.TIRE}
 
 @pytest.fixture(scope="module")
 def day_frames() -> list[SimFrame]:
-    """Ten frames spread over four seconds of the default street (640x360)."""
-    return list(simulate_frames(SimConfig(seed=0, frames=10, rate_hz=2.5)))
+    """Ten frames spread over four seconds of the default street (1242x375); seed 1 has
+    pedestrians in full view (seed 0's are all behind parked cars or at the border but one)."""
+    return list(simulate_frames(SimConfig(seed=1, frames=10, rate_hz=2.5)))
 
 
 def _read_log(path: Path) -> tuple[dict[str, list[Any]], dict[str, dict[str, str]], list[int]]:
@@ -140,6 +141,35 @@ def test_camera_looks_forward_in_optical_convention() -> None:
     np.testing.assert_allclose(rot @ [0, 0, 1], [1, 0, 0], atol=1e-12)  # z_cam = forward
     np.testing.assert_allclose(rot @ [1, 0, 0], [0, -1, 0], atol=1e-12)  # x_cam = right
     np.testing.assert_allclose(rot @ [0, 1, 0], [0, 0, -1], atol=1e-12)  # y_cam = down
+
+
+def test_default_camera_is_kittis() -> None:
+    """1242x375 with KITTI's rectified focal length (721.5 px) within a pixel, 1.65 m up."""
+    calib = CameraModel().calibration("camera_front")
+    assert (calib.width, calib.height) == (1242, 375)
+    assert calib.K[0, 0] == pytest.approx(721.5, abs=1.0)
+    assert CameraModel().base_from_camera()[2, 3] == pytest.approx(1.65)
+
+
+def test_oncoming_cars_pass_and_never_run_through_a_pedestrian(
+    day_frames: list[SimFrame],
+) -> None:
+    world = day_frames[0].world
+    assert world.traffic and all(car.velocity_mps < 0 for car in world.traffic)
+    dims = world.car
+    seen = False
+    for frame in day_frames:
+        t = (frame.image.stamp_ns - START_NS) / 1e9
+        for car in world.traffic:
+            for ped in frame.pedestrians_camera:
+                dx, dy = abs(ped.centre[0] - car.x_at(t)), abs(ped.centre[1] - car.y_m)
+                assert dx > dims.length / 2 or dy > dims.width / 2, "a car drove through"
+        # the camera's primitives: the static scene, then the moving cars, then pedestrians
+        first = len(world.scene.primitives)
+        last = first + len(world.traffic_at(t))
+        shown = frame.rendered.primitive
+        seen |= bool(np.any((shown >= first) & (shown < last)))
+    assert seen, "some oncoming car is in view"
 
 
 def test_stamps_jitter_and_log_times_trail(day_frames: list[SimFrame]) -> None:

@@ -53,8 +53,13 @@ def simulate(
         EncodingChoice, typer.Option(help="foxglove (protobuf) or ros2 (CDR) messages.")
     ] = EncodingChoice.foxglove,
     pedestrians: Annotated[int, typer.Option(help="Pedestrians in the street.", min=0)] = 6,
-    width: Annotated[int, typer.Option(help="Image width in pixels.", min=16)] = 640,
-    height: Annotated[int, typer.Option(help="Image height in pixels.", min=16)] = 360,
+    width: Annotated[
+        int, typer.Option(help="Image width in pixels (default: KITTI's camera).", min=16)
+    ] = 1242,
+    height: Annotated[int, typer.Option(help="Image height in pixels.", min=16)] = 375,
+    hfov_deg: Annotated[
+        float, typer.Option(help="Horizontal field of view in degrees.", min=10.0, max=150.0)
+    ] = 81.4,
 ) -> None:
     from mcaptools.sim import SimConfig, write_simulated_log
 
@@ -66,6 +71,7 @@ def simulate(
         pedestrians=pedestrians,
         width=width,
         height=height,
+        hfov_deg=hfov_deg,
     )
     summary = guarded(lambda: _atomic(output_path, lambda p: write_simulated_log(p, config)))
     out().print(f"wrote {output_path}: {summary}", markup=False)

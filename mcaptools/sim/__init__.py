@@ -1,9 +1,10 @@
 """`mcaptools simulate`: a synthetic drive log with pedestrian ground truth, deterministic by seed.
 
-The ego drives down a straight street with buildings, parked cars and street-light poles;
-pedestrians walk the sidewalks, cross (one from behind the parked cars, one at a zebra
-crossing) and occlude one another. A front pinhole camera renders the scene (z-buffer over
-analytic primitives) and a 32-beam spinning LiDAR ray-casts the same geometry. The log holds,
+The ego drives down a straight street with buildings, parked cars, oncoming traffic and
+street-light poles; pedestrians 5 to 40 m ahead walk the sidewalks, cross (one from behind the
+parked cars, one at a zebra crossing) and occlude one another. A front pinhole camera (KITTI's
+by default: 1242x375, 81.4 degrees wide) renders the scene (z-buffer over analytic primitives)
+and a 32-beam spinning LiDAR ray-casts the same geometry. The log holds,
 in log-time order:
 
   /tf_static                          base_link -> camera_front, base_link -> lidar_top (once)
@@ -83,11 +84,11 @@ class SimConfig:
     rate_hz: float = 10.0
     lighting: Literal["day", "dusk", "night"] = "day"
     encoding: LogEncoding = "foxglove"
-    width: int = 640
-    height: int = 360
+    width: int = 1242
+    height: int = 375
     pedestrians: int = 6
     image_format: Literal["raw", "png", "jpeg"] = "jpeg"
-    hfov_deg: float = 80.0
+    hfov_deg: float = 81.4
     ego_speed_mps: float = 6.0
     lidar_beams: int = 32
     lidar_azimuth_step_deg: float = 0.35
@@ -252,7 +253,8 @@ def _frame(
     base_cam = _world_from_base(t_cam, rig.layout)
     world_from_camera = base_cam @ rig.camera.base_from_camera()
     peds_cam = world.pedestrians_at(t_cam)
-    cam_prims = list(world.scene.primitives) + [p for ped in peds_cam for p in ped.parts]
+    cam_prims = [*world.scene.primitives, *world.traffic_at(t_cam)]
+    cam_prims += [p for ped in peds_cam for p in ped.parts]
     lighting = lighting_model(config.lighting)
     rendered = render(rig.camera, world_from_camera, cam_prims, ground, lighting, base_cam, cam_rng)
     boxes = truth_boxes(
@@ -269,7 +271,8 @@ def _frame(
     t_lidar = _seconds(lidar_ns)
     world_from_lidar = _world_from_base(t_lidar, rig.layout) @ rig.lidar.base_from_lidar()
     peds_lidar = world.pedestrians_at(t_lidar)
-    prims = list(world.scene.primitives) + [p for ped in peds_lidar for p in ped.parts]
+    prims = [*world.scene.primitives, *world.traffic_at(t_lidar)]
+    prims += [p for ped in peds_lidar for p in ped.parts]
     returns = cast_scan(rig.lidar, world_from_lidar, prims, ground, lidar_rng)
     lidar_log_ns = lidar_ns + int(config.timing.lidar_latency_ms * NS_PER_MS)
     scan = LidarScan(

@@ -39,12 +39,15 @@ class CameraModel:
 
     `mount_m` is the optical centre in base_link; `pitch_deg` tilts it down. The intrinsics put
     the principal point at the image centre, with square pixels.
+
+    The defaults are KITTI's colour camera (cam 2, rectified): 1242x375 px, 81.4 degrees of
+    horizontal field of view (f = 721.5 px there, 722 px here), 1.65 m above the road.
     """
 
-    width: int = 640
-    height: int = 360
-    hfov_deg: float = 80.0
-    mount_m: tuple[float, float, float] = (1.6, 0.0, 1.45)
+    width: int = 1242
+    height: int = 375
+    hfov_deg: float = 81.4
+    mount_m: tuple[float, float, float] = (1.6, 0.0, 1.65)
     pitch_deg: float = 0.0
     near_m: float = 0.1
     far_m: float = 300.0

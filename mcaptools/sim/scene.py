@@ -20,6 +20,7 @@ from mcaptools.sim.geometry import (
     Shape,
     make_primitive,
     rotation_x,
+    rotation_z,
 )
 from mcaptools.types import FloatArray
 
@@ -122,6 +123,7 @@ def _box(
     color: FloatArray,
     seed: int = 0,
     secondary: FloatArray | None = None,
+    rotation: FloatArray | None = None,
 ) -> Primitive:
     return make_primitive(
         Shape.BOX,
@@ -129,6 +131,7 @@ def _box(
         np.array(half),
         material,
         color,
+        rotation=rotation,
         secondary=secondary,
         seed=seed,
     )
@@ -161,23 +164,29 @@ def build_buildings(
     return prims
 
 
-def car_primitives(x: float, y: float, color: FloatArray, dims: CarDims) -> list[Primitive]:
-    """Body, cabin and wheels of a car centred at (x, y), facing +x."""
+def car_primitives(
+    x: float, y: float, color: FloatArray, dims: CarDims, facing: float = 1.0
+) -> list[Primitive]:
+    """Body, cabin and wheels of a car centred at (x, y), facing +x (`facing` 1) or -x (-1)."""
     body_h = (dims.body_top - dims.body_bottom) / 2.0
     cabin_h = (dims.cabin_top - dims.body_top) / 2.0
+    # turned about z when facing -x, so the head lamps (local +x) lead
+    turn = None if facing > 0 else rotation_z(np.pi)
     prims = [
         _box(
             (x, y, dims.body_bottom + body_h),
             (dims.length / 2.0, dims.width / 2.0, body_h),
             Material.CAR_BODY,
             color,
+            rotation=turn,
         ),
         _box(
-            (x + dims.cabin_offset, y, dims.body_top + cabin_h),
+            (x + facing * dims.cabin_offset, y, dims.body_top + cabin_h),
             (dims.cabin_length / 2.0, dims.cabin_width / 2.0, cabin_h),
             Material.CAR_CABIN,
             color,
             secondary=GLASS_COLOR,
+            rotation=turn,
         ),
     ]
     wheel_axis = rotation_x(np.pi / 2.0)  # local z (the cylinder's axis) -> world y

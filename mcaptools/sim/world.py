@@ -7,11 +7,15 @@ has passed; a pair walking side by side on one sidewalk, lined up so
 that the one nearer the road hides part of the other; a pedestrian crossing at the zebra
 crossing ahead; and one standing on the sidewalk. Each is placed relative to where the ego is at
 a random moment of the log, so that the camera sees it for much of the log.
+
+Cars drive towards the ego in the other lane (`TrafficConfig`), passing in front of the
+pedestrians on the far side; a car whose path would run through a pedestrian (one crossing the
+street) is left out rather than driven through them.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -46,7 +50,7 @@ from mcaptools.types import FloatArray
 class CrowdConfig:
     """How pedestrians are placed (metres ahead of the ego's camera, seconds, m/s)."""
 
-    ahead_m: tuple[float, float] = (12.0, 38.0)
+    ahead_m: tuple[float, float] = (8.0, 40.0)
     anchor_fraction: float = 0.4
     walk_speed_mps: tuple[float, float] = (1.0, 1.6)
     adult_height_m: tuple[float, float] = (1.55, 1.92)
@@ -61,6 +65,32 @@ class CrowdConfig:
     standing_y_m: float = 7.7
     camera_forward_m: float = 1.6
     route_length_m: float = 300.0
+
+
+@dataclass(frozen=True)
+class TrafficConfig:
+    """Oncoming cars: their lane (y, metres; the ego drives at -y), speeds (m/s; 25-43 km/h, a
+    city street), gaps between one and the next (metres), and the least distance (metres)
+    between a car's footprint and a pedestrian below which the car is left out."""
+
+    lane_y_m: float = 1.5
+    speed_mps: tuple[float, float] = (7.0, 12.0)
+    gap_m: tuple[float, float] = (15.0, 70.0)
+    first_ahead_m: tuple[float, float] = (10.0, 60.0)
+    pedestrian_clearance_m: float = 1.0
+
+
+@dataclass(frozen=True)
+class MovingCar:
+    """A car at (`x0_m` + `velocity_mps` t, `y_m`) at time t (seconds), facing where it drives."""
+
+    x0_m: float
+    y_m: float
+    velocity_mps: float
+    color: FloatArray
+
+    def x_at(self, t_s: float) -> float:
+        return self.x0_m + self.velocity_mps * t_s
 
 
 #: Pedestrian tracks run this much longer than the log (seconds), for stamps that jitter past it.
@@ -87,6 +117,16 @@ class World:
     tracks: tuple[PedestrianTrack, ...]
     body: BodyDims
     gait: GaitConfig
+    traffic: tuple[MovingCar, ...] = ()
+    car: CarDims = field(default_factory=CarDims)
+
+    def traffic_at(self, t_s: float) -> list[Primitive]:
+        """The parts of every moving car at time `t_s`."""
+        prims: list[Primitive] = []
+        for car in self.traffic:
+            facing = float(np.sign(car.velocity_mps)) or 1.0
+            prims.extend(car_primitives(car.x_at(t_s), car.y_m, car.color, self.car, facing))
+        return prims
 
     def pedestrians_at(self, t_s: float) -> list[PosedPedestrian]:
         """Every pedestrian posed at time `t_s`."""
@@ -99,8 +139,8 @@ class World:
         return posed
 
     def primitives_at(self, t_s: float) -> list[Primitive]:
-        """Static primitives followed by every pedestrian's parts at time `t_s`."""
-        prims = list(self.scene.primitives)
+        """Static primitives, the moving cars' and every pedestrian's parts at time `t_s`."""
+        prims = list(self.scene.primitives) + self.traffic_at(t_s)
         for ped in self.pedestrians_at(t_s):
             prims.extend(ped.parts)
         return prims
@@ -112,10 +152,12 @@ def build_world(
     duration_s: float,
     layout: StreetLayout | None = None,
     crowd: CrowdConfig | None = None,
+    traffic: TrafficConfig | None = None,
 ) -> World:
     """A random street with `pedestrians` pedestrians for a log of `duration_s` seconds."""
     layout = layout or StreetLayout()
     crowd = crowd or CrowdConfig()
+    traffic = traffic or TrafficConfig()
     dims = CarDims()
     gait = GaitConfig()
     street_end = float(ego_position(duration_s, layout)[0]) + layout.view_ahead_m
@@ -136,7 +178,43 @@ def build_world(
     prims.extend(build_poles(rng, layout, [x for x, _ in crossings], street_end))
     scene = StaticScene(tuple(prims), crosswalk_x, tuple(kept))
     tracks = tuple(simulate_track(p, duration_s + TRACK_MARGIN_S, layout, gait) for p in plans)
-    return World(layout, scene, tracks, BodyDims(), gait)
+    moving = plan_traffic(rng, traffic, layout, duration_s, street_end)
+    clearance = traffic.pedestrian_clearance_m
+    moving = [c for c in moving if not _runs_through(c, tracks, dims, clearance)]
+    return World(layout, scene, tracks, BodyDims(), gait, tuple(moving), dims)
+
+
+def plan_traffic(
+    rng: np.random.Generator,
+    traffic: TrafficConfig,
+    layout: StreetLayout,
+    duration_s: float,
+    street_end_m: float,
+) -> list[MovingCar]:
+    """Oncoming cars spaced along the other lane at t = 0, far enough to keep coming all log."""
+    cars = []
+    x = float(ego_position(0.0, layout)[0]) + rng.uniform(*traffic.first_ahead_m)
+    end = street_end_m + traffic.speed_mps[1] * duration_s
+    while x < end:
+        color = CAR_COLORS[rng.integers(len(CAR_COLORS))]
+        speed = float(rng.uniform(*traffic.speed_mps))
+        cars.append(MovingCar(x, traffic.lane_y_m, -speed, color))
+        x += float(rng.uniform(*traffic.gap_m))
+    return cars
+
+
+def _runs_through(
+    car: MovingCar, tracks: tuple[PedestrianTrack, ...], dims: CarDims, clearance_m: float
+) -> bool:
+    """Whether the car's footprint comes within `clearance_m` of a pedestrian at any sample."""
+    for track in tracks:
+        t = np.arange(len(track.xy)) * track.step_s
+        dx = np.abs(track.xy[:, 0] - (car.x0_m + car.velocity_mps * t))
+        dy = np.abs(track.xy[:, 1] - car.y_m)
+        near = (dx < dims.length / 2.0 + clearance_m) & (dy < dims.width / 2.0 + clearance_m)
+        if bool(np.any(near)):
+            return True
+    return False
 
 
 def _overlaps_hider(car: FloatArray, hiders: list[FloatArray], dims: CarDims) -> bool:
