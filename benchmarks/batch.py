@@ -3,7 +3,7 @@
     python benchmarks/batch.py [--logs 8] [--detector ssdlite|none] [--no-ray]
 
 The logs are copies of the committed sample logs (sample_logs/day_foxglove.mcap and
-night_ros2.mcap, 30 frames of 640x360 JPEG + a 32-beam LiDAR each), alternating, so every
+night_ros2.mcap, 16 frames of 1242x375 JPEG + a 32-beam LiDAR each), alternating, so every
 run does the same work. Each configuration writes into a fresh output folder (nothing is
 skipped) through `mcaptools.batch.run_batch`, the code behind `mcaptools batch`:
   - local workers 1, 2 and all (the cores this process may use);
@@ -113,9 +113,10 @@ def main() -> None:
             ray.shutdown()
 
     base = rows[0].wall
+    frames_per_log = rows[0].frames // max(rows[0].logs, 1)
     print(
         f"machine: {platform.processor() or platform.machine()}, {cores} cores, "
-        f"Python {platform.python_version()}; {args.logs} logs x 30 frames, "
+        f"Python {platform.python_version()}; {args.logs} logs x {frames_per_log} frames, "
         f"--detector {args.detector}; default --workers here: "
         f"{default_workers(config, args.logs)}; date {time.strftime('%Y-%m-%d')}"
     )

@@ -4,10 +4,10 @@ writes (detections and tracks: position, score, source, track id, range) and eve
 against tests/golden/pipeline/*.json.
 
 Two pipelines per log: the default (the detector sees the camera image and the LiDAR depth image
-in one call) and `--depth-detector geometric` (depth boxes from person-shaped LiDAR clusters),
-whose tracks are RGB, FUSED, DEPTH and PREDICTED: every kind of box the tracker reports is
-checked end to end. Tolerances (tests/support/digest.py `BoxTolerance`): 0.05 px, 0.002 in
-score, 1 cm in range, 1 mm for cubes; ids and sources exactly.
+in one call) and `--depth-detector geometric` (depth boxes from person-shaped LiDAR clusters);
+between them their tracks are RGB, FUSED, DEPTH and PREDICTED: every kind of box the tracker
+reports is checked end to end. Tolerances (tests/support/digest.py `BoxTolerance`): 0.05 px,
+0.002 in score, 1 cm in range, 1 mm for cubes; ids and sources exactly.
 `test_goldens_survive_another_cpus_rounding` shows that they hold when the detector's output and
 the optical flow move by far more than another CPU's rounding moves them; tests/support/golden.py
 says how to regenerate.
@@ -40,9 +40,9 @@ PIPELINES = {
     "geometric": PipelineConfig(fusion=FusionConfig(depth_detector="geometric")),
 }
 RAW_BOX_JITTER = 2e-6
-"""Jitter of the network's box corners (image fractions: ~1e-3 px on the sample logs' 640 px),
-25x the largest difference measured between two of torch's CPU code paths (1 vs 2 threads,
-oneDNN off vs on: 4e-5 px, 1e-6 in score)."""
+"""Jitter of the network's box corners (fractions of the image or tile: ~1e-3 px on the sample
+logs' 375 px tiles), 25x the largest difference measured between two of torch's CPU code paths
+(1 vs 2 threads, oneDNN off vs on: 4e-5 px, 1e-6 in score)."""
 RAW_SCORE_JITTER = 2.5e-5
 """Relative jitter of the network's scores, 25x the same measurement."""
 FLOW_JITTER_PX_S = 1e-3
@@ -70,19 +70,23 @@ def test_pipeline_output_matches_golden(
 
 def test_the_goldens_hold_every_kind_of_track_box() -> None:
     """What the golden files cover (so a regeneration cannot quietly lose it): RGB, FUSED,
-    DEPTH and PREDICTED track boxes, tracks that last several frames, DEPTH detections."""
+    DEPTH and PREDICTED track boxes, tracks that last several frames, DEPTH detections, over
+    both pipelines (since the 1242x375 samples of 2026-12-18 the day log's PREDICTED boxes are
+    in its default run, the DEPTH and FUSED ones in its geometric run)."""
     track_sources: dict[int, int] = {}
     depth_detections = 0
-    lengths: dict[tuple[str, int], int] = {}
+    lengths: dict[tuple[str, str, int], int] = {}
     for log in LOGS:
-        want = json.loads((GOLDEN_DIR / golden_name(log, "geometric")).read_text())
-        for message in want["tracks"]:
-            for box in message["boxes"]:
-                track_sources[box[5]] = track_sources.get(box[5], 0) + 1
-                lengths[(log, box[6])] = lengths.get((log, box[6]), 0) + 1
-        depth_detections += sum(
-            box[5] == BoxSource.DEPTH for m in want["detections"] for box in m["boxes"]
-        )
+        for pipeline in PIPELINES:
+            want = json.loads((GOLDEN_DIR / golden_name(log, pipeline)).read_text())
+            for message in want["tracks"]:
+                for box in message["boxes"]:
+                    track_sources[box[5]] = track_sources.get(box[5], 0) + 1
+                    key = (log, pipeline, box[6])
+                    lengths[key] = lengths.get(key, 0) + 1
+            depth_detections += sum(
+                box[5] == BoxSource.DEPTH for m in want["detections"] for box in m["boxes"]
+            )
     kinds = (BoxSource.RGB, BoxSource.FUSED, BoxSource.DEPTH, BoxSource.PREDICTED)
     assert all(track_sources.get(int(k), 0) >= 1 for k in kinds), track_sources
     assert max(lengths.values()) >= 5, lengths

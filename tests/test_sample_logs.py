@@ -22,12 +22,18 @@ from tests.support.digest import image_moments
 from tests.support.golden import check_golden, equal
 from tests.support.logcontent import content_differences
 
+SAMPLE_FRAMES = 16
+"""Frames of each sample log: 1.6 s of driving at 10 Hz, as many as keep both logs within
+MAX_SAMPLES_BYTES with the simulator's default camera (KITTI's 1242x375, JPEG) and LiDAR."""
 # How each committed sample log was made (the README gives the same commands).
 SAMPLES = {
-    "day_foxglove.mcap": SimConfig(seed=1, frames=30, lighting="day", encoding="foxglove"),
-    "night_ros2.mcap": SimConfig(seed=2, frames=30, lighting="night", encoding="ros2"),
+    "day_foxglove.mcap": SimConfig(
+        seed=1, frames=SAMPLE_FRAMES, lighting="day", encoding="foxglove"
+    ),
+    "night_ros2.mcap": SimConfig(seed=2, frames=SAMPLE_FRAMES, lighting="night", encoding="ros2"),
 }
-MAX_SAMPLE_BYTES = 8_000_000
+MAX_SAMPLES_BYTES = 8_000_000
+"""Both sample logs together (they are committed, and every clone downloads them)."""
 TWICE_FRAMES = 3
 """Frames of the logs simulated twice for the same-bytes check (the whole samples would cost
 20 s more and check nothing more)."""
@@ -42,9 +48,9 @@ def test_sample_log_regenerates_with_the_same_content(tmp_path: Path, name: str)
     """The same topics, stamps, counts, truth and metadata exactly; pixels and points within
     tests.support.logcontent.Tolerance (another CPU rounds the simulator's last bits its way)."""
     committed = SAMPLE_LOGS / name
-    assert committed.stat().st_size <= MAX_SAMPLE_BYTES
+    assert sum((SAMPLE_LOGS / n).stat().st_size for n in SAMPLES) <= MAX_SAMPLES_BYTES
     summary = write_simulated_log(tmp_path / name, SAMPLES[name])
-    assert summary.frames >= 30
+    assert summary.frames == SAMPLE_FRAMES
     differences = content_differences(tmp_path / name, committed)
     assert differences == [], (
         f"mcaptools simulate no longer makes sample_logs/{name}; if the change is intended, "
@@ -75,5 +81,5 @@ def digest(path: Path) -> dict[str, Any]:
 def test_annotated_sample_log_matches_golden(tmp_path: Path, name: str) -> None:
     out = tmp_path / "out.mcap"
     report = annotate_log(SAMPLE_LOGS / name, out, PipelineConfig(detector="none"))
-    assert report.frames == 30 and not report.partial
+    assert report.frames == SAMPLE_FRAMES and not report.partial
     check_golden(f"{Path(name).stem}.json", digest(out), equal)

@@ -531,6 +531,7 @@ def test_quaternion_round_trip(q: tuple[float, float, float, float]) -> None:
         ({"width": 8}, "width"),
         ({"pedestrians": -1}, "pedestrians"),
         ({"hfov_deg": 170.0}, "hfov_deg"),
+        ({"jpeg_quality": 0}, "jpeg_quality"),
         ({"lidar_dropout": 1.0}, "lidar_dropout"),
     ],
 )

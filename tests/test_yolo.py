@@ -43,6 +43,7 @@ from mcaptools.types import Boxes, BoxesMessage, FloatArray, UInt8Array
 from tests.conftest import SAMPLE_LOGS, shared_data
 from tests.support.digest import box_rows, compare_box_rows
 from tests.support.golden import check_golden
+from tests.test_sample_logs import SAMPLE_FRAMES
 
 onnx = pytest.importorskip("onnx")
 pytest.importorskip("onnxruntime")
@@ -725,7 +726,7 @@ def test_the_real_yolo_on_the_day_sample_log(fall_detection: Path, tmp_path: Pat
     boxes = read_boxes(out, ("/pedestrians/truth", suffix))
     truth = boxes.channels["/pedestrians/truth"][DAY_CAMERA]
     found = boxes.channels[suffix][DAY_CAMERA]
-    assert len(truth) == 30 and sorted(found) == sorted(truth), "every frame has both"
+    assert len(truth) == SAMPLE_FRAMES and sorted(found) == sorted(truth), "every frame has both"
     c = count([match_frame(found[t], truth[t], ignore=ignored(truth[t])) for t in sorted(truth)])
     recall, precision = c.tp / (c.tp + c.fn), c.tp / (c.tp + c.fp)
     figures = f"TP {c.tp}, FP {c.fp}, FN {c.fn}: recall {recall:.3f}, precision {precision:.3f}"

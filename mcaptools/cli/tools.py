@@ -60,6 +60,9 @@ def simulate(
     hfov_deg: Annotated[
         float, typer.Option(help="Horizontal field of view in degrees.", min=10.0, max=150.0)
     ] = 81.4,
+    jpeg_quality: Annotated[
+        int, typer.Option(help="JPEG quality of the images (1..100).", min=1, max=100)
+    ] = 90,
 ) -> None:
     from mcaptools.sim import SimConfig, write_simulated_log
 
@@ -72,6 +75,7 @@ def simulate(
         width=width,
         height=height,
         hfov_deg=hfov_deg,
+        jpeg_quality=jpeg_quality,
     )
     summary = guarded(lambda: _atomic(output_path, lambda p: write_simulated_log(p, config)))
     out().print(f"wrote {output_path}: {summary}", markup=False)

@@ -91,9 +91,14 @@ def _check_compressed(topic: str, stamp_ns: int, fmt: str, data: bytes) -> None:
         )
 
 
-def _compress(frame: CameraFrame, fmt: str) -> bytes:
+JPEG_QUALITY = 95
+"""OpenCV's own default quality of `write_image`'s JPEG (0..100)."""
+
+
+def _compress(frame: CameraFrame, fmt: str, jpeg_quality: int = JPEG_QUALITY) -> bytes:
     ext = ".jpg" if fmt == "jpeg" else ".png"
-    ok, encoded = cv2.imencode(ext, np.ascontiguousarray(frame.rgb[:, :, ::-1]))
+    params = [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality] if fmt == "jpeg" else []
+    ok, encoded = cv2.imencode(ext, np.ascontiguousarray(frame.rgb[:, :, ::-1]), params)
     if not ok:
         raise UsageError(f"{frame.topic} at {frame.stamp_ns} ns: OpenCV could not encode {fmt}")
     return bytes(encoded.tobytes())
@@ -248,8 +253,14 @@ class SensorLogWriter:
         data = foxglove.camera_calibration(stamp_ns, calib)
         self._write(topic, "foxglove.CameraCalibration", data, log_time_ns)
 
-    def write_image(self, frame: CameraFrame, fmt: Literal["raw", "png", "jpeg"] = "raw") -> None:
-        """One camera image; raw is rgb8, png/jpeg are compressed with OpenCV."""
+    def write_image(
+        self,
+        frame: CameraFrame,
+        fmt: Literal["raw", "png", "jpeg"] = "raw",
+        jpeg_quality: int = JPEG_QUALITY,
+    ) -> None:
+        """One camera image; raw is rgb8, png/jpeg are compressed with OpenCV (JPEG at
+        `jpeg_quality`, 0..100)."""
         _check_rgb(frame)
         if fmt not in _IMAGE_FORMATS:
             raise UsageError(f"unknown image format {fmt!r}: use raw, png or jpeg")
@@ -258,7 +269,7 @@ class SensorLogWriter:
             return
         self.write_compressed_image(
             frame.topic, frame.frame_id, frame.stamp_ns, frame.log_time_ns, fmt,
-            _compress(frame, fmt),
+            _compress(frame, fmt, jpeg_quality),
         )  # fmt: skip
 
     def write_compressed_image(

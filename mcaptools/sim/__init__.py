@@ -88,6 +88,8 @@ class SimConfig:
     height: int = 375
     pedestrians: int = 6
     image_format: Literal["raw", "png", "jpeg"] = "jpeg"
+    jpeg_quality: int = 90
+    """As drive-log cameras compress (OpenCV's default is 95: 1.6x the bytes at 1242x375)."""
     hfov_deg: float = 81.4
     ego_speed_mps: float = 6.0
     lidar_beams: int = 32
@@ -107,6 +109,10 @@ class SimConfig:
             (self.encoding in ("foxglove", "ros2"), f"unknown encoding {self.encoding!r}"),
             (self.image_format in ("raw", "png", "jpeg"), f"bad format {self.image_format!r}"),
             (self.width >= 16 and self.height >= 16, "width and height must be at least 16"),
+            (
+                1 <= self.jpeg_quality <= 100,
+                f"jpeg_quality must be in 1..100, got {self.jpeg_quality}",
+            ),
             (self.pedestrians >= 0, f"pedestrians must be >= 0, got {self.pedestrians}"),
             (10.0 <= self.hfov_deg <= 150.0, f"hfov_deg must be in 10..150, got {self.hfov_deg}"),
             (self.lidar_beams >= 2, f"lidar_beams must be at least 2, got {self.lidar_beams}"),
@@ -373,7 +379,7 @@ def _write_frame(
     camera_first = frame.image.log_time_ns <= frame.scan.log_time_ns
     if not camera_first:
         writer.write_scan(frame.scan)
-    writer.write_image(frame.image, config.image_format)
+    writer.write_image(frame.image, config.image_format, config.jpeg_quality)
     image = frame.image
     writer.write_calibration(config.calibration_topic, calib, image.stamp_ns, image.log_time_ns)
     writer.write_truth(frame.truth)

@@ -48,16 +48,18 @@ from mcaptools.types import FloatArray
 
 @dataclass(frozen=True)
 class CrowdConfig:
-    """How pedestrians are placed (metres ahead of the ego's camera, seconds, m/s)."""
+    """How pedestrians are placed (metres ahead of the ego's camera, seconds, m/s): walkers
+    start 8-40 m ahead and the crossings lie 10-40 m ahead, so that over a log the camera sees
+    pedestrians from about 5 m (the nearest a sidewalk stays in view) to 40 m, as drive logs do."""
 
     ahead_m: tuple[float, float] = (8.0, 40.0)
     anchor_fraction: float = 0.4
     walk_speed_mps: tuple[float, float] = (1.0, 1.6)
     adult_height_m: tuple[float, float] = (1.55, 1.92)
-    hidden_ahead_m: tuple[float, float] = (20.0, 28.0)
+    hidden_ahead_m: tuple[float, float] = (10.0, 30.0)
     hidden_start_y_m: float = 5.7
     cross_start_fraction: tuple[float, float] = (0.15, 0.5)
-    crosswalk_ahead_m: tuple[float, float] = (26.0, 34.0)
+    crosswalk_ahead_m: tuple[float, float] = (10.0, 40.0)
     crosswalk_jitter_m: float = 1.0
     crosswalk_start_fraction: tuple[float, float] = (0.0, 0.3)
     pair_lanes_m: tuple[float, float] = (6.1, 7.5)
