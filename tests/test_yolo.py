@@ -653,12 +653,13 @@ nearest candidate below min_score (0.3) scores 0.254 (horses.jpg), and NMS at 0.
 of 0.6 keeps the same boxes."""
 DAY_CAMERA = "/camera/front/image"
 """The day sample log's camera: its truth is on DAY_CAMERA/pedestrians/truth."""
-DAY_RECALL_FLOOR = 0.60
-"""Measured 2026-12-18: 28 of the 43 pedestrians of the day sample log found (recall 0.651);
-the floor allows 2 more misses."""
+DAY_RECALL_FLOOR = 0.67
+"""Measured 2026-12-18 on the 1242x375 day sample log (16 frames): 31 of its 43 counted
+pedestrians found (recall 0.721); the floor allows 2 more misses. (On the 640x360 log of 30
+frames before it: 28 of 43, recall 0.651, floor 0.60.)"""
 DAY_PRECISION_FLOOR = 0.70
-"""Measured 2026-12-18: 28 of 36 detections true (precision 0.778); the floor allows 4 more
-false positives."""
+"""Measured 2026-12-18 on the same log: 31 of 42 detections true (precision 0.738); the floor
+allows 2 more false positives. (Before: 28 of 36, 0.778, the floor allowing 4 more.)"""
 
 
 def sha256_of(path: Path) -> str:
