@@ -37,6 +37,7 @@ from mcaptools.io.encode import ros2 as encode_ros2
 from mcaptools.types import CameraFrame
 from tests.support import images
 from tests.support.images import PNG_SIGNATURE, chunk, ihdr
+from tests.test_sample_logs import SAMPLE_FRAMES
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data"
@@ -404,7 +405,7 @@ def test_the_sample_logs_camera_frames_decode_like_opencv() -> None:
                     frame.rgb, _opencv_rgb(_image_bytes(schema.name, message.data))
                 )
                 frames += 1
-    assert frames >= 60, "both sample logs have camera frames"
+    assert frames == 2 * SAMPLE_FRAMES, "both sample logs have camera frames"
 
 
 def _image_bytes(schema: str, data: bytes) -> bytes:
