@@ -54,8 +54,16 @@ def simulate(
         EncodingChoice, typer.Option(help="foxglove (protobuf) or ros2 (CDR) messages.")
     ] = EncodingChoice.foxglove,
     pedestrians: Annotated[int, typer.Option(help="Pedestrians in the street.", min=0)] = 6,
-    width: Annotated[int, typer.Option(help="Image width in pixels.", min=16)] = 640,
-    height: Annotated[int, typer.Option(help="Image height in pixels.", min=16)] = 360,
+    width: Annotated[
+        int, typer.Option(help="Image width in pixels (default: KITTI's camera).", min=16)
+    ] = 1242,
+    height: Annotated[int, typer.Option(help="Image height in pixels.", min=16)] = 375,
+    hfov_deg: Annotated[
+        float, typer.Option(help="Horizontal field of view in degrees.", min=10.0, max=150.0)
+    ] = 81.4,
+    jpeg_quality: Annotated[
+        int, typer.Option(help="JPEG quality of the images (1..100).", min=1, max=100)
+    ] = 90,
 ) -> None:
     from mcaptools.sim import SimConfig, write_simulated_log
 
@@ -67,6 +75,8 @@ def simulate(
         pedestrians=pedestrians,
         width=width,
         height=height,
+        hfov_deg=hfov_deg,
+        jpeg_quality=jpeg_quality,
     )
     summary = guarded(lambda: _atomic(output_path, lambda p: write_simulated_log(p, config)))
     out().print(f"wrote {output_path}: {summary}", markup=False)
