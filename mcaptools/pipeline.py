@@ -22,7 +22,7 @@ import numpy as np
 
 from mcaptools import depth, interrupt
 from mcaptools.annotations import AnnotationChannels
-from mcaptools.detect import NO_DETECTOR, Detector, DetectorConfig
+from mcaptools.detect import NO_DETECTOR, Detector, DetectorConfig, loader
 from mcaptools.detect.geometric import (
     Cluster,
     GeometricConfig,
@@ -31,7 +31,6 @@ from mcaptools.detect.geometric import (
     geometric_clusters,
 )
 from mcaptools.detect.guided import GuidedConfig, shape_score, widened
-from mcaptools.detect.loader import load_detector, uncalibrated_warning
 from mcaptools.detect.tiling import detect_tiled
 from mcaptools.errors import InputError
 from mcaptools.fuse import (
@@ -413,7 +412,9 @@ def annotate_log(
         raise damage_first(in_path, reader.survey_damage, reader.survey_stop, err) from err
     if detector is None and config.detects:
         with stages("load"):
-            detector = load_detector(config.detector, config.detector_config, config.person_class)
+            detector = loader.load_detector(
+                config.detector, config.detector_config, config.person_class
+            )
     report = RunReport(
         in_path,
         out_path,
@@ -424,7 +425,7 @@ def annotate_log(
     if reader.lost_summary is not None:
         report.warnings.append(f"{in_path}: {lost_summary(reader.lost_summary)}")
     if config.detects:
-        raw = uncalibrated_warning(config.detector, config.detector_config.calibration)
+        raw = loader.uncalibrated_warning(config.detector, config.detector_config.calibration)
         report.warnings += [raw] if raw else []
     total = sum(survey.count(c) for c in sensors.cameras)
     run_info = RunInfo(in_path, survey.size_bytes, config.to_dict())

@@ -133,15 +133,18 @@ def test_the_bundled_calibration_is_a_fit_of_the_bundled_detector() -> None:
 
 
 def test_mcaptools_calibrate_fits_the_real_detector_on_a_simulated_log(tmp_path: Path) -> None:
-    log = SAMPLES / "night_ros2.mcap"  # both true and false detections
+    log = SAMPLES / "day_foxglove.mcap"  # both true and false detections
     out = tmp_path / "ssdlite.calibration.json"
     result = CliRunner().invoke(app, ["calibrate", str(log), "--out", str(out)])
     assert result.exit_code == 0, result.output
     cal = ScoreCalibration.load(out)
     assert cal.detector == "ssdlite" and cal.boxes > cal.hits > 0
-    assert "1 logs, 30 camera frames (night_ros2.mcap)" in cal.fitted_on
+    assert (
+        cal.fitted_on.startswith("1 logs, ")
+        and "camera frames (day_foxglove.mcap)" in cal.fitted_on
+    )
     assert f"{cal.boxes} detections, {cal.hits} true" in result.output
     before = log.read_bytes()
     again = CliRunner().invoke(app, ["calibrate", str(log), "--out", str(log)])
-    assert again.exit_code == 2 and "night_ros2.mcap" in again.output
+    assert again.exit_code == 2 and "day_foxglove.mcap" in again.output
     assert log.read_bytes() == before

@@ -26,6 +26,7 @@ from mcaptools.eval.report import FRAMES_DIR, PLOT_NAME, evaluate_log, write_rep
 from mcaptools.eval.truth import ignored
 from mcaptools.io.sensorlog import SensorLogWriter
 from mcaptools.pipeline import PipelineConfig, annotate_log
+from mcaptools.track.tracker import TrackerConfig
 from mcaptools.types import Boxes, BoxesMessage, CameraFrame, LidarScan, Transform
 from tests.conftest import SAMPLE_LOGS
 from tests.support.digest import boxes_messages
@@ -71,7 +72,10 @@ def write_input(path: Path) -> Path:
 def blob_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     work = tmp_path_factory.mktemp("eval")
     out = work / "out.mcap"
-    annotate_log(write_input(work / "in.mcap"), out, PipelineConfig(), detector=BlobDetector())
+    # every track waits for a second hit (no immediate reports of confident boxes), so that the
+    # first frame shows a detection without its track
+    config = PipelineConfig(tracker=TrackerConfig(confirm_score=1.01))
+    annotate_log(write_input(work / "in.mcap"), out, config, detector=BlobDetector())
     return out
 
 

@@ -321,9 +321,9 @@ def test_kalman_fusion_tracks_a_pedestrian_in_2d_and_3d(tmp_path: Path) -> None:
         for _, d in messages(out, "/camera/front/image/pedestrians/tracks")
     ]
     assert len(tracks) == 8
-    assert [len(t) for t in tracks[:1]] == [0], "a track is confirmed after two hits"
-    confirmed = [b for t in tracks[1:] for b in t]
-    assert len(confirmed) == 7 and {b.track_id for b in confirmed} == {1}
+    assert [len(t) for t in tracks[:1]] == [1], "a confident box is a track from its first frame"
+    confirmed = [b for t in tracks for b in t]
+    assert len(confirmed) == 8 and {b.track_id for b in confirmed} == {1}
     assert all(b.source == PedestrianBox.RGB for b in confirmed)
     assert all(b.range_m == pytest.approx(WALL_M, abs=0.05) for b in confirmed)
     last = confirmed[-1]

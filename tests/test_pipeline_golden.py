@@ -24,7 +24,9 @@ import pytest
 import torch
 
 from mcaptools.convert.mot import convert_mot
-from mcaptools.detect import DetectorConfig
+from mcaptools.detect import Detector, DetectorConfig
+from mcaptools.detect.calibration import CalibratedDetector
+from mcaptools.detect.loader import calibration_for, load_detector
 from mcaptools.detect.ssdlite import SSDLiteDetector
 from mcaptools.fuse import FusionConfig
 from mcaptools.pipeline import PipelineConfig, annotate_log
@@ -54,14 +56,15 @@ def golden_name(log: str, pipeline: str) -> str:
 
 
 @pytest.fixture(scope="module")
-def detector() -> SSDLiteDetector:
-    return SSDLiteDetector(DetectorConfig(device="cpu"))
+def detector() -> Detector:
+    """The bundled detector as ped-annotate loads it (its score calibration around it)."""
+    return load_detector("ssdlite", DetectorConfig(device="cpu"))
 
 
 @pytest.mark.parametrize("pipeline", sorted(PIPELINES))
 @pytest.mark.parametrize("log", LOGS)
 def test_pipeline_output_matches_golden(
-    tmp_path: Path, log: str, pipeline: str, detector: SSDLiteDetector
+    tmp_path: Path, log: str, pipeline: str, detector: Detector
 ) -> None:
     out = tmp_path / "out.mcap"
     annotate_log(SAMPLE_LOGS / f"{log}.mcap", out, PIPELINES[pipeline], detector=detector)
@@ -141,6 +144,8 @@ def test_goldens_survive_another_cpus_rounding(
     else:
         src, config = SAMPLE_LOGS / f"{log}.mcap", PIPELINES["geometric"]
     out = tmp_path / "out.mcap"
-    annotate_log(src, out, config, detector=_Jittered(rng))
+    calibration = calibration_for("ssdlite", "auto")  # what load_detector puts around it
+    assert calibration is not None
+    annotate_log(src, out, config, detector=CalibratedDetector(_Jittered(rng), calibration))
     golden = f"pipeline/{JITTERED[log]}.json"
     compare_with_golden(golden, pipeline_outputs(out), compare_pipeline_outputs)

@@ -248,7 +248,7 @@ def test_the_mahalanobis_gate_refuses_a_box_of_the_wrong_size() -> None:
     """A box at IoU 0.5 with the track but half its height is many sigmas off: with the gate
     (CHI2_4DOF_99) it starts a new track, without it (the default) it updates the old one."""
     half = [280.0, 250.0, 320.0, 300.0]  # the top half of box(300, 300)
-    frames = [(rgb(box(300, 300)), NONE) for _ in range(10)] + [(rgb(half), NONE)] * 2
+    frames = [(rgb(box(300, 300)), NONE) for _ in range(10)] + [(rgb(half), NONE)]
     gated = run(Tracker(TrackerConfig(mahalanobis_gate=CHI2_4DOF_99)), iter(frames))
     plain = run(Tracker(), iter(frames))
     assert ids(plain[-1]) == {1} and list(plain[-1].source) == [BoxSource.RGB]
@@ -275,12 +275,13 @@ def test_flow_keeps_the_id_of_a_pedestrian_who_walks_on_unseen() -> None:
 
 
 def test_a_strong_box_below_the_birth_score_updates_tracks_but_starts_none() -> None:
-    """Between high_score (0.5) and birth_score (0.6) a box takes part in the first round, so it
-    keeps a track, but alone it never starts one."""
+    """Between high_score (0.5) and a birth_score of 0.6 a box takes part in the first round, so
+    it keeps a track, but alone it never starts one."""
+    cfg = TrackerConfig(birth_score=0.6)
     middling = [(rgb(walker(k), score=0.55), NONE) for k in range(10)]
-    assert all(len(o) == 0 for o in run(Tracker(), iter(middling)))
+    assert all(len(o) == 0 for o in run(Tracker(cfg), iter(middling)))
     started = [(rgb(walker(k)), NONE) for k in range(3)] + middling[3:]
-    outs = run(Tracker(), iter(started))
+    outs = run(Tracker(cfg), iter(started))
     assert ids(outs[-1]) == {1} and list(outs[-1].source) == [BoxSource.RGB]
     assert outs[-1].score[0] == pytest.approx(0.55)
 

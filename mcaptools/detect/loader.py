@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mcaptools.detect import NO_DETECTOR, Detector, DetectorConfig
+from mcaptools.detect import Detector, DetectorConfig
 from mcaptools.detect.calibration import SUFFIX, CalibratedDetector, ScoreCalibration
 from mcaptools.errors import UsageError
 
@@ -39,7 +39,7 @@ def calibration_for(spec: str, choice: str) -> ScoreCalibration | None:
 
 def uncalibrated_warning(spec: str, choice: str) -> str | None:
     """What to tell the user whose model file runs on raw scores without asking to."""
-    if choice != "auto" or spec in (BUNDLED, NO_DETECTOR) or calibration_for(spec, choice):
+    if choice != "auto" or not Path(spec).is_file() or calibration_for(spec, choice):
         return None
     side = Path(spec).with_suffix(SUFFIX)
     return (

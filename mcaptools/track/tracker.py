@@ -56,13 +56,18 @@ class TrackerConfig:
     low_score: float = 0.1
     """RGB boxes in [low_score, high_score) take part only in the second (ByteTrack) round;
     below it they are dropped."""
-    birth_score: float = 0.6
-    """An unmatched RGB box starts a track only at or above this score."""
-    confirm_score: float = 0.8
+    birth_score: float = 0.5
+    """An unmatched RGB box starts a track only at or above this score (calibrated: 0.5 is
+    every first-round box; 0.6 lost 0.003-0.007 of recall on the sweep below)."""
+    confirm_score: float = 0.7
     """A track born of an RGB box at or above this score is reported at once, from its first
     frame (as ByteTrack activates confident boxes); a weaker one waits for `min_hits`. Scores
     are calibrated (`detect/calibration.py`: the precision measured at that score), so the
-    same thresholds hold for every detector; 1.01 turns immediate reports off."""
+    same thresholds hold for every detector; 1.01 turns immediate reports off.
+    Swept with `max_reported_misses` on simulated logs (seeds 300-301, day and night, 160
+    frames; BENCHMARKS.md "Tracks that keep what detections find"): 0.7 keeps tracks recall at
+    0.98-1.02x the detections' for the bundled SSDLite and the YOLOv8 of issue 10 alike, at
+    a higher precision; 0.8 keeps 0.88-0.90x, 0.9 0.87-0.91x."""
     min_iou: float = 0.2
     """First round: a track and an RGB box are paired only if their IoU is at least this."""
     low_score_min_iou: float = 0.5
@@ -90,12 +95,15 @@ class TrackerConfig:
     max_age: int = 30
     """Missed frames a confirmed track coasts (reported PREDICTED) before it is deleted:
     ByteTrack's track buffer, 1 s at 30 Hz, 3 s at 10 Hz (not measurable on MOT17-mini)."""
-    max_reported_misses: int | None = 3
+    max_reported_misses: int | None = 1
     """A coasting track is reported (PREDICTED) for at most this many consecutive missed
     frames, and kept alive (for re-association) up to `max_age`; None: reported throughout.
     Measured (benchmarks/track.py data): on the simulated day/night logs, whose detections are
     sparse, reporting throughout gave 266 false positives and MOTA -0.332, 3 gives 35 and
-    0.007 (HOTA 0.069 -> 0.102); MOT17-mini is unchanged (IDF1 0.607 -> 0.605)."""
+    0.007 (HOTA 0.069 -> 0.102); MOT17-mini is unchanged (IDF1 0.607 -> 0.605). With
+    calibrated scores and `confirm_score` 0.7 (the sweep above), 1 instead of 3: tracks
+    precision 0.725 -> 0.798 for the YOLOv8 and 0.794 -> 0.830 for SSDLite, recall -0.003 and
+    -0.019: a coasting box is seldom still on its pedestrian a second frame later."""
     coast_score_decay: float = 0.8
     """A coasting (PREDICTED) track is reported with its last score times this per missed
     frame: the longer nothing sees it, the less sure its box is."""
