@@ -65,7 +65,10 @@ DeviceOpt = Annotated[
 MinScoreOpt = Annotated[
     float,
     typer.Option(
-        metavar="SCORE", min=0.0, max=1.0, help="Detections scored below this are dropped."
+        metavar="SCORE",
+        min=0.0,
+        max=1.0,
+        help="Detections whose raw score (before --score-calibration) is below this are dropped.",
     ),
 ]
 ScoreCalibrationOpt = Annotated[
