@@ -4,6 +4,10 @@ Each log goes through the pipeline's detection stage with the detector's raw sco
 boxes only: `--fusion rgb`, the run's tiling), its detections are matched to the truth as
 `mcaptools eval` matches them (IoU 0.5, the reasonable subset; boxes on ignored truth left
 out), and `detect.calibration.fit_calibration` maps raw score -> the precision measured there.
+
+`calibrate_lidar` does the same for the LiDAR shape score of guided detection's DEPTH boxes
+(the proposals kept on the LiDAR's word, `--depth-detector guided`), so that they rank among
+the camera's boxes by how often they are right.
 """
 
 from __future__ import annotations
@@ -18,9 +22,13 @@ import numpy as np
 from mcaptools.detect import Detector
 from mcaptools.detect.calibration import ScoreCalibration, fit_calibration
 from mcaptools.detect.loader import load_detector
+from mcaptools.eval.matching import IGNORED, match_frame
 from mcaptools.eval.report import EvalConfig, evaluate_log
+from mcaptools.eval.truth import TRUTH_SUFFIX, ignored, read_boxes
 from mcaptools.fuse import FusionConfig
+from mcaptools.names import DETECTIONS
 from mcaptools.pipeline import PipelineConfig, annotate_log
+from mcaptools.types import Boxes, BoxSource
 
 
 def calibrate_detector(
@@ -61,4 +69,52 @@ def calibrate_detector(
         detector.name,
         fitted_on=f"{len(logs)} logs, {frames} camera frames ({names}); "
         f"min_score {config.detector_config.min_score}, tile {config.fusion.tile.tile_px}",
+    )
+
+
+def calibrate_lidar(
+    logs: Sequence[Path],
+    config: PipelineConfig,
+    progress: Callable[[Path], None] | None = None,
+    detector: Detector | None = None,
+) -> ScoreCalibration:
+    """The calibration of the LiDAR shape score of guided detection's DEPTH boxes, fitted on
+    `logs` (each with a truth channel) run with `config`'s detector (calibrated as it says:
+    the camera decides which proposals are left to the LiDAR) and guided thresholds."""
+    config = replace(
+        config,
+        guided=replace(config.guided, lidar_calibration="none"),
+        fusion=FusionConfig(fusion="naive", depth_detector="guided", tile=config.fusion.tile),
+        only_annotations=False,
+    )
+    if detector is None:
+        detector = load_detector(config.detector, config.detector_config, config.person_class)
+    scores: list[float] = []
+    hits: list[bool] = []
+    frames = 0
+    with tempfile.TemporaryDirectory(prefix="mcaptools-calibrate-") as work:
+        for i, log in enumerate(logs):
+            out = Path(work) / f"{i}.mcap"
+            frames += annotate_log(log, out, config, detector=detector).frames
+            channels = read_boxes(out, (TRUTH_SUFFIX, DETECTIONS)).channels
+            for camera, by_stamp in channels[TRUTH_SUFFIX].items():
+                found = channels[DETECTIONS].get(camera, {})
+                for stamp, truth in by_stamp.items():
+                    boxes = found.get(stamp, Boxes.empty())
+                    lidar_only = boxes.take(boxes.source == BoxSource.DEPTH)
+                    match = match_frame(lidar_only, truth, ignore=ignored(truth))
+                    for score, truth_of in zip(lidar_only.score, match.truth_of, strict=True):
+                        if truth_of != IGNORED:
+                            scores.append(float(score))
+                            hits.append(bool(truth_of >= 0))
+            out.unlink()
+            if progress is not None:
+                progress(log)
+    gate = config.guided.lidar_min_score
+    return fit_calibration(
+        np.asarray(scores),
+        np.asarray(hits),
+        "lidar shape score (guided DEPTH boxes)",
+        fitted_on=f"{len(logs)} logs, {frames} camera frames; detector {config.detector}, "
+        f"lidar_min_score {gate}",
     )

@@ -1,11 +1,17 @@
 """One detector call for both sensors, and the naive fusion of their boxes.
 
-The method's detection stage: the RGB image x_r and the LiDAR depth image x_s (camera-sized)
-are stacked vertically into x = [x_r; x_s] (`stack="vertical"`, the paper's) or passed as a
-batch of two (`stack="batch"`), the detector runs once over x (and, in the same call, over
-the tiles of x_r, and of x_s if `depth_tiles`), and the boxes are split by sensor: a box of
-the stacked image whose centre lies below the offset o = height of x_r is a depth box, moved
-up by o.
+The method's detection stage, by `depth_detector`:
+- guided (the default; `detect_guided`): the LiDAR's person-shaped clusters are proposals;
+  the detector runs once over the RGB image, its tiles and a crop around each proposal tall
+  enough for the camera, and each proposal is confirmed by the camera or, where the camera
+  cannot judge, by its LiDAR shape score (`mcaptools.detect.guided`);
+- image (`detect_both`, the paper's stacking): the RGB image x_r and the LiDAR depth image
+  x_s (camera-sized) are stacked vertically into x = [x_r; x_s] (`stack="vertical"`) or
+  passed as a batch of two (`stack="batch"`), the detector runs once over x (and, in the same
+  call, over the tiles of x_r, and of x_s if `depth_tiles`), and the boxes are split by
+  sensor: a box of the stacked image whose centre lies below the offset o = height of x_r is
+  a depth box, moved up by o;
+- geometric: the person-shaped clusters themselves are the depth boxes.
 """
 
 from __future__ import annotations
@@ -27,12 +33,13 @@ from mcaptools.detect.guided import (
     fused_boxes,
     judge,
 )
+from mcaptools.detect.loader import BUNDLED
 from mcaptools.detect.tiling import Tile, TileConfig, crop, from_tile, merge
 from mcaptools.types import Boxes, BoxSource, Float32Array, UInt8Array
 
 Fusion = Literal["rgb", "naive", "kalman"]
 Stack = Literal["vertical", "batch"]
-DepthDetector = Literal["image", "geometric", "guided"]
+DepthDetector = Literal["auto", "image", "geometric", "guided"]
 DepthView = Literal["grey", "jet"]
 
 
@@ -43,16 +50,17 @@ class FusionConfig:
     `fusion`: rgb (camera boxes only, no LiDAR needed), naive (RGB and depth boxes united,
     overlaps above `naive_iou` suppressed, no filter) or kalman (both sets go to the tracker,
     whose filters fuse them with optical flow; the detections channel holds both sets).
-    `stack`: vertical or batch (see the module docstring). `depth_detector`: image (the
-    detector sees x_s), geometric (LiDAR clusters) or guided (LiDAR clusters judged by a
-    camera crop or by their shape, `mcaptools.detect.guided`). `depth_view`: how x_s is
+    `stack`: vertical or batch (see the module docstring). `depth_detector`: guided (LiDAR
+    clusters judged by a camera crop or by their shape, `mcaptools.detect.guided`), image
+    (the detector sees x_s), geometric (LiDAR clusters), or auto (`resolved_depth_detector`:
+    guided for the bundled detector, image for a model of your own). `depth_view`: how x_s is
     drawn for the detector (grey or jet over 0..`depth_view_range_m`, points thickened by
     `depth_dilate_px`).
     """
 
     fusion: Fusion = "kalman"
     stack: Stack = "vertical"
-    depth_detector: DepthDetector = "image"
+    depth_detector: DepthDetector = "auto"
     depth_view: DepthView = "grey"
     depth_view_range_m: float = 50.0
     depth_dilate_px: int = 2
@@ -71,6 +79,18 @@ class FrameDetections:
     rgb: Boxes
     depth: Boxes
     fused: Boxes
+
+
+def resolved_depth_detector(choice: DepthDetector, detector: str) -> DepthDetector:
+    """What `--depth-detector auto` means for `detector`: guided for the bundled SSDLite, whose
+    camera misses small and dark pedestrians the LiDAR finds; image for a model of your own.
+    Measured (BENCHMARKS.md "The LiDAR finds, the camera confirms: guided by default"; paper
+    table data, tracks LAMR): bundled SSDLite image 79.1% -> guided 72.1%; the YOLOv8 of issue
+    10 image 46.9% -> guided 51.7% (its camera sees what the LiDAR proposes, and LiDAR-only
+    boxes, right a third of the time, only add false ones)."""
+    if choice != "auto":
+        return choice
+    return "guided" if detector == BUNDLED else "image"
 
 
 def depth_view(x_s: Float32Array, config: FusionConfig) -> UInt8Array:

@@ -33,6 +33,8 @@ TF_TOPIC = "/tf"
 """Transforms that change over time."""
 BASE_FRAME = "base_link"
 """The vehicle's frame (x forward, y left, z up), root of the sensors' transforms."""
+ODOM_FRAME = "odom"
+"""The world-fixed frame of the vehicle's odometry (ROS REP 105): odom -> base_link on /tf."""
 
 # -- encodings ------------------------------------------------------------------------------
 LogEncoding = Literal["foxglove", "ros2"]

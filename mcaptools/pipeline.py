@@ -30,7 +30,13 @@ from mcaptools.detect.geometric import (
     detect_geometric,
     geometric_clusters,
 )
-from mcaptools.detect.guided import GuidedConfig, shape_score, widened
+from mcaptools.detect.guided import (
+    GuidedConfig,
+    calibrated,
+    lidar_calibration,
+    shape_score,
+    widened,
+)
 from mcaptools.detect.tiling import detect_tiled
 from mcaptools.errors import InputError
 from mcaptools.fuse import (
@@ -40,6 +46,7 @@ from mcaptools.fuse import (
     detect_guided,
     frame_detections,
     guided_detections,
+    resolved_depth_detector,
 )
 from mcaptools.io.atomic import atomic_output
 from mcaptools.io.read import LogReader, LogSurvey, RawMessage, ReorderConfig
@@ -55,7 +62,7 @@ from mcaptools.report import (
 )
 from mcaptools.rig import CameraView, Rig
 from mcaptools.sensors import Sensors, select_sensors
-from mcaptools.track.camera import CameraTracking, TrackPlace
+from mcaptools.track.camera import CameraTracking, LidarOnlyConfig, TrackPlace
 from mcaptools.track.flow import FlowConfig
 from mcaptools.track.position3d import PositionConfig, VelocityConfig
 from mcaptools.track.tracker import TrackerConfig
@@ -111,6 +118,8 @@ class PipelineConfig:
     """How a track's range and 3D position come from the LiDAR points in its box."""
     velocity: VelocityConfig = field(default_factory=VelocityConfig)
     """How a track's 3D speed comes from its positions."""
+    lidar_only: LidarOnlyConfig = field(default_factory=LidarOnlyConfig)
+    """When a track only the LiDAR has seen is reported (`track.camera`)."""
 
     @property
     def detects(self) -> bool:
@@ -180,12 +189,21 @@ class _Run:
         )
         self.trackers = (
             {
-                c: CameraTracking(config.tracker, config.flow, config.position, config.velocity)
+                c: CameraTracking(
+                    config.tracker, config.flow, config.position, config.velocity, config.lidar_only
+                )
                 for c in sensors.cameras
             }
             if tracks
             else {}
         )
+        self.fusion = replace(
+            config.fusion,
+            depth_detector=resolved_depth_detector(config.fusion.depth_detector, config.detector),
+        )
+        """The fusion config with `depth_detector` auto resolved for the run's detector."""
+        self.lidar_calibration = lidar_calibration(config.guided.lidar_calibration)
+        """The DEPTH boxes' shape-score calibration (guided detection)."""
         self.range_config: depth.RangeImageConfig | None = None
         self._clusters: tuple[tuple[str, int, int], list[Cluster], list[float]] | None = None
         """The last scan's clusters and shape scores (`scored_clusters`)."""
@@ -276,7 +294,7 @@ class _Run:
     ) -> FrameDetections:
         """RGB and depth boxes of one frame, from one detector call, and their fusion."""
         assert self.detector is not None
-        fusion = self.config.fusion
+        fusion = self.fusion
         camera_only = fusion.fusion == "rgb" or x_s is None
         if not camera_only and fusion.depth_detector == "image" and x_s is not None:
             rgb, depth_boxes = detect_both(self.detector, frame.rgb, x_s, fusion)
@@ -288,7 +306,7 @@ class _Run:
         ):
             proposals = self.proposals(scan, view)
             judged = detect_guided(self.detector, frame.rgb, proposals, fusion, self.config.guided)
-            return guided_detections(judged, x_s, fusion)
+            return guided_detections(calibrated(judged, self.lidar_calibration), x_s, fusion)
         else:
             (rgb,) = detect_tiled(self.detector, [frame.rgb], fusion.tile)
             rgb = rgb.with_columns(source=BoxSource.RGB)
@@ -348,10 +366,12 @@ class _Run:
         places: list[TrackPlace] = []
         with self.stages("track"):
             tracks = tracking.track(frame, found)
-            if scan is not None and view is not None and len(tracks):
-                tracks, places = tracking.locate(
-                    tracks, scan.points, view.lidar_to_camera, view.calibration, scan.stamp_ns
-                )
+            if scan is not None and view is not None:
+                world = self.rig.world_from(scan.frame_id, scan.stamp_ns)
+                where = (scan.points, view.lidar_to_camera, view.calibration, scan.stamp_ns, world)
+                tracks = tracking.confirm_by_lidar(*where)
+                if len(tracks):
+                    tracks, places = tracking.locate(tracks, *where)
         lidar_frame = scan.frame_id if scan is not None else ""
         with self.stages("write"):
             self.channels.tracks(frame, tracks, places, lidar_frame)

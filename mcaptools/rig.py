@@ -85,6 +85,13 @@ class Rig:
         lidar_to_camera = self.lidar_to_camera(frame, calib, scan)
         return None if lidar_to_camera is None else CameraView(calib, lidar_to_camera)
 
+    def world_from(self, frame_id: str, stamp_ns: int) -> FloatArray:
+        """(4, 4) `frame_id` -> the root of its transform tree at `stamp_ns` (the /tf stamped
+        nearest it): the world-fixed frame (odom, map) where the log has the vehicle's
+        odometry, else the vehicle's own frame (speeds measured in it are then relative to
+        the vehicle)."""
+        return self.tree.lookup(self.tree.root_of(frame_id), frame_id, stamp_ns)
+
     def up(self, frame_id: str) -> FloatArray:
         """The root frame's +z (up, by ROS convention for base_link and map) in `frame_id`."""
         root = self.tree.root_of(frame_id)

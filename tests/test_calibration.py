@@ -11,6 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from mcaptools.cli import app
+from mcaptools.detect import DetectorConfig
 from mcaptools.detect.calibration import (
     FORMAT,
     ORDER_SLOPE,
@@ -148,3 +149,14 @@ def test_mcaptools_calibrate_fits_the_real_detector_on_a_simulated_log(tmp_path:
     again = CliRunner().invoke(app, ["calibrate", str(log), "--out", str(log)])
     assert again.exit_code == 2 and "day_foxglove.mcap" in again.output
     assert log.read_bytes() == before
+
+
+def test_calibrate_lidar_fits_the_depth_boxes_of_guided_detection(tmp_path: Path) -> None:
+    from mcaptools.calibrate import calibrate_lidar
+    from mcaptools.pipeline import PipelineConfig
+
+    log = SAMPLES / "night_ros2.mcap"  # the camera is blind: the LiDAR judges, right and wrong
+    cal = calibrate_lidar([log], PipelineConfig(detector_config=DetectorConfig(device="cpu")))
+    assert cal.detector.startswith("lidar shape score") and cal.boxes > cal.hits > 0
+    assert cal.fitted_on.startswith("1 logs, 16 camera frames; detector ssdlite")
+    assert min(cal.raw) >= 0.85  # the gate: below it no DEPTH box is kept

@@ -10,15 +10,19 @@ import pytest
 
 from mcaptools.boxes import iou_matrix
 from mcaptools.detect import Detector, DetectorConfig
+from mcaptools.detect.calibration import ScoreCalibration
 from mcaptools.detect.geometric import GeometricConfig, geometric_clusters
 from mcaptools.detect.guided import (
+    LIDAR_CALIBRATION,
     Crop,
     GuidedConfig,
+    calibrated,
     crop_window,
     crops_for,
     from_crop,
     fused_boxes,
     judge,
+    lidar_calibration,
     mean_luma,
     normalise_contrast,
     shape_score,
@@ -204,6 +208,32 @@ def test_a_pair_both_sensors_confirm_is_one_fused_box_scored_by_both() -> None:
     assert fused.score.tolist() == pytest.approx([1 - 0.1 * 0.4, 0.9])
     np.testing.assert_allclose(fused.xyxy[0], THERE.xyxy[0])  # the camera's geometry
     assert fused.range_m[0] == 9.0  # the LiDAR's range
+
+
+def test_depth_boxes_get_calibrated_scores_and_camera_boxes_keep_theirs(tmp_path: Path) -> None:
+    proposals = Boxes.create([PERSON, [400, 60, 430, 140]], score=[0.6, 0.9], range_m=[9.0, 30])
+    verdict = judge(proposals, [crop(0)], [THERE], Boxes.empty(), GUIDED, merge_iou=0.5)
+    cal = ScoreCalibration("lidar", (0.5, 1.0), (0.2, 0.7), boxes=10, hits=4, fitted_on="test")
+    mapped = calibrated(verdict, cal)
+    assert verdict.pairs.tolist() == [[0, 0]]  # proposal 0 confirmed by the camera, 1 alone
+    assert mapped.depth.score[0] == verdict.depth.score[0]  # a pair keeps its shape score
+    assert mapped.depth.score[1] == pytest.approx(cal.apply(verdict.depth.score[1:])[0])
+    assert mapped.depth.score[1] < 0.7 < verdict.depth.score[1]  # 0.9 raw: right 6 in 10
+    assert mapped.rgb.score.tolist() == verdict.rgb.score.tolist()
+    assert calibrated(verdict, None) is verdict
+    assert lidar_calibration("none") is None
+    path = tmp_path / "lidar.calibration.json"
+    path.write_text(cal.to_json())
+    assert lidar_calibration(str(path)) == cal
+    with pytest.raises(UsageError, match="cannot read the score calibration"):
+        lidar_calibration(str(tmp_path / "missing.json"))
+
+
+def test_the_bundled_lidar_calibration_is_a_fit_of_guided_depth_boxes() -> None:
+    cal = lidar_calibration("auto")
+    assert cal is not None and cal == ScoreCalibration.load(LIDAR_CALIBRATION)
+    assert cal.detector.startswith("lidar shape score") and 0 < cal.hits < cal.boxes
+    assert "lidar_min_score 0.85" in cal.fitted_on
 
 
 @pytest.mark.parametrize(

@@ -264,7 +264,7 @@ def test_depth_only_runs_skip_pixels_and_write_what_pixel_runs_write(
 def test_detections_are_written_with_their_source_and_range(tmp_path: Path) -> None:
     src = write_log(tmp_path / "in.mcap", blob=(20, 18, 30, 40))
     det = BlobDetector()
-    config = PipelineConfig(fusion=FusionConfig(fusion="naive"))
+    config = PipelineConfig(fusion=FusionConfig(fusion="naive", depth_detector="image"))
     report = annotate_log(src, tmp_path / "out.mcap", config, detector=det)
     assert report.frames == 5
     assert len(det.calls) == 5, "one detector call per frame, for both sensors"
@@ -351,7 +351,7 @@ def test_depth_boxes_come_back_in_camera_pixels_where_the_lidar_points_are(
     dilation. (The wall, 10 m away, is a bright blob in a 12 m grey view.)"""
     src = write_log(tmp_path / "in.mcap", frames=3)
     out = tmp_path / "out.mcap"
-    fusion = FusionConfig(stack=stack, depth_view_range_m=12.0)  # type: ignore[arg-type]
+    fusion = FusionConfig(stack=stack, depth_detector="image", depth_view_range_m=12.0)  # type: ignore[arg-type]
     annotate_log(src, out, PipelineConfig(fusion=fusion), detector=BlobDetector())
     depths = messages(out, "/camera/front/image/depth")
     found = messages(out, "/camera/front/image/pedestrians/detections")

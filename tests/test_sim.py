@@ -134,6 +134,16 @@ def test_log_decodes_to_what_was_simulated(tmp_path: Path, encoding: str) -> Non
         assert got.parent_frame == "base_link"
         np.testing.assert_allclose(got.matrix(), expected.matrix(), atol=1e-9)
 
+    # the ego's odometry: odom -> base_link at each scan's stamp, where the LiDAR was
+    odometry = [t for message in decoded["/tf"] for t in message]
+    assert [t.stamp_ns for t in odometry] == [f.scan.stamp_ns for f in frames]
+    lidar = by_child[config.lidar_frame].matrix()
+    for frame, pose in zip(frames, odometry, strict=True):
+        assert (pose.parent_frame, pose.child_frame, pose.static) == ("odom", "base_link", False)
+        np.testing.assert_allclose(pose.matrix() @ lidar, frame.world_from_lidar, atol=1e-6)
+    along = [float(t.translation[0]) for t in odometry]
+    assert np.all(np.diff(along) > 0)  # the ego drives forward
+
 
 def test_camera_looks_forward_in_optical_convention() -> None:
     (cam, _) = static_transforms(SimConfig())

@@ -122,6 +122,22 @@ def test_transform_chain_composes() -> None:
     np.testing.assert_allclose(tree.lookup("lidar", "camera") @ lidar_to_cam, np.eye(4), atol=1e-12)
 
 
+def test_lookup_at_a_stamp_takes_the_nearest_odometry() -> None:
+    tree = TransformTree([tf("base_link", "lidar", (0.0, 0.0, 2.0))])
+    for k in range(3):  # the vehicle 1 m further along x at each of stamps 0, 100, 200 ns
+        pose = tf("odom", "base_link", (float(k), 0.0, 0.0), static=False)
+        tree.add(Transform("odom", "base_link", 100 * k, pose.translation, pose.rotation))
+    assert tree.root_of("lidar") == "odom"
+    at = {stamp: tree.lookup("odom", "lidar", stamp)[:3, 3] for stamp in (0, 90, 140, 10**6)}
+    np.testing.assert_allclose(at[0], [0.0, 0.0, 2.0])
+    np.testing.assert_allclose(at[90], [1.0, 0.0, 2.0])  # nearest: 100
+    np.testing.assert_allclose(at[140], [1.0, 0.0, 2.0])
+    np.testing.assert_allclose(at[10**6], [2.0, 0.0, 2.0])
+    np.testing.assert_allclose(tree.lookup("odom", "lidar")[:3, 3], [2.0, 0.0, 2.0])  # latest
+    # static edges are the same at any stamp
+    np.testing.assert_allclose(tree.lookup("base_link", "lidar", 0)[:3, 3], [0.0, 0.0, 2.0])
+
+
 def test_missing_transform_lists_frames() -> None:
     tree = TransformTree([tf("base_link", "lidar", (0, 0, 0))])
     with pytest.raises(InputError, match="no transform from frame 'lidar' to frame 'cam'"):

@@ -134,24 +134,68 @@ def test_a_depth_track_that_an_rgb_box_confirms_is_reported_with_its_depth_id() 
     assert outs[19].range_m[0] == pytest.approx(12.0)
 
 
-def test_depth_only_tracks_can_be_allowed_after_more_hits() -> None:
-    cfg = TrackerConfig(depth_only_min_hits=5)
-    outs = run(Tracker(cfg), iter((NONE, depth(walker(k))) for k in range(8)))
+def test_a_depth_only_track_is_reported_once_the_caller_confirms_it() -> None:
+    tracker, outs, offered = Tracker(), [], []
+    for k in range(8):
+        outs.append(tracker.update(k * FRAME_NS, NONE, depth(walker(k))))
+        candidates = tracker.depth_only()
+        offered.append(set(candidates))
+        if k == 4:
+            tracker.confirm(1)
+            outs[-1] = tracker.report()
+    assert offered[:5] == [{1}] * 5 and offered[5:] == [set()] * 3  # confirmed: not offered
     assert [len(o) for o in outs] == [0, 0, 0, 0, 1, 1, 1, 1]
     assert list(outs[-1].source) == [BoxSource.DEPTH]
+    with pytest.raises(UsageError, match="track 7, which is not live"):
+        tracker.confirm(7)
+
+
+def test_a_track_an_rgb_box_updated_is_never_offered_for_lidar_confirmation() -> None:
+    tracker = Tracker(TrackerConfig(confirm_score=1.01))  # weak: waits for a second hit
+    tracker.update(0, rgb(walker(0)), depth(walker(0)))
+    assert tracker.depth_only() == {}
+    tracker.update(FRAME_NS, NONE, depth(walker(1)))
+    assert tracker.depth_only() == {}
 
 
 def test_both_sensors_update_the_filter_and_the_track_is_fused() -> None:
     # The depth box sits 6 px right of the RGB box: the fused estimate lies between them,
     # nearer the RGB box (smaller noise).
     frames = [(rgb(box(300, 300)), depth(box(306, 300))) for _ in range(10)]
-    outs = run(Tracker(), iter(frames))
+    estimate = TrackerConfig(report_detection_box=False)
+    outs = run(Tracker(estimate), iter(frames))
     assert list(outs[-1].source) == [BoxSource.FUSED]
     assert outs[-1].score[0] == pytest.approx(1 - (1 - 0.9) * (1 - 0.7))  # both sensors' say
     cx = centre(outs[-1].xyxy[0])[0]
     assert 300 < cx < 303
-    rgb_only = run(Tracker(), iter((r, NONE) for r, _ in frames))
+    rgb_only = run(Tracker(estimate), iter((r, NONE) for r, _ in frames))
     assert centre(rgb_only[-1].xyxy[0])[0] == pytest.approx(300, abs=1e-6)
+    # by default a fused track is reported with its camera box, the filter's estimate aside
+    reported = run(Tracker(), iter(frames))
+    np.testing.assert_allclose(reported[-1].xyxy[0], box(300, 300))
+    assert list(reported[-1].source) == [BoxSource.FUSED]
+
+
+def test_an_updated_track_reports_its_box_a_coasting_one_the_estimate() -> None:
+    """A walker whose box jitters: the reported box is the frame's box while boxes come, the
+    filter's prediction once they stop."""
+    jitter = [3.0, -2.0, 4.0, -3.0, 1.0, -4.0, 2.0, 0.0]
+    frames = [(rgb(box(100 + 6.0 * k + j, 400)), NONE) for k, j in enumerate(jitter)]
+    tracker, outs = Tracker(), []
+    for k, (r, d) in enumerate([*frames, (NONE, NONE)]):
+        outs.append(tracker.update(k * FRAME_NS, r, d))
+    for (r, _), out in zip(frames, outs, strict=False):
+        np.testing.assert_allclose(out.xyxy[0], r.xyxy[0])
+    assert list(outs[-1].source) == [BoxSource.PREDICTED]
+    coast = centre(outs[-1].xyxy[0])[0]
+    assert 100 + 6.0 * 8 - 3 < coast < 100 + 6.0 * 8 + 3  # where the walker would be
+
+
+def test_a_track_scores_its_mean_when_the_frame_box_is_weaker() -> None:
+    scores = [0.9, 0.9, 0.55, 0.95]
+    frames = [(rgb(walker(k), score=s), NONE) for k, s in enumerate(scores)]
+    outs = run(Tracker(), iter(frames))
+    assert [float(o.score[0]) for o in outs] == pytest.approx([0.9, 0.9, 2.35 / 3, 0.95])
 
 
 def test_flow_moves_a_coasting_box_in_the_direction_of_the_flow() -> None:
@@ -283,7 +327,7 @@ def test_a_strong_box_below_the_birth_score_updates_tracks_but_starts_none() -> 
     started = [(rgb(walker(k)), NONE) for k in range(3)] + middling[3:]
     outs = run(Tracker(cfg), iter(started))
     assert ids(outs[-1]) == {1} and list(outs[-1].source) == [BoxSource.RGB]
-    assert outs[-1].score[0] == pytest.approx(0.55)
+    assert outs[-1].score[0] == pytest.approx((3 * 0.9 + 7 * 0.55) / 10)  # its mean, higher
 
 
 def test_a_confident_box_is_reported_from_its_first_frame_a_weaker_one_after_a_second_hit() -> None:

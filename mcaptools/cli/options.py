@@ -44,6 +44,7 @@ class StackChoice(str, Enum):
 
 
 class DepthDetectorChoice(str, Enum):
+    auto = "auto"
     image = "image"
     geometric = "geometric"
     guided = "guided"
@@ -193,10 +194,11 @@ StackOpt = Annotated[
 DepthDetectorOpt = Annotated[
     DepthDetectorChoice,
     typer.Option(
-        help="image: the detector also sees the LiDAR depth image (the paper's); "
-        "geometric: LiDAR clusters shaped like a person, projected into the camera; guided: "
-        "those clusters as proposals, each confirmed by the detector on a crop around it "
-        "(when tall enough for the camera) or by its LiDAR shape score."
+        help="guided: LiDAR clusters shaped like a person as proposals, each confirmed by "
+        "the detector on a crop around it (when tall enough for the camera) or by its LiDAR "
+        "shape score; geometric: those clusters, all kept; image: the detector also sees the "
+        "LiDAR depth image (the paper's stacking); auto: guided with the bundled detector, "
+        "image with a model of your own (measured best for each: BENCHMARKS.md)."
     ),
 ]
 
@@ -217,7 +219,7 @@ def pipeline_config(
     tile: TileOpt = "auto",
     fusion: FusionOpt = FusionChoice.kalman,
     stack: StackOpt = StackChoice.vertical,
-    depth_detector: DepthDetectorOpt = DepthDetectorChoice.image,
+    depth_detector: DepthDetectorOpt = DepthDetectorChoice.auto,
 ) -> PipelineConfig:
     """The pipeline's config from the options of the command line."""
     from mcaptools.detect import DetectorConfig

@@ -38,7 +38,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Literal
 
 import cv2
@@ -46,6 +47,7 @@ import numpy as np
 import numpy.typing as npt
 
 from mcaptools.boxes import iou_matrix, nms
+from mcaptools.detect.calibration import ScoreCalibration
 from mcaptools.detect.geometric import Cluster, GeometricConfig, horizontal_basis, membership
 from mcaptools.detect.tiling import Tile
 from mcaptools.errors import UsageError
@@ -88,6 +90,11 @@ class GuidedConfig:
     camera miss there does not reject the proposal (the LiDAR judges it)."""
     lidar_min_score: float = 0.85
     """Least shape score of a DEPTH box the camera could not judge."""
+    lidar_calibration: str = "auto"
+    """How a DEPTH box's shape score becomes a calibrated one, on the detectors' scale (the
+    precision measured at it): auto (the bundled `weights/lidar_shape.calibration.json`,
+    fitted by `tools/calibrate_bundled.py --lidar`), none (the raw shape score), or the path of
+    a calibration file. `lidar_min_score` gates the raw score."""
     # -- the shape score's two memberships beyond the geometric detector's ----------------
     vertical_ratio: tuple[float, float] = (1.0, 2.0)
     """Verticality: the points' spread along up over their widest horizontal spread (standard
@@ -291,6 +298,32 @@ class Judgement:
     rgb: Boxes
     depth: Boxes
     pairs: npt.NDArray[np.int64]
+
+
+LIDAR_CALIBRATION = Path(__file__).parent / "weights" / "lidar_shape.calibration.json"
+"""The bundled calibration of the LiDAR shape score of DEPTH boxes (its fitted_on says how)."""
+
+
+def lidar_calibration(choice: str) -> ScoreCalibration | None:
+    """The calibration `GuidedConfig.lidar_calibration` names (None: raw shape scores)."""
+    if choice == "none":
+        return None
+    if choice == "auto":
+        return ScoreCalibration.load(LIDAR_CALIBRATION) if LIDAR_CALIBRATION.is_file() else None
+    return ScoreCalibration.load(Path(choice))
+
+
+def calibrated(judgement: Judgement, calibration: ScoreCalibration | None) -> Judgement:
+    """The judgement with the shape scores of its LiDAR-only DEPTH boxes (the proposals the
+    camera could not judge) calibrated. The depth box of a pair the camera confirmed keeps
+    its shape score: the calibration measured how often the LiDAR alone is right, and a
+    proposal the camera saw too is right far more often."""
+    if calibration is None or not len(judgement.depth):
+        return judgement
+    alone = np.ones(len(judgement.depth), bool)
+    alone[judgement.pairs[:, 1]] = False
+    scores = np.where(alone, calibration.apply(judgement.depth.score), judgement.depth.score)
+    return replace(judgement, depth=judgement.depth.with_columns(score=scores))
 
 
 def judge(

@@ -118,8 +118,12 @@ class TransformTree:
     `target`, composed along the tree (e.g. lidar -> base_link -> camera).
     """
 
+    HISTORY = 64
+    """Dynamic transforms kept per child frame, for lookups at a stamp (6 s of 10 Hz /tf)."""
+
     def __init__(self, transforms: list[Transform] | None = None) -> None:
         self._edges: dict[str, Transform] = {}  # child frame -> transform to its parent
+        self._history: dict[str, deque[Transform]] = {}  # child -> its latest dynamic ones
         for t in transforms or []:
             self.add(t)
 
@@ -128,6 +132,17 @@ class TransformTree:
         if known is not None and known.static and not t.static:
             return  # a static edge is not overridden by a dynamic one of the same child
         self._edges[t.child_frame] = t
+        if t.static:
+            self._history.pop(t.child_frame, None)
+        else:
+            self._history.setdefault(t.child_frame, deque(maxlen=self.HISTORY)).append(t)
+
+    def _edge(self, child: str, stamp_ns: int | None) -> Transform:
+        """The edge above `child`: the latest, or the dynamic one stamped nearest `stamp_ns`."""
+        history = self._history.get(child)
+        if stamp_ns is None or not history:
+            return self._edges[child]
+        return min(history, key=lambda t: abs(t.stamp_ns - stamp_ns))
 
     def frames(self) -> set[str]:
         return set(self._edges) | {t.parent_frame for t in self._edges.values()}
@@ -145,7 +160,9 @@ class TransformTree:
             chain.append(parent)
         return chain
 
-    def lookup(self, target: str, source: str) -> FloatArray:
+    def lookup(self, target: str, source: str, stamp_ns: int | None = None) -> FloatArray:
+        """`source` -> `target`; dynamic edges as of `stamp_ns` (the one of the kept ones
+        stamped nearest it, no interpolation), or the latest of each when None."""
         if target == source:
             return np.eye(4)
         up_source = self._to_root(source)
@@ -158,12 +175,12 @@ class TransformTree:
                 f"transforms: {known})"
             )
             raise InputError(f"{lack}; the log needs /tf_static or /tf linking them", lack)
-        source_to_common = self._chain_matrix(up_source[: up_source.index(common)])
-        target_to_common = self._chain_matrix(up_target[: up_target.index(common)])
+        source_to_common = self._chain_matrix(up_source[: up_source.index(common)], stamp_ns)
+        target_to_common = self._chain_matrix(up_target[: up_target.index(common)], stamp_ns)
         return np.linalg.inv(target_to_common) @ source_to_common
 
-    def _chain_matrix(self, frames: list[str]) -> FloatArray:
+    def _chain_matrix(self, frames: list[str], stamp_ns: int | None) -> FloatArray:
         m = np.eye(4)
         for frame in frames:
-            m = self._edges[frame].matrix() @ m
+            m = self._edge(frame, stamp_ns).matrix() @ m
         return m

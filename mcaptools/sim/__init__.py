@@ -8,6 +8,7 @@ and a 32-beam spinning LiDAR ray-casts the same geometry. The log holds,
 in log-time order:
 
   /tf_static                          base_link -> camera_front, base_link -> lidar_top (once)
+  /tf                                 odom -> base_link, the ego's pose at each scan's stamp
   /camera/<name>/image                images (raw rgb8, png or jpeg)
   /camera/<name>/camera_info          the calibration, with every image
   /camera/<name>/image/pedestrians/truth   truth boxes (track id, range, visibility)
@@ -30,7 +31,7 @@ import numpy as np
 
 from mcaptools import __version__
 from mcaptools.errors import UsageError
-from mcaptools.names import BASE_FRAME, TF_STATIC_TOPIC, TRUTH, LogEncoding
+from mcaptools.names import BASE_FRAME, ODOM_FRAME, TF_STATIC_TOPIC, TF_TOPIC, TRUTH, LogEncoding
 from mcaptools.sim.camera import CameraModel, RenderResult, render
 from mcaptools.sim.geometry import Primitive
 from mcaptools.sim.lidar import LidarModel, LidarReturns, cast_scan
@@ -326,6 +327,18 @@ def static_transforms(config: SimConfig) -> list[Transform]:
     return out
 
 
+def odometry(frame: SimFrame, rig: _Rig) -> Transform:
+    """odom -> base_link at the frame's scan stamp: the ego's pose in the street's frame."""
+    base = frame.world_from_lidar @ np.linalg.inv(rig.lidar.base_from_lidar())
+    return Transform(
+        parent_frame=ODOM_FRAME,
+        child_frame=BASE_FRAME,
+        stamp_ns=frame.scan.stamp_ns,
+        translation=np.asarray(np.round(base[:3, 3], 6), np.float64),
+        rotation=quaternion_xyzw(base[:3, :3]),
+    )
+
+
 def quaternion_xyzw(rot: FloatArray) -> FloatArray:
     """(4,) unit quaternion x, y, z, w of a rotation matrix (3, 3), with w >= 0."""
     m = rot
@@ -362,7 +375,7 @@ def write_simulated_log(
         for frame in simulate_frames(config) if frames is None else frames:
             truth_count += len(frame.truth.boxes)
             written += 1
-            _write_frame(writer, frame, calib, config)
+            _write_frame(writer, frame, calib, config, rig)
     return SimSummary(
         path=Path(path),
         frames=written,
@@ -373,18 +386,28 @@ def write_simulated_log(
 
 
 def _write_frame(
-    writer: SensorLogWriter, frame: SimFrame, calib: CameraCalibration, config: SimConfig
+    writer: SensorLogWriter,
+    frame: SimFrame,
+    calib: CameraCalibration,
+    config: SimConfig,
+    rig: _Rig,
 ) -> None:
     """The frame's messages in log-time order (a frame's log times never reach the next's)."""
     camera_first = frame.image.log_time_ns <= frame.scan.log_time_ns
     if not camera_first:
-        writer.write_scan(frame.scan)
+        _write_scan(writer, frame, rig)
     writer.write_image(frame.image, config.image_format, config.jpeg_quality)
     image = frame.image
     writer.write_calibration(config.calibration_topic, calib, image.stamp_ns, image.log_time_ns)
     writer.write_truth(frame.truth)
     if camera_first:
-        writer.write_scan(frame.scan)
+        _write_scan(writer, frame, rig)
+
+
+def _write_scan(writer: SensorLogWriter, frame: SimFrame, rig: _Rig) -> None:
+    """The scan, just after the ego's pose at its stamp (odom -> base_link on /tf)."""
+    writer.write_transforms(TF_TOPIC, [odometry(frame, rig)], frame.scan.log_time_ns)
+    writer.write_scan(frame.scan)
 
 
 def _metadata(config: SimConfig) -> dict[str, str]:

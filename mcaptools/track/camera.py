@@ -1,5 +1,12 @@
 """The tracking stage of one camera: its tracker, its optical flow, and where its tracks are
-in 3D (range, position and speed from the LiDAR points in their boxes)."""
+in 3D (range, position and speed from the LiDAR points in their boxes).
+
+Where the camera is blind (night, far), a track only depth boxes have updated is reported
+(source DEPTH) on the LiDAR's word alone once it has kept a person's 3D shape over several
+frames: located in each of `LidarOnlyConfig.min_frames` frames, its height (the box's
+height at its range) within a person's and steady, and its speed over the ground (in the
+world-fixed frame of the log's odometry, `Rig.world_from`) a walking one. Temporal and 3D
+consistency stand in for the camera's confirmation (issue 10, item 4)."""
 
 from __future__ import annotations
 
@@ -7,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mcaptools.errors import UsageError
 from mcaptools.fuse import FrameDetections
 from mcaptools.track.flow import BoxFlow, FlowConfig
 from mcaptools.track.position3d import (
@@ -28,9 +36,64 @@ from mcaptools.units import NS_PER_S
 
 
 @dataclass(frozen=True)
+class LidarOnlyConfig:
+    """When a track no camera box has updated is reported on its LiDAR evidence alone."""
+
+    enabled: bool = True
+    min_frames: int = 3
+    """Frames in a row the track must be located in (its box holding a LiDAR cluster); its
+    speed needs `VelocityConfig.min_samples` (3) of them too."""
+    height_m: tuple[float, float] = (1.0, 2.1)
+    """Least and most height (m) of a person: the box's height in pixels times its range
+    over the focal length, every frame."""
+    max_height_spread_m: float = 0.35
+    """Most difference between the tallest and shortest of those heights: a fragment of a
+    car or a wall seen from a moving vehicle grows and shrinks; a person stays a person."""
+    confirmed_score: float = 0.72
+    """Least score of a track so confirmed: the precision measured for such tracks, as the
+    score calibrations measure it. Simulated seeds 300-303 (day and night, 40 frames; the
+    calibration logs), default pipeline, bundled detector: 33 of 45 DEPTH track boxes lay on
+    a pedestrian, (33 + 1) / (45 + 2) = 0.72. Their boxes' own calibrated scores (0.22-0.6)
+    say how often the LiDAR alone is right in one frame, not after these checks."""
+    max_speed_mps: float = 3.0
+    """Fastest speed over the ground of a walking (or jogging) person. In a log without
+    odometry speeds are relative to the vehicle, so a moving vehicle sees standing things
+    move and this rejects them (a safe failure: no LiDAR-only track, not a false one)."""
+
+    def __post_init__(self) -> None:
+        if self.min_frames < 1:
+            raise UsageError(f"LidarOnlyConfig.min_frames must be >= 1, got {self.min_frames}")
+
+
+class LidarEvidence:
+    """The 3D facts of one depth-only track, frame by frame, and whether they make a person."""
+
+    def __init__(self, config: LidarOnlyConfig, velocity: VelocityConfig) -> None:
+        self.config = config
+        self.heights: list[float] = []
+        self.velocity = VelocityEstimator(velocity)
+
+    def add(self, stamp_ns: int, world_position: FloatArray, height_m: float) -> bool:
+        """One located frame; whether the track now passes every check."""
+        cfg = self.config
+        self.heights = [*self.heights, height_m][-cfg.min_frames :]
+        speed = self.velocity.update(world_position, stamp_ns)
+        if len(self.heights) < cfg.min_frames:
+            return False
+        low, high = cfg.height_m
+        if not all(low <= h <= high for h in self.heights):
+            return False
+        if max(self.heights) - min(self.heights) > cfg.max_height_spread_m:
+            return False
+        return speed is not None and float(np.linalg.norm(speed)) <= cfg.max_speed_mps
+
+
+@dataclass(frozen=True)
 class TrackPlace:
     """Where a track is in 3D: the centroid (3,) of the LiDAR cluster in its box, in the
-    LiDAR frame, its range (m), and its speed (m/s) once enough positions are known."""
+    LiDAR frame, its range (m), and its speed (m/s) once enough positions are known: over the
+    ground where the log has the vehicle's odometry (`Rig.world_from`), else relative to the
+    vehicle."""
 
     track_id: int
     centroid_lidar: FloatArray
@@ -48,8 +111,11 @@ class CameraTracking:
         flow: FlowConfig,
         position: PositionConfig | None = None,
         velocity: VelocityConfig | None = None,
+        lidar_only: LidarOnlyConfig | None = None,
     ) -> None:
         self.tracker = Tracker(tracker)
+        self.lidar_only = lidar_only or LidarOnlyConfig()
+        self.evidence: dict[int, LidarEvidence] = {}
         self.flow = BoxFlow(flow)
         self.position = position or PositionConfig()
         self.velocity_config = velocity or VelocityConfig()
@@ -80,10 +146,13 @@ class CameraTracking:
         lidar_to_camera: FloatArray,
         calib: CameraCalibration,
         stamp_ns: int,
+        world_from_lidar: FloatArray | None = None,
     ) -> tuple[Boxes, list[TrackPlace]]:
         """Each track's range and 3D position from the scan's points in its box (the nearest
         coherent cluster), and its speed: the tracks with that range in place of the
-        detector's, and the places of those located."""
+        detector's, and the places of those located. `world_from_lidar` (4, 4): the frame
+        speeds are measured in (default: the LiDAR's own)."""
+        world = np.eye(4) if world_from_lidar is None else world_from_lidar
         positions = box_positions(points, lidar_to_camera, calib, tracks.xyxy, self.position)
         places = []
         ranges = tracks.range_m.copy()
@@ -92,10 +161,43 @@ class CameraTracking:
                 continue
             track_id = int(tracks.track_id[i])
             ranges[i] = position.range_m
-            speed = self.velocity(track_id, position.centroid_lidar, stamp_ns)
+            in_world = world[:3, :3] @ position.centroid_lidar + world[:3, 3]
+            speed = self.velocity(track_id, in_world, stamp_ns)
             places.append(TrackPlace(track_id, position.centroid_lidar, position.range_m, speed))
         self.forget_all_but({int(t) for t in tracks.track_id})
         return tracks.with_columns(range_m=ranges), places
+
+    def confirm_by_lidar(
+        self,
+        points: Float32Array,
+        lidar_to_camera: FloatArray,
+        calib: CameraCalibration,
+        stamp_ns: int,
+        world_from_lidar: FloatArray,
+    ) -> Boxes:
+        """Weighs the 3D evidence of the depth-only tracks of this frame (`LidarOnlyConfig`),
+        confirms those that pass; the frame's reported tracks with them."""
+        candidates = self.tracker.depth_only() if self.lidar_only.enabled else {}
+        ids = list(candidates)
+        if ids:
+            boxes = np.array([candidates[i] for i in ids])
+            positions = box_positions(points, lidar_to_camera, calib, boxes, self.position)
+            fy = float(calib.P[1, 1])
+            for track_id, box, position in zip(ids, boxes, positions, strict=True):
+                if position is None:
+                    self.evidence.pop(track_id, None)  # not located: the run starts again
+                    continue
+                height_m = float(box[3] - box[1]) * position.range_m / fy
+                where = world_from_lidar[:3, :3] @ position.centroid_lidar
+                where = where + world_from_lidar[:3, 3]
+                evidence = self.evidence.setdefault(
+                    track_id, LidarEvidence(self.lidar_only, self.velocity_config)
+                )
+                if evidence.add(stamp_ns, where, height_m):
+                    self.tracker.confirm(track_id, self.lidar_only.confirmed_score)
+        for track_id in set(self.evidence) - set(ids):
+            del self.evidence[track_id]  # confirmed, or no longer a depth-only candidate
+        return self.tracker.report()
 
     def velocity(self, track_id: int, position: FloatArray, stamp_ns: int) -> float | None:
         """The track's 3D speed (m/s) once enough positions are known."""

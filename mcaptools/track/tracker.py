@@ -10,7 +10,8 @@ Per frame (`Tracker.update`):
    (reported at once when their score reaches `confirm_score`, else after `min_hits`);
 5. depth boxes are assigned to all tracks (a track an RGB box updated can take a depth box
    too: both sensors update its filter, the track is FUSED); unmatched depth boxes start
-   depth-only tracks, which are never reported until an RGB box confirms them;
+   depth-only tracks, reported once an RGB box confirms them or the caller does (`confirm`:
+   `track.camera` weighs their 3D size and speed);
 6. tracks that got no box coast (PREDICTED, their score decaying per missed frame) and are
    deleted after `max_age` missed frames.
 
@@ -89,9 +90,6 @@ class TrackerConfig:
     min_rgb_hits: int = 1
     """Frames with an RGB update a track needs before it is reported: depth-only tracks stay
     tentative until the camera confirms them (a lone depth box is never a pedestrian)."""
-    depth_only_min_hits: int | None = None
-    """If set, a track no RGB box ever updated is reported after this many depth updates
-    (for night logs with a blind camera); None: never."""
     max_age: int = 30
     """Missed frames a confirmed track coasts (reported PREDICTED) before it is deleted:
     ByteTrack's track buffer, 1 s at 30 Hz, 3 s at 10 Hz (not measurable on MOT17-mini)."""
@@ -104,6 +102,14 @@ class TrackerConfig:
     calibrated scores and `confirm_score` 0.7 (the sweep above), 1 instead of 3: tracks
     precision 0.725 -> 0.798 for the YOLOv8 and 0.794 -> 0.830 for SSDLite, recall -0.003 and
     -0.019: a coasting box is seldom still on its pedestrian a second frame later."""
+    report_detection_box: bool = True
+    """A track a box updated in this frame is reported with that box (the RGB one when both
+    sensors saw it), not with the filter's estimate; a coasting track with the estimate.
+    Measured (benchmarks/paper_table.py data, simulated seeds 100-101 day and night, KITTI
+    object and nuScenes; BENCHMARKS.md "Track boxes and scores"): LAMR of the tracks 51.9% ->
+    47.9% with the YOLOv8 of issue 10, 80.3% -> 79.5% with SSDLite (recall 0.604 -> 0.625 at
+    precision 0.819 -> 0.843 for the YOLOv8): the estimate lags a walking pedestrian by a few
+    pixels, and at IoU 0.5 a small one is lost by them."""
     coast_score_decay: float = 0.8
     """A coasting (PREDICTED) track is reported with its last score times this per missed
     frame: the longer nothing sees it, the less sure its box is."""
@@ -195,12 +201,20 @@ class Track:
     chance that at least one is right if each is, independently, as sure as its calibrated
     score says. A frame with no box keeps the last one (reported decayed)."""
     range_m: float = 0.0
+    observed_box: FloatArray | None = None
+    score_sum: float = 0.0
+    """The sum of the frame scores of every update (for the track's mean score)."""
+    score_floor: float = 0.0
+    """Least score reported (`Tracker.confirm`: what the evidence that confirmed it is worth)."""
+    updates: int = 0
     seen_by: frozenset[BoxSource] = frozenset()
     """Sensors whose box updated the track in the current frame."""
 
     def observe(self, box: FloatArray, source: BoxSource, score: float, range_m: float) -> None:
         """One box of the frame (the RGB one, if any, comes first)."""
         self.filter.update_box(box, source)
+        if not self.seen_by:
+            self.observed_box = np.asarray(box, np.float64)
         if self.seen_by:
             self.score = 1.0 - (1.0 - self.score) * (1.0 - score)
         else:
@@ -327,6 +341,7 @@ class Tracker:
             self._next_id += 1
             # The birth box is already in the filter: count it, do not update twice.
             track.seen_by = frozenset({source})
+            track.observed_box = np.asarray(boxes.xyxy[j], np.float64)
             track.score = float(boxes.score[j])
             track.range_m = float(boxes.range_m[j])
             track.born_confirmed = (
@@ -343,16 +358,13 @@ class Tracker:
                 continue
             t.misses = 0
             t.hits += 1
+            t.score_sum += t.score
+            t.updates += 1
             t.rgb_hits += BoxSource.RGB in t.seen_by
             t.depth_hits += BoxSource.DEPTH in t.seen_by
             hits = t.hits >= cfg.min_hits or t.born_confirmed
             by_rgb = hits and t.rgb_hits >= cfg.min_rgb_hits
-            by_depth = (
-                cfg.depth_only_min_hits is not None
-                and t.rgb_hits == 0
-                and t.depth_hits >= cfg.depth_only_min_hits
-            )
-            t.confirmed = t.confirmed or by_rgb or by_depth
+            t.confirmed = t.confirmed or by_rgb
 
     def _prune(self) -> None:
         cfg = self.config
@@ -362,12 +374,54 @@ class Tracker:
             if t.misses <= (cfg.max_age if t.confirmed else cfg.tentative_max_age)
         ]
 
+    @staticmethod
+    def _score(t: Track) -> float:
+        """The frame's score, or the mean over the track's updates where that is higher: a
+        causal Seq-NMS rescoring (Han et al., 2016), so a pedestrian seen strongly before and
+        weakly now ranks with its history, and a lone weak box does not rise. LAMR of the
+        tracks (the data of `TrackerConfig.report_detection_box`): YOLOv8 47.9% -> 46.9%,
+        SSDLite 79.5% -> 79.1%; with `confirm_score` 0.5, 47.1% -> 46.1% and 78.0% -> 77.6%."""
+        mean = t.score_sum / t.updates if t.updates else t.score
+        return max(t.score, mean, t.score_floor)
+
+    def depth_only(self) -> dict[int, FloatArray]:
+        """The tracks no RGB box has updated, not yet confirmed, that a depth box updated in
+        this frame: {track_id: (4,) xyxy}. Their 3D evidence is the caller's to weigh
+        (`confirm`): the tracker sees only boxes."""
+        return {
+            t.track_id: t.last_box.copy()
+            for t in self._tracks
+            if not t.confirmed and t.rgb_hits == 0 and BoxSource.DEPTH in t.seen_by
+        }
+
+    def confirm(self, track_id: int, score: float = 0.0) -> None:
+        """Confirms a live track on other evidence than the camera's (a LiDAR-only track that
+        kept a person's size and a walking speed): reported from this frame on, scored at
+        least `score` (how often such evidence is right)."""
+        for t in self._tracks:
+            if t.track_id == track_id:
+                t.confirmed = True
+                t.score_floor = score
+                return
+        raise UsageError(f"tracker: cannot confirm track {track_id}, which is not live")
+
+    def report(self) -> Boxes:
+        """The confirmed tracks of the latest frame, as `update` returned them (with the
+        tracks `confirm`ed since)."""
+        return self._report()
+
     def _report(self) -> Boxes:
         limit = self.config.max_reported_misses
         shown = [t for t in self._tracks if t.confirmed and (limit is None or t.misses <= limit)]
+
+        def box(t: Track) -> FloatArray:
+            if self.config.report_detection_box and t.seen_by and t.observed_box is not None:
+                return t.observed_box
+            return t.last_box
+
         return Boxes.create(
-            np.array([t.last_box for t in shown]).reshape(-1, 4),
-            score=[t.score * self.config.coast_score_decay**t.misses for t in shown],
+            np.array([box(t) for t in shown]).reshape(-1, 4),
+            score=[self._score(t) * self.config.coast_score_decay**t.misses for t in shown],
             track_id=[t.track_id for t in shown],
             source=[t.source for t in shown],
             range_m=[t.range_m for t in shown],

@@ -1,0 +1,92 @@
+"""LiDAR-only tracks (issue 10, item 4): the 3D evidence that stands in for the camera."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mcaptools.errors import UsageError
+from mcaptools.track.camera import LidarEvidence, LidarOnlyConfig
+from mcaptools.track.position3d import VelocityConfig
+
+FRAME_NS = 100_000_000  # 10 Hz
+
+
+def feed(
+    heights: list[float], speed_mps: float, config: LidarOnlyConfig | None = None
+) -> list[bool]:
+    """A thing moving along x at `speed_mps` (over the ground), one height per frame."""
+    evidence = LidarEvidence(config or LidarOnlyConfig(), VelocityConfig())
+    return [
+        evidence.add(k * FRAME_NS, np.array([10.0 + speed_mps * k / 10, 2.0, 0.9]), h)
+        for k, h in enumerate(heights)
+    ]
+
+
+def test_a_walking_person_passes_after_min_frames() -> None:
+    assert feed([1.70, 1.74, 1.68, 1.71, 1.72], 1.4) == [False, False, True, True, True]
+
+
+def test_a_standing_person_passes_too() -> None:
+    assert feed([1.60] * 4, 0.0)[-1]
+
+
+@pytest.mark.parametrize(
+    ("heights", "speed", "why"),
+    [
+        ([1.7] * 6, 8.0, "a car's speed"),
+        ([1.7] * 6, 3.5, "faster than a person runs for long"),
+        ([2.6] * 6, 1.0, "too tall"),
+        ([0.7] * 6, 1.0, "too short"),
+        ([1.2, 1.9, 1.3, 2.0, 1.2, 1.9], 1.0, "grows and shrinks"),
+    ],
+)
+def test_what_is_not_a_person_never_passes(heights: list[float], speed: float, why: str) -> None:
+    assert not any(feed(heights, speed)), why
+
+
+def test_a_height_out_of_range_resets_only_while_it_is_in_the_window() -> None:
+    # one bad frame, then min_frames good ones: passes again
+    assert feed([2.8, 1.7, 1.7, 1.7], 1.0) == [False, False, False, True]
+
+
+def test_config_is_checked() -> None:
+    with pytest.raises(UsageError, match="min_frames must be >= 1"):
+        LidarOnlyConfig(min_frames=0)
+
+
+def test_on_the_night_sample_the_lidar_reports_pedestrians_the_camera_cannot_see(
+    tmp_path: Path,
+) -> None:
+    """The default pipeline (guided detection with the bundled detector) on the committed
+    night sample, with LiDAR-only tracks and without: the tracks it adds are DEPTH tracks, and
+    some of them lie on a pedestrian of the truth channel."""
+    from mcaptools.boxes import iou_matrix
+    from mcaptools.detect import DetectorConfig
+    from mcaptools.detect.loader import load_detector
+    from mcaptools.eval.truth import read_boxes
+    from mcaptools.pipeline import PipelineConfig, annotate_log
+    from mcaptools.types import BoxSource
+
+    log = Path(__file__).resolve().parents[1] / "sample_logs" / "night_ros2.mcap"
+    detector = load_detector("ssdlite", DetectorConfig(device="cpu"))
+    suffixes = ("/pedestrians/truth", "/pedestrians/tracks")
+    runs = {}
+    for name, lidar_only in (("on", LidarOnlyConfig()), ("off", LidarOnlyConfig(enabled=False))):
+        out = tmp_path / f"{name}.mcap"
+        annotate_log(log, out, PipelineConfig(lidar_only=lidar_only), detector=detector)
+        runs[name] = read_boxes(out, suffixes).channels
+    ((camera, truth),) = runs["on"]["/pedestrians/truth"].items()
+    on, off = runs["on"]["/pedestrians/tracks"][camera], runs["off"]["/pedestrians/tracks"][camera]
+    added = sum(len(on[t]) for t in on) - sum(len(off.get(t, ())) for t in on)
+    assert added > 0
+    on_people = 0
+    for stamp, boxes in on.items():
+        known = {int(i) for i in off.get(stamp, ()).track_id} if stamp in off else set()
+        extra = boxes.take(np.array([int(i) not in known for i in boxes.track_id], bool))
+        assert set(extra.source.tolist()) <= {BoxSource.DEPTH, BoxSource.PREDICTED}
+        if len(extra) and len(truth[stamp]):
+            on_people += int((iou_matrix(extra.xyxy, truth[stamp].xyxy).max(axis=1) >= 0.5).sum())
+    assert on_people > 0
