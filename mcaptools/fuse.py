@@ -84,9 +84,9 @@ class FrameDetections:
 def resolved_depth_detector(choice: DepthDetector, detector: str) -> DepthDetector:
     """What `--depth-detector auto` means for `detector`: guided for the bundled SSDLite, whose
     camera misses small and dark pedestrians the LiDAR finds; image for a model of your own.
-    Measured (BENCHMARKS.md "The LiDAR finds, the camera confirms: guided by default"; paper
-    table data, tracks LAMR): bundled SSDLite image 79.1% -> guided 72.1%; the YOLOv8 of issue
-    10 image 46.9% -> guided 51.7% (its camera sees what the LiDAR proposes, and LiDAR-only
+    Measured (BENCHMARKS.md "The LiDAR finds, the camera confirms"; paper table data, LAMR of
+    the Kalman tracks): bundled SSDLite image 79.1% -> guided 72.2%; the YOLOv8 of issue 10
+    image 46.9% -> guided 54.8% (its camera sees what the LiDAR proposes, and LiDAR-only
     boxes, right a third of the time, only add false ones)."""
     if choice != "auto":
         return choice
