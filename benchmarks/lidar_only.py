@@ -33,9 +33,18 @@ from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.track.camera import LidarOnlyConfig
 from mcaptools.types import Boxes, BoxSource
 
-REPO = Path(__file__).resolve().parents[1]
-DATA = REPO.parent / "shared" / "data"
+sys.path.insert(0, str(Path(__file__).parent))
+from detect import DATA
+from guided import REPO
+from guided import logs as guided_logs
+
 TRACKS = "/pedestrians/tracks"
+REAL = {
+    "KITTI raw (no pedestrians)": "KITTI raw",
+    "KITTI object": "KITTI object",
+    "nuScenes": "nuScenes",
+}
+"""Row name -> the key of `benchmarks/guided.py`'s `logs`."""
 
 
 @dataclass
@@ -74,26 +83,22 @@ def score(path: Path, tally: Tally) -> None:
 
 
 def datasets(work: Path, seeds: int, frames: int) -> dict[str, list[Path]]:
-    from mcaptools.convert.kitti import convert_kitti
-    from mcaptools.convert.nuscenes import convert_nuscenes
     from mcaptools.sim import SimConfig, write_simulated_log
 
-    out = {
+    night = f"simulated night (seeds 100-{99 + seeds}, {frames} frames)"
+    out: dict[str, list[Path]] = {
         "sample day": [REPO / "sample_logs" / "day_foxglove.mcap"],
         "sample night": [REPO / "sample_logs" / "night_ros2.mcap"],
-        f"simulated night (seeds 100-{99 + seeds}, {frames} frames)": [],
+        night: [],
     }
     for seed in range(100, 100 + seeds):
         path = work / f"night_{seed}.mcap"
         write_simulated_log(path, SimConfig(seed=seed, frames=frames, lighting="night"))
-        out[f"simulated night (seeds 100-{99 + seeds}, {frames} frames)"].append(path)
-    if DATA.exists():
-        convert_kitti(DATA / "kitti-raw-2011_09_26", work / "kitti_raw.mcap")
-        convert_kitti(DATA / "kitti-object", work / "kitti_object.mcap")
-        convert_nuscenes(DATA / "nuscenes-demo", work / "nuscenes.mcap")
-        out["KITTI raw (no pedestrians)"] = [work / "kitti_raw.mcap"]
-        out["KITTI object"] = [work / "kitti_object.mcap"]
-        out["nuScenes"] = [work / "nuscenes.mcap"]
+        out[night].append(path)
+    if DATA.exists():  # the real logs as benchmarks/guided.py converts them
+        real = guided_logs(work)
+        for name, key in REAL.items():
+            out[name] = [real[key][0]]
     return out
 
 

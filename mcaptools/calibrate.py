@@ -13,7 +13,7 @@ the camera's boxes by how often they are right.
 from __future__ import annotations
 
 import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -31,6 +31,27 @@ from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.types import Boxes, BoxSource
 
 
+def annotated(
+    logs: Sequence[Path],
+    config: PipelineConfig,
+    detector: Detector | None,
+    progress: Callable[[Path], None] | None,
+) -> Iterator[tuple[Path, int]]:
+    """Each log annotated with `config` (its output keeps the truth channels) into a temporary
+    file: (the output, its camera frames), the file removed once the caller moves on."""
+    config = replace(config, only_annotations=False)
+    if detector is None:
+        detector = load_detector(config.detector, config.detector_config, config.person_class)
+    with tempfile.TemporaryDirectory(prefix="mcaptools-calibrate-") as work:
+        for i, log in enumerate(logs):
+            out = Path(work) / f"{i}.mcap"
+            report = annotate_log(log, out, config, detector=detector)
+            yield out, report.frames
+            out.unlink()
+            if progress is not None:
+                progress(log)
+
+
 def calibrate_detector(
     logs: Sequence[Path],
     config: PipelineConfig,
@@ -44,22 +65,15 @@ def calibrate_detector(
         config,
         detector_config=replace(config.detector_config, calibration="none"),
         fusion=FusionConfig(fusion="rgb", tile=config.fusion.tile),
-        only_annotations=False,  # OUT keeps the truth channels
     )
     if detector is None:
         detector = load_detector(config.detector, config.detector_config, config.person_class)
     scores, hits, frames = [], [], 0
-    with tempfile.TemporaryDirectory(prefix="mcaptools-calibrate-") as work:
-        for i, log in enumerate(logs):
-            out = Path(work) / f"{i}.mcap"
-            report = annotate_log(log, out, config, detector=detector)
-            frames += report.frames
-            result = evaluate_log(out, EvalConfig(channel="detections")).overall
-            scores.append(result.scores)
-            hits.append(result.is_tp)
-            out.unlink()
-            if progress is not None:
-                progress(log)
+    for out, n in annotated(logs, config, detector, progress):
+        frames += n
+        result = evaluate_log(out, EvalConfig(channel="detections")).overall
+        scores.append(result.scores)
+        hits.append(result.is_tp)
     names = ", ".join(p.name for p in logs[:4])
     if len(logs) > 4:
         names += f" and {len(logs) - 4} more"
@@ -85,31 +99,23 @@ def calibrate_lidar(
         config,
         guided=replace(config.guided, lidar_calibration="none"),
         fusion=FusionConfig(fusion="naive", depth_detector="guided", tile=config.fusion.tile),
-        only_annotations=False,
     )
-    if detector is None:
-        detector = load_detector(config.detector, config.detector_config, config.person_class)
     scores: list[float] = []
     hits: list[bool] = []
     frames = 0
-    with tempfile.TemporaryDirectory(prefix="mcaptools-calibrate-") as work:
-        for i, log in enumerate(logs):
-            out = Path(work) / f"{i}.mcap"
-            frames += annotate_log(log, out, config, detector=detector).frames
-            channels = read_boxes(out, (TRUTH_SUFFIX, DETECTIONS)).channels
-            for camera, by_stamp in channels[TRUTH_SUFFIX].items():
-                found = channels[DETECTIONS].get(camera, {})
-                for stamp, truth in by_stamp.items():
-                    boxes = found.get(stamp, Boxes.empty())
-                    lidar_only = boxes.take(boxes.source == BoxSource.DEPTH)
-                    match = match_frame(lidar_only, truth, ignore=ignored(truth))
-                    for score, truth_of in zip(lidar_only.score, match.truth_of, strict=True):
-                        if truth_of != IGNORED:
-                            scores.append(float(score))
-                            hits.append(bool(truth_of >= 0))
-            out.unlink()
-            if progress is not None:
-                progress(log)
+    for out, n in annotated(logs, config, detector, progress):
+        frames += n
+        channels = read_boxes(out, (TRUTH_SUFFIX, DETECTIONS)).channels
+        for camera, by_stamp in channels[TRUTH_SUFFIX].items():
+            found = channels[DETECTIONS].get(camera, {})
+            for stamp, truth in by_stamp.items():
+                boxes = found.get(stamp, Boxes.empty())
+                lidar_only = boxes.take(boxes.source == BoxSource.DEPTH)
+                match = match_frame(lidar_only, truth, ignore=ignored(truth))
+                for score, truth_of in zip(lidar_only.score, match.truth_of, strict=True):
+                    if truth_of != IGNORED:
+                        scores.append(float(score))
+                        hits.append(bool(truth_of >= 0))
     gate = config.guided.lidar_min_score
     return fit_calibration(
         np.asarray(scores),

@@ -202,8 +202,11 @@ class _Run:
             depth_detector=resolved_depth_detector(config.fusion.depth_detector, config.detector),
         )
         """The fusion config with `depth_detector` auto resolved for the run's detector."""
-        self.lidar_calibration = lidar_calibration(config.guided.lidar_calibration)
-        """The DEPTH boxes' shape-score calibration (guided detection)."""
+        guided = self.fusion.depth_detector == "guided"
+        self.lidar_calibration = (
+            lidar_calibration(config.guided.lidar_calibration) if guided else None
+        )
+        """The LiDAR-only DEPTH boxes' shape-score calibration (guided detection only)."""
         self.range_config: depth.RangeImageConfig | None = None
         self._clusters: tuple[tuple[str, int, int], list[Cluster], list[float]] | None = None
         """The last scan's clusters and shape scores (`scored_clusters`)."""

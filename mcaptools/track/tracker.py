@@ -206,7 +206,6 @@ class Track:
     """The sum of the frame scores of every update (for the track's mean score)."""
     score_floor: float = 0.0
     """Least score reported (`Tracker.confirm`: what the evidence that confirmed it is worth)."""
-    updates: int = 0
     seen_by: frozenset[BoxSource] = frozenset()
     """Sensors whose box updated the track in the current frame."""
 
@@ -294,7 +293,7 @@ class Tracker:
 
         self._count_hits_and_misses()
         self._prune()
-        return self._report()
+        return self.report()
 
     # --- the steps ---
 
@@ -359,7 +358,6 @@ class Tracker:
             t.misses = 0
             t.hits += 1
             t.score_sum += t.score
-            t.updates += 1
             t.rgb_hits += BoxSource.RGB in t.seen_by
             t.depth_hits += BoxSource.DEPTH in t.seen_by
             hits = t.hits >= cfg.min_hits or t.born_confirmed
@@ -381,7 +379,7 @@ class Tracker:
         weakly now ranks with its history, and a lone weak box does not rise. LAMR of the
         tracks (the data of `TrackerConfig.report_detection_box`): YOLOv8 47.9% -> 46.9%,
         SSDLite 79.5% -> 79.1%; with `confirm_score` 0.5, 47.1% -> 46.1% and 78.0% -> 77.6%."""
-        mean = t.score_sum / t.updates if t.updates else t.score
+        mean = t.score_sum / t.hits if t.hits else t.score
         return max(t.score, mean, t.score_floor)
 
     def depth_only(self) -> dict[int, FloatArray]:
@@ -406,11 +404,8 @@ class Tracker:
         raise UsageError(f"tracker: cannot confirm track {track_id}, which is not live")
 
     def report(self) -> Boxes:
-        """The confirmed tracks of the latest frame, as `update` returned them (with the
+        """The confirmed tracks of the latest frame, as `update` returns them (with the
         tracks `confirm`ed since)."""
-        return self._report()
-
-    def _report(self) -> Boxes:
         limit = self.config.max_reported_misses
         shown = [t for t in self._tracks if t.confirmed and (limit is None or t.misses <= limit)]
 
