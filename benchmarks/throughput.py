@@ -1,6 +1,14 @@
-"""Throughput and memory of ped-annotate (depth only) against a bare MCAP copy loop.
+"""Throughput and memory of ped-annotate: the whole pipeline per engine, and depth-only I/O
+against a bare MCAP copy loop.
 
-    python benchmarks/throughput.py [--kitti DIR] [--repeat 3] [--long 10]
+    python benchmarks/throughput.py [--kitti DIR] [--repeat 3] [--long 10] [--what all|pipeline|io]
+
+Pipeline (`--what pipeline`): the KITTI raw drive played 4 times (80 frames, 1242x375 PNG +
+HDL-64E) through the default pipeline (`--depth-detector auto` = guided, Kalman fusion) and
+camera-only (`--fusion rgb`), on each engine (torch, onnxruntime), each run in a fresh process,
+start-up excluded (imports, detector load and one warm-up call happen before the clock starts);
+then the default on onnxruntime again beside one busy CPU-bound process (a Python loop), as a
+laptop user running anything else has it. Runs alternate; figures are medians.
 
 Converts the KITTI raw drive in ../shared/data (20 frames, 1242x375 PNG + HDL-64E scans) to
 MCAP, then runs, side by side in one run, each in a fresh process (peak RSS = that process's VmHWM):
@@ -15,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import subprocess
 import sys
@@ -68,11 +77,83 @@ print(json.dumps({"seconds": seconds, "cpu": time.process_time(), "peak_rss": rs
 """
 
 
-def run(code: str, src: Path, dst: Path) -> dict[str, float]:
+PIPELINE = r"""
+import json, sys, time
+from pathlib import Path
+import numpy as np
+from mcaptools.detect import DetectorConfig
+from mcaptools.detect.loader import load_detector
+from mcaptools.fuse import FusionConfig
+from mcaptools.pipeline import PipelineConfig, annotate_log
+src, dst, engine, fusion = sys.argv[1:5]
+config = PipelineConfig(detector_config=DetectorConfig(engine=engine),
+                        fusion=FusionConfig(fusion=fusion))
+detector = load_detector(config.detector, config.detector_config)
+detector.detect([np.zeros((375, 375, 3), np.uint8)] * 6)  # warm-up, outside the clock
+start, cpu = time.perf_counter(), time.process_time()
+report = annotate_log(Path(src), Path(dst), config, detector=detector)
+seconds = time.perf_counter() - start
+rss = next(int(line.split()[1]) * 1024 for line in open("/proc/self/status")
+           if line.startswith("VmHWM:"))
+print(json.dumps({"seconds": seconds, "cpu": time.process_time() - cpu, "peak_rss": rss,
+                  "frames": report.frames, "stages": report.stage_s,
+                  "torch": "torch" in sys.modules}))
+"""
+BUSY = "while True: pass"
+"""One CPU-bound process beside the pipeline."""
+PIPELINE_RUNS = (
+    ("default (guided, kalman)", "torch", "kalman", False),
+    ("default (guided, kalman)", "onnxruntime", "kalman", False),
+    ("camera-only (--fusion rgb)", "torch", "rgb", False),
+    ("camera-only (--fusion rgb)", "onnxruntime", "rgb", False),
+    ("default (guided, kalman)", "onnxruntime", "kalman", True),
+)
+
+
+def run(code: str, src: Path, dst: Path, *args: str) -> dict[str, float]:
     out = subprocess.run(
-        [sys.executable, "-c", code, str(src), str(dst)], check=True, capture_output=True, text=True
+        [sys.executable, "-c", code, str(src), str(dst), *args],
+        check=True,
+        capture_output=True,
+        text=True,
     )
     return json.loads(out.stdout.strip().splitlines()[-1])  # type: ignore[no-any-return]
+
+
+def beside_busy(code: str, src: Path, dst: Path, *args: str) -> dict[str, float]:
+    """`run` while one busy process spins beside it."""
+    busy = subprocess.Popen([sys.executable, "-c", BUSY])
+    try:
+        time.sleep(0.5)
+        return run(code, src, dst, *args)
+    finally:
+        busy.kill()
+        busy.wait()
+
+
+def measure_pipeline(src: Path, work: Path, repeat: int) -> None:
+    """The pipeline table: frames/s per engine, alone and beside a busy process."""
+    results: dict[int, list[dict[str, float]]] = {i: [] for i in range(len(PIPELINE_RUNS))}
+    for _ in range(repeat):  # alternating, so drift on a shared VM hits every row alike
+        for i, (_, engine, fusion, busy) in enumerate(PIPELINE_RUNS):
+            measure_one = beside_busy if busy else run
+            results[i].append(measure_one(PIPELINE, src, work / "p.mcap", engine, fusion))
+    print(
+        "\n| run | engine | beside a busy process | frames | frames/s (median) | runs | "
+        "CPU s | peak RSS MB | torch imported |"
+    )
+    print("|---|---|---|---:|---:|---|---:|---:|---|")
+    for i, (label, engine, _, busy) in enumerate(PIPELINE_RUNS):
+        runs = results[i]
+        frames = int(runs[0]["frames"])
+        fps = [frames / r["seconds"] for r in runs]
+        print(
+            f"| {label} | {engine} | {'yes' if busy else 'no'} | {frames} | {median(fps):.2f} | "
+            f"{', '.join(f'{f:.2f}' for f in fps)} | {median(r['cpu'] for r in runs):.1f} | "
+            f"{max(r['peak_rss'] for r in runs) / 1e6:.0f} | {bool(runs[0]['torch'])} |"
+        )
+    stages = results[1][0]["stages"]
+    print(f"\nstages of the default on onnxruntime (seconds, first run): {json.dumps(stages)}")
 
 
 def repeat_log(src: Path, dst: Path, times: int) -> None:
@@ -150,11 +231,23 @@ def measure(label: str, src: Path, work: Path, repeat: int) -> list[dict[str, ob
     return rows
 
 
+def cpu_model() -> str:
+    """The CPU's model name (lscpu's), which BENCHMARKS.md gives beside every figure."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "?"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--kitti", type=Path, default=KITTI_RAW)
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--long", type=int, default=10)
+    parser.add_argument("--what", choices=("all", "pipeline", "io"), default="all")
     args = parser.parse_args()
     if not args.kitti.exists():
         sys.exit(f"KITTI raw data not found at {args.kitti}")
@@ -170,6 +263,16 @@ def main() -> None:
             f"{one.stat().st_size / 1e6:.1f} MB",
             file=sys.stderr,
         )
+        print(
+            f"\nMachine: {cpu_model()}, {os.cpu_count()} cores, Python "
+            f"{platform.python_version()}, {time.strftime('%Y-%m-%d')}"
+        )
+        if args.what in ("all", "pipeline"):
+            four = work / "kitti_raw_x4.mcap"
+            repeat_log(one, four, 4)
+            measure_pipeline(four, work, args.repeat)
+        if args.what == "pipeline":
+            return
         longer = work / f"kitti_raw_x{args.long}.mcap"
         repeat_log(one, longer, args.long)
         rows = measure("KITTI raw 1x", one, work, args.repeat)
@@ -180,11 +283,7 @@ def main() -> None:
         }
 
     print(
-        f"\nMachine: {platform.machine()}, {platform.processor() or '?'}, "
-        f"Python {platform.python_version()}, {time.strftime('%Y-%m-%d')}\n"
-    )
-    print(
-        "| log | run | frames | seconds | frames/s | MB/s (input) | x bare copy | CPU s "
+        "\n| log | run | frames | seconds | frames/s | MB/s (input) | x bare copy | CPU s "
         "(incl. imports) | peak RSS MB |"
     )
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|")

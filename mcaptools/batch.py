@@ -273,7 +273,7 @@ def _limit_threads(threads: int, config: PipelineConfig) -> None:
 
     cv2.setNumThreads(threads)
     if config.detects:
-        from mcaptools.detect.device import limit_threads
+        from mcaptools.detect.runtime import limit_threads
 
         limit_threads(threads)
 

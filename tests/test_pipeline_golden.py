@@ -21,7 +21,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-import torch
 
 from mcaptools.convert.mot import convert_mot
 from mcaptools.detect import Detector, DetectorConfig
@@ -31,7 +30,7 @@ from mcaptools.detect.ssdlite import SSDLiteDetector
 from mcaptools.fuse import FusionConfig
 from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.track.flow import BoxFlow
-from mcaptools.types import BoxSource, FloatArray, UInt8Array
+from mcaptools.types import BoxSource, Float32Array, FloatArray, UInt8Array
 from tests.conftest import SAMPLE_LOGS, shared_data
 from tests.support.digest import compare_pipeline_outputs, pipeline_outputs
 from tests.support.golden import GOLDEN_DIR, check_golden, compare_with_golden, regenerating
@@ -104,13 +103,13 @@ class _Jittered(SSDLiteDetector):
         super().__init__(DetectorConfig(device="cpu"))
         self.rng = rng
 
-    def raw(self, images: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    def raw(self, images: Any) -> tuple[Float32Array, Float32Array]:
         boxes, scores = super().raw(images)
-        box_noise = self.rng.uniform(-RAW_BOX_JITTER, RAW_BOX_JITTER, tuple(boxes.shape))
-        score_noise = self.rng.uniform(-RAW_SCORE_JITTER, RAW_SCORE_JITTER, tuple(scores.shape))
+        box_noise = self.rng.uniform(-RAW_BOX_JITTER, RAW_BOX_JITTER, boxes.shape)
+        score_noise = self.rng.uniform(-RAW_SCORE_JITTER, RAW_SCORE_JITTER, scores.shape)
         return (
-            boxes + torch.from_numpy(box_noise).to(boxes.dtype),
-            scores * (1 + torch.from_numpy(score_noise).to(scores.dtype)),
+            (boxes + box_noise).astype(np.float32),
+            (scores * (1 + score_noise)).astype(np.float32),
         )
 
 

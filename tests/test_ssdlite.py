@@ -27,7 +27,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mcaptools.boxes import iou_matrix
-from mcaptools.detect import DetectorConfig, ssdlite
+from mcaptools.detect import DetectorConfig, ssdlite, ssdlite_torch
 from mcaptools.errors import UsageError
 from mcaptools.types import Boxes, UInt8Array
 from tests.conftest import REPO, shared_data
@@ -46,9 +46,11 @@ WHEEL = Path(
 )
 
 
-@pytest.fixture(scope="module")
-def detector() -> ssdlite.SSDLiteDetector:
-    return ssdlite.SSDLiteDetector(DetectorConfig(min_score=MIN_SCORE, device="cpu"))
+@pytest.fixture(scope="module", params=["onnxruntime", "torch"])
+def detector(request: pytest.FixtureRequest) -> ssdlite.SSDLiteDetector:
+    """The bundled detector on each engine: both must reproduce the graph."""
+    config = DetectorConfig(min_score=MIN_SCORE, device="cpu", engine=request.param)
+    return ssdlite.SSDLiteDetector(config)
 
 
 def read_rgb(rel: str) -> UInt8Array:
@@ -172,13 +174,14 @@ def encode(boxes: np.ndarray, anchors: np.ndarray) -> np.ndarray:
 
 
 def test_decode_known_encodings() -> None:
-    anchors = torch.tensor([[0.2, 0.3, 0.4, 0.7]])
+    anchors = np.array([[0.2, 0.3, 0.4, 0.7]], np.float32)
     # Zero encodes the anchor itself; ty = 10 * 0.5 moves the centre half an anchor height
     # down; th = 5 * ln 2 doubles the height about the centre.
-    codes = torch.tensor(
-        [[0.0, 0.0, 0.0, 0.0], [5.0, 0.0, 0.0, 0.0], [0.0, 0.0, 5 * math.log(2), 0.0]]
+    codes = np.array(
+        [[0.0, 0.0, 0.0, 0.0], [5.0, 0.0, 0.0, 0.0], [0.0, 0.0, 5 * math.log(2), 0.0]],
+        np.float32,
     )
-    out = ssdlite.decode(codes, anchors).numpy()
+    out = ssdlite.decode(codes, anchors)
     np.testing.assert_allclose(out[0], [0.2, 0.3, 0.4, 0.7], atol=1e-6)
     np.testing.assert_allclose(out[1], [0.3, 0.3, 0.5, 0.7], atol=1e-6)
     np.testing.assert_allclose(out[2], [0.1, 0.3, 0.5, 0.7], atol=1e-6)
@@ -197,17 +200,15 @@ def test_decode_inverts_encode(boxes: list[tuple[float, ...]], anchor: int) -> N
     )
     target = np.array(boxes)
     codes = encode(target, anchors)
-    out = ssdlite.decode(
-        torch.tensor(codes, dtype=torch.float32), torch.tensor(anchors, dtype=torch.float32)
-    )
-    np.testing.assert_allclose(out.numpy(), target, atol=2e-5)
+    out = ssdlite.decode(codes.astype(np.float32), anchors.astype(np.float32))
+    np.testing.assert_allclose(out, target, atol=2e-5)
 
 
 @settings(max_examples=100, deadline=None)
 @given(boxes=st.lists(box_st, min_size=1, max_size=8))
 def test_tf_iou_matches_the_project_iou(boxes: list[tuple[float, ...]]) -> None:
     yx = np.array(boxes, np.float32)
-    ours = ssdlite.pairwise_iou(torch.from_numpy(yx)).numpy()
+    ours = ssdlite.pairwise_iou(yx)
     xyxy = yx[:, [1, 0, 3, 2]].astype(np.float64)
     np.testing.assert_allclose(ours, iou_matrix(xyxy, xyxy), atol=1e-5)
 
@@ -222,16 +223,17 @@ def test_greedy_nms_lets_a_suppressed_box_suppress_nothing() -> None:
 def test_postprocess_applies_nms_clipping_and_the_score_floor(
     detector: ssdlite.SSDLiteDetector,
 ) -> None:
-    boxes = torch.tensor(
+    boxes = np.array(
         [
             [0.10, 0.10, 0.50, 0.30],  # kept
             [0.11, 0.10, 0.51, 0.30],  # IoU ~0.95 with the first: suppressed
             [0.60, -0.2, 0.90, 0.20],  # kept, clipped at x = 0
             [0.20, 1.10, 0.40, 1.30],  # outside the image after clipping: dropped
             [0.60, 0.60, 0.80, 0.80],  # below min_score
-        ]
+        ],
+        np.float32,
     )
-    scores = torch.tensor([0.9, 0.8, 0.7, 0.6, 0.2])
+    scores = np.array([0.9, 0.8, 0.7, 0.6, 0.2], np.float32)
     out = detector.postprocess(boxes, scores, width=200, height=100)
     np.testing.assert_allclose(out.xyxy, [[20, 10, 60, 50], [0, 60, 40, 90]], atol=1e-4)
     np.testing.assert_allclose(out.score, [0.9, 0.7], atol=1e-6)
@@ -261,7 +263,7 @@ def test_same_padding_of_the_stride_2_layers(size: int, expected: tuple[int, int
 def test_stride_2_conv_pads_like_tensorflow(size: int) -> None:
     """A kernel that reads only its top-left tap: output (i, j) is input (2i - top, 2j - left),
     so an even input (no padding before) starts at pixel 0, an odd one at the padding."""
-    conv = ssdlite.Conv(ssdlite.ConvSpec("probe", "conv", 1, 1, 3, 2, relu6=False))
+    conv = ssdlite_torch.Conv(ssdlite.ConvSpec("probe", "conv", 1, 1, 3, 2, relu6=False))
     assert conv.conv.bias is not None
     with torch.no_grad():
         conv.conv.weight.zero_()
@@ -281,14 +283,14 @@ def test_legacy_resize_samples_without_half_pixel_offset() -> None:
     the upper tap clamped to the last pixel."""
     image = np.zeros((2, 4, 3), np.uint8)
     image[:, :, 0] = [[0, 40, 80, 120], [200, 200, 200, 200]]
-    out = ssdlite.resize_like_graph(torch.from_numpy(image), 4).numpy()[..., 0]
+    out = ssdlite.resize_like_graph(image, 4)[..., 0]
     # Columns: 4 -> 4 is the identity; rows: 2 -> 4 samples rows 0, 0.5, 1, 1.5 (clamped to 1).
     np.testing.assert_allclose(out[0], [0, 40, 80, 120])
     np.testing.assert_allclose(out[1], [100, 120, 140, 160])
     np.testing.assert_allclose(out[2], [200, 200, 200, 200])
     np.testing.assert_allclose(out[3], [200, 200, 200, 200])
     ramp = np.tile(np.arange(600, dtype=np.float64) % 256, (2, 1)).astype(np.uint8)
-    down = ssdlite.resize_like_graph(torch.from_numpy(np.dstack([ramp] * 3)), 300).numpy()
+    down = ssdlite.resize_like_graph(np.dstack([ramp] * 3), 300)
     np.testing.assert_array_equal(down[0, :, 0], ramp[0, ::2])
 
 
@@ -304,7 +306,7 @@ def test_batch_equals_one_at_a_time(detector: ssdlite.SSDLiteDetector) -> None:
     for i, image in enumerate(images):
         single = detector.raw([image])
         for b, s in zip(batched, single, strict=True):
-            torch.testing.assert_close(b[i], s[0], atol=1e-4, rtol=1e-4)
+            np.testing.assert_allclose(b[i], s[0], atol=1e-4, rtol=1e-4)
 
 
 def test_boxes_lie_in_the_image(detector: ssdlite.SSDLiteDetector) -> None:
@@ -343,6 +345,19 @@ def test_weights_ship_small_with_their_license() -> None:
 
 def test_importing_the_detect_package_does_not_import_torch() -> None:
     code = "import sys, mcaptools.detect, mcaptools.pipeline; sys.exit('torch' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], cwd=REPO, check=False).returncode == 0
+
+
+def test_detecting_on_onnxruntime_does_not_import_torch() -> None:
+    """The default engine on CPU never pays torch's import (1-2 s, hundreds of MB)."""
+    code = (
+        "import sys, numpy as np\n"
+        "from mcaptools.detect import DetectorConfig\n"
+        "from mcaptools.detect.loader import load_detector\n"
+        "d = load_detector('ssdlite', DetectorConfig(device='auto'))\n"
+        "d.detect([np.zeros((375, 1242, 3), np.uint8)])\n"
+        "sys.exit('torch' in sys.modules)"
+    )
     assert subprocess.run([sys.executable, "-c", code], cwd=REPO, check=False).returncode == 0
 
 

@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 import torch
 
-from mcaptools.detect import DetectorConfig
+from mcaptools.detect import DetectorConfig, runtime
 from mcaptools.detect.calibration import CalibratedDetector
 from mcaptools.detect.loader import load_detector
 from mcaptools.detect.yolo import (
@@ -33,7 +33,6 @@ from mcaptools.detect.yolo import (
     YoloDetector,
     letterbox,
     letterbox_geometry,
-    onnx_providers,
     output_layout,
     parse_names,
     parse_size,
@@ -552,7 +551,7 @@ def test_bad_detector_files(tmp_path: Path, make: Callable[[Path], Path], messag
 
 def test_onnx_without_onnxruntime(models: dict[str, Path], monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(sys.modules, "onnxruntime", None)  # import now raises ImportError
-    with pytest.raises(UsageError, match=r"v5\.onnx: .*onnxruntime.*mcaptools\[onnx\]"):
+    with pytest.raises(UsageError, match=r"v5\.onnx: needs onnxruntime.*pip install onnxruntime"):
         load_detector(str(models["onnx_v5"]), DetectorConfig(device="cpu"))
 
 
@@ -577,12 +576,12 @@ def test_person_class_is_for_yolo_only() -> None:
 def test_onnx_providers_follow_the_device(
     monkeypatch: pytest.MonkeyPatch, device: str, available: list[str], expected: object
 ) -> None:
-    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(runtime, "cuda_available", lambda: True)
     if expected is UsageError:
         with pytest.raises(UsageError, match=r"m\.onnx: --device cuda.*onnxruntime-gpu"):
-            onnx_providers(device, available, Path("m.onnx"))
+            runtime.onnx_providers(device, available, "m.onnx")
     else:
-        assert onnx_providers(device, available, Path("m.onnx")) == expected
+        assert runtime.onnx_providers(device, available, "m.onnx") == expected
 
 
 # --- a real model, when this machine has one ------------------------------------------------

@@ -32,6 +32,12 @@ class Device(str, Enum):
     cuda = "cuda"
 
 
+class EngineChoice(str, Enum):
+    auto = "auto"
+    torch = "torch"
+    onnxruntime = "onnxruntime"
+
+
 class FusionChoice(str, Enum):
     rgb = "rgb"
     naive = "naive"
@@ -57,11 +63,19 @@ DetectorOpt = Annotated[
         metavar="NAME|PATH",
         help="ssdlite: the bundled SSDLite-MobileNetV2 person detector; none: no detection "
         "(depth images only); or a path to your own weights: YOLOv5 TorchScript (.torchscript) "
-        "or YOLOv5/YOLOv8 ONNX (.onnx, needs the onnx extra: pip install 'mcaptools[onnx]').",
+        "or YOLOv5/YOLOv8 ONNX (.onnx, on onnxruntime).",
     ),
 ]
 DeviceOpt = Annotated[
     Device, typer.Option(help="Where the detector runs: auto (CUDA when available), cpu, cuda.")
+]
+EngineOpt = Annotated[
+    EngineChoice,
+    typer.Option(
+        help="What runs the bundled detector: onnxruntime (FP32, the same boxes as torch, "
+        "~2x faster on CPU), torch, or auto (onnxruntime on CPU, torch on CUDA). A model file "
+        "of your own runs on what its format needs (.onnx: onnxruntime, TorchScript: torch)."
+    ),
 ]
 MinScoreOpt = Annotated[
     float,
@@ -213,6 +227,7 @@ def pipeline_config(
     only_annotations: OnlyAnnotationsOpt = False,
     detector: DetectorOpt = "ssdlite",
     device: DeviceOpt = Device.auto,
+    engine: EngineOpt = EngineChoice.auto,
     min_score: MinScoreOpt = 0.3,
     score_calibration: ScoreCalibrationOpt = "auto",
     person_class: PersonClassOpt = None,
@@ -230,7 +245,10 @@ def pipeline_config(
     return PipelineConfig(
         detector=detector,
         detector_config=DetectorConfig(
-            min_score=min_score, device=device.value, calibration=score_calibration
+            min_score=min_score,
+            device=device.value,
+            calibration=score_calibration,
+            engine=engine.value,
         ),
         person_class=person_class,
         fusion=FusionConfig(

@@ -16,6 +16,8 @@ from mcaptools.cli.options import (
     DetectorOpt,
     Device,
     DeviceOpt,
+    EngineChoice,
+    EngineOpt,
     MinScoreOpt,
     PersonClassOpt,
     ScoreCalibrationOpt,
@@ -160,6 +162,7 @@ def detect(
     tile: TileOpt = "auto",
     min_score: MinScoreOpt = 0.3,
     device: DeviceOpt = Device.auto,
+    engine: EngineOpt = EngineChoice.auto,
     person_class: PersonClassOpt = None,
     score_calibration: ScoreCalibrationOpt = "auto",
     as_json: Annotated[
@@ -176,7 +179,9 @@ def detect(
     from mcaptools.detect import DetectorConfig
     from mcaptools.detect.images import detect_image_files
 
-    config = DetectorConfig(min_score=min_score, device=device.value, calibration=score_calibration)
+    config = DetectorConfig(
+        min_score=min_score, device=device.value, calibration=score_calibration, engine=engine.value
+    )
     found = guarded(
         lambda: detect_image_files(images, detector, config, tile_config(tile), person_class)
     )
@@ -207,6 +212,7 @@ def calibrate(
     tile: TileOpt = "auto",
     min_score: MinScoreOpt = 0.3,
     device: DeviceOpt = Device.auto,
+    engine: EngineOpt = EngineChoice.auto,
     person_class: PersonClassOpt = None,
 ) -> None:
     from mcaptools.calibrate import calibrate_detector
@@ -217,7 +223,9 @@ def calibrate(
 
     config = PipelineConfig(
         detector=detector,
-        detector_config=DetectorConfig(min_score=min_score, device=device.value),
+        detector_config=DetectorConfig(
+            min_score=min_score, device=device.value, engine=engine.value
+        ),
         person_class=person_class,
         fusion=FusionConfig(tile=tile_config(tile)),
     )

@@ -1,4 +1,5 @@
-"""Pedestrian detectors. Only this package imports torch or onnxruntime, and only lazily.
+"""Pedestrian detectors. Only this package imports torch or onnxruntime, and only lazily
+(`runtime.py`: which engine, device and threads).
 
 A `Detector` takes RGB images of any sizes and returns, per image, `Boxes` in that image's
 pixels (score in [0, 1], source UNKNOWN: the caller knows which sensor an image came from).
@@ -23,12 +24,15 @@ class DetectorConfig:
     the detector's own NMS overlap. `device`: auto (CUDA when available), cpu or cuda.
     `calibration`: how raw scores become calibrated ones (`detect/calibration.py`): auto (the
     bundled detector's own; for a model file, `MODEL.calibration.json` beside it, else raw),
-    none (raw scores), or the path of a calibration file."""
+    none (raw scores), or the path of a calibration file. `engine`: what runs the bundled
+    detector (`detect/runtime.py`): auto (onnxruntime on CPU, torch on CUDA), torch or
+    onnxruntime; a model file runs on the engine its format needs."""
 
     min_score: float = 0.3
     nms_iou: float = 0.6
     device: str = "auto"
     calibration: str = "auto"
+    engine: str = "auto"
 
 
 class Detector(Protocol):

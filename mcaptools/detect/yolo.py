@@ -18,7 +18,6 @@ torch and onnxruntime are imported inside the loaders only.
 from __future__ import annotations
 
 import ast
-import importlib
 import itertools
 import json
 import math
@@ -34,7 +33,7 @@ import numpy.typing as npt
 
 from mcaptools.boxes import areas, clip_to_image, nms
 from mcaptools.detect import DetectorConfig
-from mcaptools.detect.device import resolve_device
+from mcaptools.detect.runtime import onnx_session, torch_device
 from mcaptools.errors import UsageError
 from mcaptools.types import Boxes, FloatArray, UInt8Array
 
@@ -57,8 +56,6 @@ MAX_NAMES_LISTED = 30
 """Class names shown in an error message before it says how many more there are."""
 TORCHSCRIPT_CONFIG = "config.txt"
 """The extra file in which YOLOv5 (and Ultralytics) TorchScript exports keep their metadata."""
-ONNX_ERRORS = ("Fail", "InvalidArgument", "InvalidGraph", "InvalidProtobuf", "NoSuchFile")
-"""onnxruntime's exceptions for a model it cannot load (they derive from Exception only)."""
 
 
 # --- letterbox geometry ---------------------------------------------------------------------
@@ -392,7 +389,7 @@ def load_torchscript_yolo(
     """A YOLO TorchScript export (`export.py --include torchscript`) as a detector."""
     import torch
 
-    device = resolve_device(config.device)
+    device = torch_device(config.device)
     extra: dict[str, Any] = {TORCHSCRIPT_CONFIG: ""}
     try:
         module = torch.jit.load(  # type: ignore[no-untyped-call]
@@ -456,48 +453,16 @@ class OnnxRunner:
 def load_onnx_yolo(
     path: Path, config: DetectorConfig, person_class: int | None = None
 ) -> YoloDetector:
-    """A YOLOv5 or YOLOv8 ONNX export as a detector, on onnxruntime (the `onnx` extra)."""
-    ort = _import_onnxruntime(path)
-    providers = onnx_providers(config.device, ort.get_available_providers(), path)
-    errors = tuple(getattr(ort.capi.onnxruntime_pybind11_state, name) for name in ONNX_ERRORS)
-    try:
-        session = ort.InferenceSession(str(path), providers=providers)
-    except errors as err:
-        raise UsageError(
-            f"{path}: onnxruntime cannot load it ({str(err).splitlines()[0][:160]}); "
-            "give a YOLOv5 or YOLOv8 ONNX export"
-        ) from err
+    """A YOLOv5 or YOLOv8 ONNX export as a detector, on onnxruntime (`runtime.onnx_session`:
+    the same threads and options as the bundled detector's)."""
+    session, errors = onnx_session(
+        path, config.device, str(path), "; give a YOLOv5 or YOLOv8 ONNX export"
+    )
     shape = session.get_inputs()[0].shape
     fixed = (shape[3], shape[2]) if len(shape) == 4 and _all_ints(shape[2:]) else None
     metadata = dict(session.get_modelmeta().custom_metadata_map)
     info = model_info(metadata, fixed, str(path))
     return YoloDetector(path, OnnxRunner(session, errors, str(path)), info, person_class, config)
-
-
-def onnx_providers(device: str, available: Sequence[str], path: Path) -> list[str]:
-    """onnxruntime providers for `--device`: CUDA when the device is cuda and onnxruntime has
-    it, else CPU."""
-    if resolve_device(device).type != "cuda":
-        return ["CPUExecutionProvider"]
-    if "CUDAExecutionProvider" in available:
-        return ["CUDAExecutionProvider", "CPUExecutionProvider"]
-    if device == "cuda":
-        raise UsageError(
-            f"{path}: --device cuda, but this onnxruntime has no CUDA provider (it has "
-            f"{', '.join(available)}); install onnxruntime-gpu or use --device cpu"
-        )
-    return ["CPUExecutionProvider"]
-
-
-def _import_onnxruntime(path: Path) -> Any:
-    """onnxruntime, imported by name: it ships no type hints, so it is used as Any."""
-    try:
-        return importlib.import_module("onnxruntime")
-    except ImportError as err:
-        raise UsageError(
-            f"{path}: ONNX models run on onnxruntime, which is not installed; "
-            "pip install 'mcaptools[onnx]' (or onnxruntime-gpu for CUDA)"
-        ) from err
 
 
 def _all_ints(dims: Sequence[object]) -> bool:
