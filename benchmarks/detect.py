@@ -1,10 +1,12 @@
 """Detection measurements behind the defaults of the detection stage, side by side in one run.
 
     python benchmarks/detect.py [--sim-frames 30] [--skip-mot] [--skip-fusion]
+        [--engines onnxruntime,torch] [--tilings none,auto,300,450,600,750]
 
 1. Tiling (recall against time), RGB only, on real frames with truth: the MOT17-mini sequences
-   (1920x1080 and 640x480, 814 pedestrian boxes), the nuScenes frame's six cameras and the
-   KITTI object frames: --tile none | auto | 540.
+   (1920x1080 and 640x480, 814 pedestrian boxes): --tile none | auto | PIXELS, on each engine
+   (the same detections are expected of both; the largest score difference between their
+   matched boxes is printed).
 2. The depth branch and the stacking, through the whole pipeline (`annotate_log`) on converted
    logs with truth: KITTI object, nuScenes, and simulated day and night logs: --fusion rgb,
    naive with the image depth branch (vertical and batch stacking), naive with the geometric
@@ -18,7 +20,6 @@ truth boxes are ignored (a detection on them is neither a TP nor a FP). Matches 
 from __future__ import annotations
 
 import argparse
-import platform
 import sys
 import tempfile
 import time
@@ -28,6 +29,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from machine import machine_line
 
 from mcaptools.detect import DetectorConfig
 from mcaptools.detect.loader import load_detector
@@ -83,20 +85,54 @@ def mot_frames() -> Iterator[tuple[str, np.ndarray, Boxes, np.ndarray]]:
             yield seq.name, rgb, truth, ~evaluated | ignored(truth)
 
 
-def tiling_rows(detector_spec: str) -> list[Row]:
-    detector = load_detector(detector_spec, DetectorConfig(min_score=0.3, device="cpu"))
+def tiling_rows(
+    detector_spec: str, engine: str, tilings: list[str], found: dict[tuple[str, int], Boxes]
+) -> list[Row]:
+    """Rows per tiling on one engine; every frame's boxes go into `found` (keyed by tiling
+    and engine-independent frame index) for the comparison between engines."""
+    config = DetectorConfig(min_score=0.3, device="cpu", engine=engine)
+    detector = load_detector(detector_spec, config)
     frames = list(mot_frames())
     rows = []
-    for name, tiles in TILINGS.items():
+    for name in tilings:
+        tiles = TILINGS[name]
         detect_tiled(detector, [frames[0][1]], tiles)  # warm up
         matches: list[FrameMatch] = []
         start = time.perf_counter()
-        for _, rgb, truth, ignore in frames:
+        for i, (_, rgb, truth, ignore) in enumerate(frames):
             (boxes,) = detect_tiled(detector, [rgb], tiles)
             matches.append(match_frame(boxes, truth, ignore=ignore))
+            found[(f"{name} {engine}", i)] = boxes
         seconds = (time.perf_counter() - start) / len(frames)
-        rows.append(Row("MOT17-mini (5 seq.)", f"RGB, --tile {name}", count(matches), seconds))
+        variant = f"RGB, --tile {name}, --engine {engine}"
+        rows.append(Row("MOT17-mini (5 seq.)", variant, count(matches), seconds))
     return rows
+
+
+def engine_differences(found: dict[tuple[str, int], Boxes], engines: list[str]) -> list[str]:
+    """Per tiling, whether the engines found as many boxes in every frame, and the largest
+    score and coordinate differences between their boxes (both lists sorted by score)."""
+    lines = []
+    tilings = sorted({key.rsplit(" ", 1)[0] for key, _ in found})
+    for tiling in tilings:
+        first, *others = engines
+        for other in others:
+            frames = sorted(i for key, i in found if key == f"{tiling} {first}")
+            same_count, score_diff, box_diff = True, 0.0, 0.0
+            for i in frames:
+                a, b = found[(f"{tiling} {first}", i)], found[(f"{tiling} {other}", i)]
+                if len(a) != len(b):
+                    same_count = False
+                    continue
+                if len(a):
+                    score_diff = max(score_diff, float(np.abs(a.score - b.score).max()))
+                    box_diff = max(box_diff, float(np.abs(a.xyxy - b.xyxy).max()))
+            lines.append(
+                f"--tile {tiling}: {first} vs {other}: same box count in every frame: "
+                f"{same_count}; largest score difference {score_diff:.1e}, largest coordinate "
+                f"difference {box_diff:.1e} px"
+            )
+    return lines
 
 
 # --- 2. fusion through the pipeline on converted logs ---------------------------------------
@@ -202,17 +238,20 @@ def main() -> None:
     parser.add_argument("--sim-frames", type=int, default=30)
     parser.add_argument("--skip-mot", action="store_true")
     parser.add_argument("--skip-fusion", action="store_true")
+    parser.add_argument("--engines", default="onnxruntime,torch")
+    parser.add_argument("--tilings", default=",".join(TILINGS))
     args = parser.parse_args()
     if not DATA.exists():
         sys.exit(f"real data not found at {DATA}")
-    print(
-        f"Machine: {platform.machine()}, {platform.python_version()}, "
-        f"{time.strftime('%Y-%m-%d')}, detector {args.detector}, CPU\n"
-    )
+    print(f"{machine_line()}, detector {args.detector}, CPU\n")
     if not args.skip_mot:
         print("Tiling, RGB only:\n\n" + HEADER)
-        for row in tiling_rows(args.detector):
-            print(row.markdown(), flush=True)
+        engines, tilings = args.engines.split(","), args.tilings.split(",")
+        found: dict[tuple[str, int], Boxes] = {}
+        for engine in engines:
+            for row in tiling_rows(args.detector, engine, tilings, found):
+                print(row.markdown(), flush=True)
+        print("\n" + "\n".join(engine_differences(found, engines)), flush=True)
     if not args.skip_fusion:
         with tempfile.TemporaryDirectory() as tmp:
             logs = converted_logs(Path(tmp), args.sim_frames)

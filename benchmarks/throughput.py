@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -231,17 +229,6 @@ def measure(label: str, src: Path, work: Path, repeat: int) -> list[dict[str, ob
     return rows
 
 
-def cpu_model() -> str:
-    """The CPU's model name (lscpu's), which BENCHMARKS.md gives beside every figure."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "?"
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--kitti", type=Path, default=KITTI_RAW)
@@ -263,10 +250,9 @@ def main() -> None:
             f"{one.stat().st_size / 1e6:.1f} MB",
             file=sys.stderr,
         )
-        print(
-            f"\nMachine: {cpu_model()}, {os.cpu_count()} cores, Python "
-            f"{platform.python_version()}, {time.strftime('%Y-%m-%d')}"
-        )
+        from machine import machine_line
+
+        print("\n" + machine_line())
         if args.what in ("all", "pipeline"):
             four = work / "kitti_raw_x4.mcap"
             repeat_log(one, four, 4)

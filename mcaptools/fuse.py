@@ -32,6 +32,7 @@ from mcaptools.detect.guided import (
     from_crop,
     fused_boxes,
     judge,
+    tiles_to_see,
 )
 from mcaptools.detect.loader import BUNDLED
 from mcaptools.detect.tiling import Tile, TileConfig, crop, from_tile, merge
@@ -168,12 +169,14 @@ def detect_guided(
     proposals: Boxes,
     config: FusionConfig,
     guided: GuidedConfig,
+    x_s: Float32Array | None = None,
 ) -> Judgement:
     """Guided detection of one frame from ONE detector call over the whole image, its tiles
-    and a crop around each proposal tall enough for the camera (`proposals`: the LiDAR's
-    boxes in camera pixels, scored by shape)."""
+    (those `GuidedConfig.tiles` keeps; `x_s` the frame's depth image) and a crop around each
+    proposal tall enough for the camera (`proposals`: the LiDAR's boxes in camera pixels,
+    scored by shape)."""
     h, w = rgb.shape[:2]
-    tiles = config.tile.tiles_for(w, h)
+    tiles = tiles_to_see(config.tile.tiles_for(w, h), proposals, x_s, guided.tiles)
     crops = crops_for(proposals, rgb, guided)
     images = [rgb, *(crop(rgb, t) for t in tiles), *(c.image for c in crops)]
     results = detector.detect(images)

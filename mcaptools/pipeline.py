@@ -308,7 +308,9 @@ class _Run:
             and view is not None
         ):
             proposals = self.proposals(scan, view)
-            judged = detect_guided(self.detector, frame.rgb, proposals, fusion, self.config.guided)
+            judged = detect_guided(
+                self.detector, frame.rgb, proposals, fusion, self.config.guided, x_s
+            )
             return guided_detections(calibrated(judged, self.lidar_calibration), x_s, fusion)
         else:
             (rgb,) = detect_tiled(self.detector, [frame.rgb], fusion.tile)

@@ -26,6 +26,7 @@ from mcaptools.detect.guided import (
     mean_luma,
     normalise_contrast,
     shape_score,
+    tiles_to_see,
     widened,
 )
 from mcaptools.errors import UsageError
@@ -342,3 +343,29 @@ def test_a_narrow_proposal_is_widened_to_a_person_s_width_at_its_range() -> None
         out.xyxy, [[90, 50, 120, 150], [200, 50, 260, 150], [595, 50, 640, 150]]
     )
     assert widened(boxes, 500.0, 640, 0.0) is boxes
+
+
+# --- which tiles the camera sees --------------------------------------------------------------
+
+TILES = [(0, 0, 375, 375), (289, 0, 664, 375), (578, 0, 953, 375), (867, 0, 1242, 375)]
+
+
+def test_tiles_to_see_keeps_the_tiles_a_proposal_overlaps() -> None:
+    proposal = Boxes.create([[600.0, 150.0, 640.0, 260.0]], [0.9])  # in tiles 1 and 2
+    assert tiles_to_see(TILES, proposal, None, "proposed") == TILES[1:3]
+    assert tiles_to_see(TILES, Boxes.empty(), None, "proposed") == []
+    assert tiles_to_see(TILES, Boxes.empty(), None, "all") == TILES
+
+
+def test_tiles_to_see_skips_tiles_without_lidar_returns_when_seen() -> None:
+    x_s = np.zeros((375, 1242), np.float32)
+    x_s[200, 100] = 12.0  # one return, in tile 0 only
+    proposal = Boxes.create([[1000.0, 150.0, 1040.0, 260.0]], [0.9])  # in tile 3
+    assert tiles_to_see(TILES, proposal, x_s, "seen") == [TILES[0], TILES[3]]
+    # no depth image: nothing says a tile is blind, so every tile is seen
+    assert tiles_to_see(TILES, Boxes.empty(), None, "seen") == TILES
+
+
+def test_guided_tiles_must_be_known() -> None:
+    with pytest.raises(UsageError, match=r"GuidedConfig\.tiles must be all, seen or proposed"):
+        GuidedConfig(tiles="some")  # type: ignore[arg-type]

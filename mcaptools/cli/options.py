@@ -38,6 +38,12 @@ class EngineChoice(str, Enum):
     onnxruntime = "onnxruntime"
 
 
+class GuidedTilesChoice(str, Enum):
+    all = "all"
+    seen = "seen"
+    proposed = "proposed"
+
+
 class FusionChoice(str, Enum):
     rgb = "rgb"
     naive = "naive"
@@ -112,6 +118,16 @@ TileOpt = Annotated[
         "does); auto: square overlapping tiles of the image's height for wide images (at most "
         "600 px for big images), plus the whole image, in one batched pass; PIXELS: tiles of "
         "that side.",
+    ),
+]
+
+GuidedTilesOpt = Annotated[
+    GuidedTilesChoice,
+    typer.Option(
+        help="With guided detection, which tiles the detector sees beside the whole image and "
+        "the proposals' crops: proposed (tiles a LiDAR proposal overlaps; measured as accurate "
+        "as all and ~1.6x faster on KITTI-size frames: BENCHMARKS.md), seen (tiles holding any "
+        "LiDAR return), all.",
     ),
 ]
 
@@ -235,9 +251,11 @@ def pipeline_config(
     fusion: FusionOpt = FusionChoice.kalman,
     stack: StackOpt = StackChoice.vertical,
     depth_detector: DepthDetectorOpt = DepthDetectorChoice.auto,
+    guided_tiles: GuidedTilesOpt = GuidedTilesChoice.proposed,
 ) -> PipelineConfig:
     """The pipeline's config from the options of the command line."""
     from mcaptools.detect import DetectorConfig
+    from mcaptools.detect.guided import GuidedConfig
     from mcaptools.fuse import FusionConfig
     from mcaptools.io.sync import SyncConfig
     from mcaptools.pipeline import PipelineConfig
@@ -257,6 +275,7 @@ def pipeline_config(
             depth_detector=depth_detector.value,
             tile=tile_config(tile),
         ),
+        guided=GuidedConfig(tiles=guided_tiles.value),
         cameras=tuple(camera or ()),
         lidar=lidar,
         sync=SyncConfig(max_skew_ns=round(max_skew_ms * NS_PER_MS)),

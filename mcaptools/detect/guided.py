@@ -51,9 +51,10 @@ from mcaptools.detect.calibration import ScoreCalibration
 from mcaptools.detect.geometric import Cluster, GeometricConfig, horizontal_basis, membership
 from mcaptools.detect.tiling import Tile
 from mcaptools.errors import UsageError
-from mcaptools.types import Boxes, BoxSource, FloatArray, UInt8Array
+from mcaptools.types import Boxes, BoxSource, Float32Array, FloatArray, UInt8Array
 
 Contrast = Literal["none", "clahe", "stretch"]
+TileChoice = Literal["all", "seen", "proposed"]
 CLAHE_CLIP = 3.0
 """CLAHE's clip limit on the crop's luma (OpenCV's default is 40, far too strong for 8x8
 tiles of a small crop; 2-4 is the usual range)."""
@@ -115,6 +116,12 @@ class GuidedConfig:
     profile_min_points: int = 4
     """Fewest points in each of the two bands to read a profile (a sparse cluster's profile
     membership is 1: the other memberships judge it)."""
+    tiles: TileChoice = "proposed"
+    """Which of the frame's tiles the camera sees beside the whole image and the crops: all;
+    seen (a tile with a LiDAR return in it or a proposal; tiles the LiDAR does not cover at
+    all are skipped); proposed (only tiles a proposal overlaps). Measured (BENCHMARKS.md,
+    issue 11): proposed as accurate as all on the paper-table logs and the samples (every
+    tile there holds LiDAR returns, so seen = all), 1.6 views a KITTI raw frame instead of 6."""
 
     def __post_init__(self) -> None:
         for name in ("crop_min_height_px", "crop_context"):
@@ -129,6 +136,10 @@ class GuidedConfig:
                 raise UsageError(
                     f"GuidedConfig.{name} must be in [0, 1], got {getattr(self, name)}"
                 )
+        if self.tiles not in ("all", "seen", "proposed"):
+            raise UsageError(
+                f"GuidedConfig.tiles must be all, seen or proposed, got {self.tiles!r}"
+            )
         if self.contrast not in ("none", "clahe", "stretch"):
             raise UsageError(
                 f"GuidedConfig.contrast must be none, clahe or stretch, got {self.contrast!r}"
@@ -419,3 +430,27 @@ def fused_boxes(judgement: Judgement) -> Boxes:
     return Boxes.concat(
         [rgb.with_columns(score=score, source=source, range_m=range_m), depth.take(alone)]
     )
+
+
+def tiles_to_see(
+    tiles: Sequence[Tile], proposals: Boxes, x_s: Float32Array | None, choice: TileChoice
+) -> list[Tile]:
+    """The tiles the camera is shown (`GuidedConfig.tiles`): all; those holding a LiDAR
+    return (x_s > 0) or overlapping a proposal (seen); those overlapping a proposal
+    (proposed)."""
+    if choice == "all":
+        return list(tiles)
+    kept = []
+    for tile in tiles:
+        x0, y0, x1, y1 = tile
+        boxes = proposals.xyxy
+        overlaps = bool(
+            len(boxes)
+            and (
+                (boxes[:, 0] < x1) & (boxes[:, 2] > x0) & (boxes[:, 1] < y1) & (boxes[:, 3] > y0)
+            ).any()
+        )
+        seen = choice == "seen" and x_s is not None and bool((x_s[y0:y1, x0:x1] > 0).any())
+        if overlaps or seen or (choice == "seen" and x_s is None):
+            kept.append(tile)
+    return kept

@@ -300,17 +300,23 @@ def legacy_resize_taps(size: int, out: int) -> tuple[IntArray, IntArray, Float32
 
 def resize_like_graph(image: UInt8Array, side: int) -> Float32Array:
     """(H, W, 3) uint8 -> (side, side, 3) float32, as the graph's Preprocessor resizes: along
-    x on the two source rows, then along y (each step a float32 subtract, multiply, add)."""
+    x on the two source rows, then along y (each step a float32 subtract, multiply, add).
+
+    Every source row is interpolated along x first (the same values TF computes for the rows
+    it uses), then the two rows of each output row are gathered: contiguous `take`s, ~6x
+    faster than gathering pixel by pixel."""
     y0, y1, wy = legacy_resize_taps(image.shape[0], side)
     x0, x1, wx = legacy_resize_taps(image.shape[1], side)
-    wx3 = wx[None, :, None]
-    rows = []
-    for y in (y0[:, None], y1[:, None]):
-        left, right = image[y, x0].astype(np.float32), image[y, x1].astype(np.float32)
-        rows.append(left + (right - left) * wx3)
-    top, bottom = rows
-    out: Float32Array = top + (bottom - top) * wy[:, None, None]
-    return out
+    left = np.take(image, x0, axis=1).astype(np.float32)
+    along_x = np.take(image, x1, axis=1).astype(np.float32)
+    along_x -= left
+    along_x *= wx[None, :, None]
+    along_x += left
+    top, bottom = np.take(along_x, y0, axis=0), np.take(along_x, y1, axis=0)
+    bottom -= top
+    bottom *= wy[:, None, None]
+    bottom += top
+    return bottom
 
 
 def sigmoid(x: Float32Array) -> Float32Array:
