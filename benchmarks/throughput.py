@@ -104,6 +104,7 @@ PIPELINE_RUNS = (
     ("default (guided, kalman)", "onnxruntime", "kalman", False),
     ("camera-only (--fusion rgb)", "torch", "rgb", False),
     ("camera-only (--fusion rgb)", "onnxruntime", "rgb", False),
+    ("default (guided, kalman)", "torch", "kalman", True),
     ("default (guided, kalman)", "onnxruntime", "kalman", True),
 )
 
@@ -150,7 +151,7 @@ def measure_pipeline(src: Path, work: Path, repeat: int) -> None:
             f"{', '.join(f'{f:.2f}' for f in fps)} | {median(r['cpu'] for r in runs):.1f} | "
             f"{max(r['peak_rss'] for r in runs) / 1e6:.0f} | {bool(runs[0]['torch'])} |"
         )
-    stages = results[1][0]["stages"]
+    stages = results[1][0]["stages"]  # the default on onnxruntime
     print(f"\nstages of the default on onnxruntime (seconds, first run): {json.dumps(stages)}")
 
 

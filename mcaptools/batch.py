@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 from mcaptools import interrupt
+from mcaptools.detect.runtime import limit_threads, usable_cores
 from mcaptools.errors import McapToolsError, OutputError, UsageError
 from mcaptools.io.record import METADATA_NAME, RESULT_NAME, read_run_records, run_record
 from mcaptools.pipeline import PipelineConfig, annotate_log
@@ -179,18 +180,11 @@ def up_to_date_result(job: Job, config: PipelineConfig) -> dict[str, str] | None
 
 def default_workers(config: PipelineConfig, jobs: int) -> int:
     """As many workers as cores, fewer when the memory available would not hold them."""
-    cores = _cores()
+    cores = usable_cores()
     per_worker = WORKER_MEMORY_DETECT if config.detects else WORKER_MEMORY_DEPTH
     available = _available_memory()
     by_memory = available // per_worker if available is not None else cores
     return max(1, min(cores, by_memory, jobs))
-
-
-def _cores() -> int:
-    """The cores this process may run on (its affinity, e.g. a container's share)."""
-    if hasattr(os, "sched_getaffinity"):
-        return len(os.sched_getaffinity(0))
-    return os.cpu_count() or 1
 
 
 def _available_memory() -> int | None:
@@ -268,13 +262,13 @@ class _Throttle:
 
 
 def _limit_threads(threads: int, config: PipelineConfig) -> None:
-    """Each worker uses its share of the cores (OpenCV, and torch when it detects)."""
+    """Each worker uses its share of the cores: W workers get usable_cores() // W threads
+    each (at least 1) for OpenCV and for the detector's engine (onnxruntime or torch), so W
+    workers never run more busy threads than the machine gives the batch."""
     import cv2
 
     cv2.setNumThreads(threads)
     if config.detects:
-        from mcaptools.detect.runtime import limit_threads
-
         limit_threads(threads)
 
 
@@ -377,7 +371,7 @@ def _run_local(
 ) -> None:
     """`count` worker processes, a log at a time each; a dead worker fails its log only."""
     context = multiprocessing.get_context("spawn")
-    threads = max(1, _cores() // count)
+    threads = max(1, usable_cores() // count)
     pending = list(reversed(todo))
     pool: list[_Worker] = []
     try:

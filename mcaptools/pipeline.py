@@ -49,9 +49,11 @@ from mcaptools.fuse import (
     resolved_depth_detector,
 )
 from mcaptools.io.atomic import atomic_output
-from mcaptools.io.read import LogReader, LogSurvey, RawMessage, ReorderConfig
+from mcaptools.io.decode import Decoded
+from mcaptools.io.read import LogReader, LogSurvey, RawMessage, ReorderConfig, StreamItem
 from mcaptools.io.sync import ScanMatcher, SyncConfig, SyncedPair
 from mcaptools.io.write import AnnotatedWriter, RunInfo
+from mcaptools.readahead import read_ahead
 from mcaptools.report import (
     CameraStats,
     RunReport,
@@ -77,6 +79,9 @@ from mcaptools.types import (
     LidarScan,
 )
 
+READ_AHEAD = 16
+"""Records read and decoded ahead of the frame being worked on (`mcaptools.readahead`): a
+few frames' messages of a log (an image, a scan, transforms)."""
 ProgressFn = Callable[[int, int], None]
 """progress(camera frames done, camera frames in the log)."""
 Frame = CameraFrame | ImageHeader
@@ -213,23 +218,35 @@ class _Run:
         for camera in sensors.cameras:
             report.cameras[camera] = CameraStats()
 
-    def route(self, message: RawMessage) -> list[SyncedPair[Frame]]:
-        """Decodes a message the run needs and feeds it to its stage; the camera frames it
-        resolves (paired with a scan, or known to have none)."""
+    def wanted(self, message: RawMessage) -> bool:
+        """Whether the run decodes this message (its cameras, LiDAR, calibrations, transforms)."""
         channel = self.reader.channel(message.channel_id)
         if channel is None:
-            return []
+            return False
         topic = channel.topic
-        wanted = (
+        return (
             topic in self.sensors.cameras
             or topic == self.sensors.lidar
             or topic in self.rig.calibration_topics
             or channel.kind == "transforms"
         )
-        if not wanted:
-            return self.matcher.advance(message.log_time_ns)
+
+    def decode(self, item: StreamItem) -> Decoded | ImageHeader | None:
+        """A record as the run reads it: decoded where the run wants it, else None (run in
+        the read-ahead thread: `_stream_through`)."""
+        if not isinstance(item, RawMessage) or not self.wanted(item):
+            return None
         with self.stages("decode"):
-            decoded = self.reader.decode_as(message, self.config.needs_pixels)
+            return self.reader.decode_as(item, self.config.needs_pixels)
+
+    def route(
+        self, message: RawMessage, decoded: Decoded | ImageHeader | None
+    ) -> list[SyncedPair[Frame]]:
+        """Feeds a message the run needs (`decoded`: what `decode` made of it) to its stage;
+        the camera frames it resolves (paired with a scan, or known to have none)."""
+        if not self.wanted(message):
+            return self.matcher.advance(message.log_time_ns)
+        topic = self.reader.channel(message.channel_id).topic  # type: ignore[union-attr]
         if isinstance(decoded, LidarScan):
             self.report.scans += 1
             self.write_range_image(decoded)
@@ -493,11 +510,12 @@ def _stream_through(run: _Run, progress: ProgressFn | None, total: int) -> None:
     """Every record of the input through the run: copied, routed, frames processed."""
     stages, writer = run.stages, run.writer
     done = 0
-    for item in stages.timed("read", run.reader.stream()):
+    records = stages.timed("read", run.reader.stream())
+    for item, decoded in read_ahead(records, run.decode, READ_AHEAD):
         interrupt.check()
         with stages("write"):
             writer.copy(item)
-        pairs = run.route(item) if isinstance(item, RawMessage) else []
+        pairs = run.route(item, decoded) if isinstance(item, RawMessage) else []
         for pair in pairs:
             run.process(pair)
         done += len(pairs)

@@ -289,6 +289,7 @@ def test_default_workers_fit_the_cores_and_the_free_memory(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2, 3}, raising=False)
+    monkeypatch.setattr("mcaptools.detect.runtime.cgroup_cpu_quota", lambda: None)
     monkeypatch.setattr("mcaptools.batch._available_memory", lambda: 64 << 30)
     assert default_workers(PipelineConfig(), jobs=100) == 4  # the cores
     assert default_workers(PipelineConfig(), jobs=3) == 3  # never more than the logs
