@@ -79,9 +79,10 @@ from mcaptools.types import (
     LidarScan,
 )
 
-READ_AHEAD = 16
-"""Records read and decoded ahead of the frame being worked on (`mcaptools.readahead`): a
-few frames' messages of a log (an image, a scan, transforms)."""
+READ_AHEAD = 8
+"""Records read and decoded ahead of the frame being worked on (`mcaptools.readahead`): two
+or three frames' messages (an image, a scan, transforms). 16 measured no faster on KITTI raw
+and held ~15 MB more."""
 ProgressFn = Callable[[int, int], None]
 """progress(camera frames done, camera frames in the log)."""
 Frame = CameraFrame | ImageHeader
