@@ -40,6 +40,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from mcaptools.detect import Detector, DetectorConfig
+from mcaptools.detect.guided import GuidedConfig
 from mcaptools.detect.loader import load_detector
 from mcaptools.eval.report import (
     EvalConfig,
@@ -269,6 +270,7 @@ def main() -> None:
     parser.add_argument(
         "--depth-detector", default="auto", choices=("auto", "image", "geometric", "guided")
     )
+    parser.add_argument("--guided-tiles", default="proposed", choices=("all", "seen", "proposed"))
     args = parser.parse_args()
     if not DATA.exists():
         sys.exit(f"real data not found at {DATA}")
@@ -278,7 +280,12 @@ def main() -> None:
         spec, person_class = str(fetch_yolo_fall()), 0 if person_class is None else person_class
     detector_config = DetectorConfig(device="cpu", calibration=args.score_calibration)
     detector = load_detector(spec, detector_config, person_class)
-    base = PipelineConfig(detector=spec, detector_config=detector_config, person_class=person_class)
+    base = PipelineConfig(
+        detector=spec,
+        detector_config=detector_config,
+        person_class=person_class,
+        guided=GuidedConfig(tiles=args.guided_tiles),
+    )
     chosen = variants(args.depth_detector)
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
@@ -296,7 +303,8 @@ def main() -> None:
         f"Machine: {platform.machine()}, {platform.processor() or 'CPU'}, Python "
         f"{platform.python_version()}, {time.strftime('%Y-%m-%d')}, detector {args.detector} "
         f"(score calibration {args.score_calibration}) on CPU, depth detector "
-        f"{args.depth_detector}, {args.seeds} seeds x {args.frames} frames per lighting"
+        f"{args.depth_detector} (guided tiles {args.guided_tiles}), {args.seeds} seeds x "
+        f"{args.frames} frames per lighting"
         f"\n\n{HEADER}"
     )
     for data in datasets:

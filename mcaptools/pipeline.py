@@ -512,7 +512,14 @@ def _stream_through(run: _Run, progress: ProgressFn | None, total: int) -> None:
     stages, writer = run.stages, run.writer
     done = 0
     records = stages.timed("read", run.reader.stream())
-    for item, decoded in read_ahead(records, run.decode, READ_AHEAD):
+    # Ahead only where pixels are decoded: a depth-only run decodes image headers alone, and
+    # reading ahead measured no faster there (BENCHMARKS.md, issue 11).
+    decoded_records = (
+        read_ahead(records, run.decode, READ_AHEAD)
+        if run.config.needs_pixels
+        else ((item, run.decode(item)) for item in records)
+    )
+    for item, decoded in decoded_records:
         interrupt.check()
         with stages("write"):
             writer.copy(item)
