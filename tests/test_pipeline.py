@@ -10,7 +10,10 @@ import pytest
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
+from mcap.records import SummaryOffset
+from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
 from mcaptools.errors import InputError, UsageError
@@ -122,6 +125,29 @@ def test_every_input_record_reaches_the_output_unchanged(tmp_path: Path) -> None
     topics = {m[0] for m in want}
     assert [m for m in got if m[0] in topics] == want
     assert got_att == want_att and want_meta == [m for m in got_meta if m[0] == "robot"]
+    assert Opcode.ATTACHMENT_INDEX in summary_groups(tmp_path / "out.mcap")
+
+
+def summary_groups(path: Path) -> list[int]:
+    """The opcodes of the groups the file's summary offsets point to."""
+    with path.open("rb") as f:
+        return [r.group_opcode for r in StreamReader(f).records if isinstance(r, SummaryOffset)]
+
+
+def test_no_summary_offset_for_an_empty_attachment_group(tmp_path: Path) -> None:
+    """A log without attachments gives an output without an attachment index group: the
+    mcap Writer would point a summary offset at an empty group (pymcap-cli doctor: error
+    SUMMARY_OFFSET_WITHOUT_GROUP). The other groups are all there."""
+    src = write_log(tmp_path / "in.mcap")
+    for only in (False, True):
+        out = tmp_path / f"out-{only}.mcap"
+        config = PipelineConfig(only_annotations=only)
+        annotate_log(src, out, config, detector=BlobDetector())
+        groups = summary_groups(out)
+        assert Opcode.ATTACHMENT_INDEX not in groups
+        assert {Opcode.SCHEMA, Opcode.CHANNEL, Opcode.CHUNK_INDEX, Opcode.METADATA_INDEX} <= set(
+            groups
+        )
 
 
 def test_only_annotations_writes_a_sidecar(tmp_path: Path) -> None:

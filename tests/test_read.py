@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration as PbCalibration
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -130,3 +131,29 @@ def test_ordered_indexed_logs_are_released_chunk_by_chunk(tmp_path: Path) -> Non
     assert [x for x in indexed if x != "attachment"] == list(range(200))
     assert unindexed.index("attachment") == 0, "no index: every message waits in the window"
     assert 100 < indexed.index("attachment") <= 150, "index: held about one chunk deep"
+
+
+@pytest.mark.parametrize("indexed", [True, False])
+def test_the_survey_counts_attachments(tmp_path: Path, indexed: bool) -> None:
+    """From the statistics of an indexed log, counted by the linear survey otherwise (the
+    output's attachment index depends on it)."""
+    path = tmp_path / "att.mcap"
+    with path.open("wb") as f:
+        w = (
+            Writer(f)
+            if indexed
+            else Writer(
+                f,
+                index_types=IndexType.NONE,
+                use_statistics=False,
+                use_summary_offsets=False,
+                repeat_channels=False,
+                repeat_schemas=False,
+            )
+        )
+        w.start("", "test")
+        for t in (1, 2):
+            w.add_attachment(0, t, f"{t}.txt", "text/plain", b"x")
+        w.finish()
+    survey = LogReader(path).survey()
+    assert (survey.indexed, survey.attachments) == (indexed, 2)

@@ -157,6 +157,9 @@ class LogSurvey:
     transforms: list[Transform] = field(default_factory=list)
     """Static transforms of the whole log, and the first sighting of every dynamic one."""
     decode_errors: dict[str, int] = field(default_factory=dict)
+    attachments: int | None = None
+    """Attachments the log holds (its statistics, or counted by a linear survey); None where
+    nothing says."""
 
     def topics_of_kind(self, kind: str) -> list[str]:
         return sorted({c.topic for c in self.channels if c.kind == kind})
@@ -297,6 +300,7 @@ class LogReader:
         survey.schemas = list(self._schemas.values())
         survey.channels = list(self._channels.values())
         survey.message_counts = dict(summary.message_counts)
+        survey.attachments = summary.attachments
         self._chunk_floors = summary.chunk_floors
         self._chunk_starts = summary.chunk_starts
         # a broken file stops the survey early; the streaming pass reports the damage
@@ -323,7 +327,7 @@ class LogReader:
                     break
 
     def _survey_linear(self) -> LogSurvey:
-        survey = LogSurvey(self.path, self.size_bytes, "", indexed=False)
+        survey = LogSurvey(self.path, self.size_bytes, "", indexed=False, attachments=0)
         counts: dict[int, int] = {}
         with self.path.open("rb") as f:
             # damage ends or skips part of the pass; the streaming pass reports it again
@@ -340,6 +344,8 @@ class LogReader:
                     info = self._channels.get(record.channel_id)
                     if info is not None and info.kind in ("calibration", "transforms"):
                         self._survey_message(survey, record.channel_id, record)
+                elif isinstance(record, Attachment):
+                    survey.attachments = (survey.attachments or 0) + 1
         survey.schemas = list(self._schemas.values())
         survey.channels = list(self._channels.values())
         survey.message_counts = counts
@@ -743,6 +749,7 @@ class _Summary:
     chunk_floors: dict[int, int] | None
     """End offset of each chunk -> the earliest log time in it or any chunk after it."""
     chunk_starts: list[int]
+    attachments: int
 
 
 def _read_summary(f: BinaryIO) -> _Summary | None:
@@ -765,6 +772,7 @@ def _read_summary(f: BinaryIO) -> _Summary | None:
         dict(stats.channel_message_counts),
         _chunk_floors(summary.chunk_indexes),
         sorted(c.chunk_start_offset for c in summary.chunk_indexes),
+        stats.attachment_count,
     )
 
 

@@ -105,6 +105,15 @@ class RunInfo:
         return run_record(self.input_path, self.input_size, self.config)
 
 
+def index_types(survey: LogSurvey, only_annotations: bool) -> IndexType:
+    """Every index, but no attachment index where no attachment will be written: the mcap
+    Writer would record a summary offset for the empty group, which readers such as
+    pymcap-cli's doctor report as an error. A log whose survey cannot say keeps it."""
+    if only_annotations or survey.attachments == 0:
+        return IndexType.ALL & ~IndexType.ATTACHMENT
+    return IndexType.ALL
+
+
 class AnnotatedWriter:
     """Writes OUT: the copy (unless `only_annotations`) and the annotation channels.
 
@@ -126,7 +135,7 @@ class AnnotatedWriter:
             stream,
             chunk_size=CHUNK_SIZE,
             compression=CompressionType.ZSTD,
-            index_types=IndexType.ALL,
+            index_types=index_types(survey, only_annotations),
         )
         self._writer.start(profile="" if only_annotations else survey.profile, library=LIBRARY)
         self._schema_ids: dict[int, int] = {0: 0}
