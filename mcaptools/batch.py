@@ -32,7 +32,8 @@ from typing import TYPE_CHECKING, Any, Literal
 
 from mcaptools import interrupt
 from mcaptools.detect.runtime import limit_threads, usable_cores
-from mcaptools.errors import McapToolsError, OutputError, UsageError
+from mcaptools.errors import InputError, McapToolsError, OutputError, UsageError
+from mcaptools.io.read import check_mcap
 from mcaptools.io.record import METADATA_NAME, RESULT_NAME, read_run_records, run_record
 from mcaptools.pipeline import PipelineConfig, annotate_log
 
@@ -285,7 +286,8 @@ def run_batch(
     on_frames: FrameFn | None = None,
     on_result: ResultFn | None = None,
 ) -> BatchReport:
-    """Runs every job not already up to date (all with `force`); results in job order.
+    """Runs every job not already up to date (all with `force`); results in job order. Inputs
+    that are not MCAP files (missing, a folder, other magic) fail here, in the parent.
 
     On KeyboardInterrupt the running logs are stopped (their outputs are not written), and the
     report holds what finished, with `interrupted` set."""
@@ -299,6 +301,11 @@ def run_batch(
 
     todo: list[int] = []
     for index, job in enumerate(jobs):
+        try:  # settled here, before any worker starts (a torch import, a detector load)
+            check_mcap(job.input_path)
+        except InputError as err:
+            record(index, _failed(job, str(err), time.perf_counter()))
+            continue
         done = None if force else up_to_date_result(job, config)
         if done is None:
             todo.append(index)

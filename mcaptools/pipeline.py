@@ -275,6 +275,10 @@ class _Run:
         with self.stages("detect"):
             found = self.detect(frame, x_s, scan, view)
         tracks = self.track(frame, found, scan, view)
+        stats = self.report.cameras[frame.topic]
+        stats.count_detections(found.fused.source)
+        if tracks is not None:
+            stats.count_tracks(tracks.track_id)
         with self.stages("write"):
             self.channels.detections(frame, found, tracks)
 

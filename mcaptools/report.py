@@ -3,6 +3,7 @@ and pairs, what of the input could not be read, and the error that says so first
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -11,6 +12,7 @@ from mcaptools.io.breaks import Break
 from mcaptools.io.read import LogReader, LogSurvey, ReorderConfig
 from mcaptools.sensors import Sensors
 from mcaptools.stats import SkewStats
+from mcaptools.types import BoxSource
 from mcaptools.units import NS_PER_S
 
 
@@ -24,6 +26,24 @@ class CameraStats:
     late: int = 0
     """Frames stamped before the camera's previous one (input out of order beyond the reorder
     window): detected, not tracked."""
+    detections: dict[str, int] = field(default_factory=dict)
+    """Boxes on the detections channel, by source (RGB, DEPTH, FUSED)."""
+    track_frames: dict[int, int] = field(default_factory=dict)
+    """Frames each confirmed track was reported in, by track id."""
+
+    def count_detections(self, sources: Iterable[int]) -> None:
+        for source in sources:
+            name = BoxSource(int(source)).name
+            self.detections[name] = self.detections.get(name, 0) + 1
+
+    def count_tracks(self, track_ids: Iterable[int]) -> None:
+        for track_id in track_ids:
+            self.track_frames[int(track_id)] = self.track_frames.get(int(track_id), 0) + 1
+
+    @property
+    def longest_track(self) -> int:
+        """Frames of the longest-reported track (0: none)."""
+        return max(self.track_frames.values(), default=0)
 
 
 @dataclass

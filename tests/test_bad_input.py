@@ -859,7 +859,9 @@ def test_a_frame_later_than_the_reorder_window(tmp_path: Path) -> None:
     assert o.code == 0, o.stderr
     assert o.topics()[CAMERA] == frames and o.topics()[DEPTH] == frames - 1
     shown = runner.invoke(annotate_app, [str(src), str(o.out), "--detector", "none"])
-    row = next(line for line in shown.stdout.splitlines() if CAMERA in line)
+    lines = shown.stdout.splitlines()
+    pairing = next(i for i, line in enumerate(lines) if "pairing with" in line)
+    row = next(line for line in lines[pairing:] if CAMERA in line)
     cells = [cell.strip() for cell in row.split("│")]
     assert cells[2:5] == [str(frames), str(frames - 1), "1"], "frames, paired, unpaired"
 

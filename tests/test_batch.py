@@ -298,3 +298,24 @@ def test_default_workers_fit_the_cores_and_the_free_memory(
     assert default_workers(DEPTH_ONLY, jobs=100) == 4  # 0.5 GiB a depth-only worker
     monkeypatch.setattr("mcaptools.batch._available_memory", lambda: 1 << 28)
     assert default_workers(PipelineConfig(), jobs=100) == 1  # at least one
+
+
+def test_a_rerun_with_nothing_to_do_starts_no_worker(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Done logs and a file that is not MCAP are settled in the parent: no worker process
+    (a torch import, a detector load) for either, the broken file named."""
+    logs = _logs(tmp_path / "in")
+    first = run_batch(plan_jobs(logs, tmp_path / "out"), DEPTH_ONLY, workers=1)
+    assert _statuses(first) == ["done", "done", "done"]
+    broken = tmp_path / "in" / "notes.mcap"
+    broken.write_text("not a log")
+
+    def no_worker(*args: object) -> None:
+        raise AssertionError("a worker was started")
+
+    monkeypatch.setattr("mcaptools.batch._run_local", no_worker)
+    jobs = plan_jobs([*logs, broken], tmp_path / "out")
+    again = run_batch(jobs, DEPTH_ONLY)
+    assert _statuses(again) == ["skipped", "skipped", "skipped", "failed"]
+    assert f"{broken}: not an MCAP file" in again.results[3].message

@@ -394,3 +394,44 @@ def test_depth_boxes_come_back_in_camera_pixels_where_the_lidar_points_are(
             min(cols.max() + 1 + r, W),
             min(rows.max() + 1 + r, H),
         )
+
+
+def test_the_report_counts_what_the_channels_hold(tmp_path: Path) -> None:
+    """The run's answer (detections by source, confirmed tracks, the longest track) is what
+    the output's detections and tracks channels hold."""
+    from collections import Counter
+
+    from mcaptools.types import BoxSource
+    from tests.support.digest import boxes_messages
+
+    src = write_log(tmp_path / "in.mcap", frames=8, blob=(20, 18, 30, 40))
+    out = tmp_path / "out.mcap"
+    report = annotate_log(src, out, PipelineConfig(), detector=BlobDetector())
+    (stats,) = report.cameras.values()
+    detections = Counter(
+        BoxSource(int(s)).name
+        for m in boxes_messages(out, "/pedestrians/detections")
+        for s in m.boxes.source
+    )
+    tracks = Counter(
+        int(t) for m in boxes_messages(out, "/pedestrians/tracks") for t in m.boxes.track_id
+    )
+    assert sum(detections.values()) > 0 and tracks
+    assert stats.detections == dict(detections)
+    assert stats.track_frames == dict(tracks)
+    assert stats.longest_track == max(tracks.values())
+
+
+def test_a_camera_only_report_has_no_lidar_line(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from mcaptools.cli import annotate_app
+
+    src = write_log(tmp_path / "in.mcap", lidars=())
+    result = CliRunner().invoke(annotate_app, [str(src), str(tmp_path / "o.mcap")])
+    assert result.exit_code == 0, result.output
+    assert "detections" in result.output and "longest track" in result.output
+    assert "scans of" not in result.output and "pairing with" not in result.output
+    with_lidar = write_log(tmp_path / "l.mcap")
+    result = CliRunner().invoke(annotate_app, [str(with_lidar), str(tmp_path / "p.mcap")])
+    assert "5 scans of /lidar/top/points" in result.output and "pairing with" in result.output

@@ -58,21 +58,41 @@ def ped_annotate(
 
 
 def print_report(report: RunReport) -> None:
-    table = Table(title=f"ped-annotate {report.input_path.name} -> {report.output_path.name}")
-    table.add_column("camera", no_wrap=True)
-    for col in ("frames", "paired", "unpaired", "median skew ms", "worst skew ms"):
-        table.add_column(col, justify="right")
+    """The run's answer first (what it found per camera), then how the sensors paired (logs
+    with a LiDAR), the time per stage and the totals."""
+    title = f"ped-annotate {report.input_path.name} -> {report.output_path.name}"
+    found = Table(title=title)
+    found.add_column("camera", no_wrap=True)
+    columns = ("frames", "detections", "RGB", "DEPTH", "FUSED", "tracks", "longest track")
+    for col in columns:
+        found.add_column(col, justify="right")
     for topic, stats in report.cameras.items():
-        median_ns, worst_ns = stats.skew.median_ns, stats.skew.worst_ns
-        table.add_row(
+        by = stats.detections
+        found.add_row(
             topic,
             str(stats.frames),
-            str(stats.paired),
-            str(stats.unpaired),
-            f"{median_ns / NS_PER_MS:.1f}" if median_ns is not None else "-",
-            f"{worst_ns / NS_PER_MS:.1f}" if worst_ns is not None else "-",
+            str(sum(by.values())),
+            *(str(by.get(source, 0)) for source in ("RGB", "DEPTH", "FUSED")),
+            str(len(stats.track_frames)),
+            f"{stats.longest_track} frames" if stats.track_frames else "-",
         )
-    out().print(table)
+    out().print(found)
+    if report.sensors.lidar is not None:
+        table = Table(title=f"pairing with {report.sensors.lidar}")
+        table.add_column("camera", no_wrap=True)
+        for col in ("frames", "paired", "unpaired", "median skew ms", "worst skew ms"):
+            table.add_column(col, justify="right")
+        for topic, stats in report.cameras.items():
+            median_ns, worst_ns = stats.skew.median_ns, stats.skew.worst_ns
+            table.add_row(
+                topic,
+                str(stats.frames),
+                str(stats.paired),
+                str(stats.unpaired),
+                f"{median_ns / NS_PER_MS:.1f}" if median_ns is not None else "-",
+                f"{worst_ns / NS_PER_MS:.1f}" if worst_ns is not None else "-",
+            )
+        out().print(table)
     stages = Table(title="time per stage")
     for col in ("stage", "seconds", "share"):
         stages.add_column(col, justify="left" if col == "stage" else "right")
@@ -81,8 +101,9 @@ def print_report(report: RunReport) -> None:
         stages.add_row(name, f"{seconds:.2f}", f"{100 * seconds / total:.0f}%")
     out().print(stages)
     rate = report.frames / report.wall_s if report.wall_s > 0 else 0.0
+    scans = f", {report.scans} scans of {report.sensors.lidar}" if report.sensors.lidar else ""
     out().print(
-        f"{report.frames} frames, {report.scans} scans of {report.sensors.lidar} in "
+        f"{report.frames} frames{scans} in "
         f"{report.wall_s:.2f} s ({rate:.1f} frames/s); {report.input_bytes / 1e6:.1f} MB in, "
         f"{report.output_bytes / 1e6:.1f} MB out",
         markup=False,
