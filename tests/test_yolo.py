@@ -30,6 +30,7 @@ from mcaptools.detect.loader import load_detector
 from mcaptools.detect.yolo import (
     Layout,
     Letterbox,
+    OnnxRunner,
     YoloDetector,
     letterbox,
     letterbox_geometry,
@@ -553,6 +554,18 @@ def test_onnx_without_onnxruntime(models: dict[str, Path], monkeypatch: pytest.M
     monkeypatch.setitem(sys.modules, "onnxruntime", None)  # import now raises ImportError
     with pytest.raises(UsageError, match=r"v5\.onnx: needs onnxruntime.*pip install onnxruntime"):
         load_detector(str(models["onnx_v5"]), DetectorConfig(device="cpu"))
+
+
+def test_onnx_models_get_the_bundled_detectors_session_options(
+    detectors: dict[str, YoloDetector],
+) -> None:
+    """A model of your own runs with the same threads (the usable cores) and no spinning."""
+    runner = detectors["onnx_v5"].runner
+    assert isinstance(runner, OnnxRunner)
+    options = runner.session.get_session_options()
+    assert options.intra_op_num_threads == runtime.thread_count()
+    assert options.inter_op_num_threads == 1
+    assert options.get_session_config_entry("session.intra_op.allow_spinning") == "0"
 
 
 def test_person_class_is_for_yolo_only() -> None:
