@@ -113,9 +113,13 @@ class TrackerConfig:
     coast_score_decay: float = 0.8
     """A coasting (PREDICTED) track is reported with its last score times this per missed
     frame: the longer nothing sees it, the less sure its box is."""
-    tentative_max_age: int = 0
-    """Missed frames a track not yet confirmed survives (0, as ByteTrack: fewer short-lived
-    ids on the full MOT17 detection files, no change on MOT17-mini)."""
+    tentative_max_age: int = 1
+    """Missed frames a track not yet confirmed survives. ByteTrack's 0 kills a depth-only
+    track at the first scan in which its far or sparse pedestrian makes no cluster, before
+    the LiDAR-only checks can confirm it; 1 (issue 10, BENCHMARKS.md): paper-table Kalman
+    LAMR 71.9% -> 71.0% with the bundled detector (by day 65.9 -> 64.0, tracks precision
+    0.781 -> 0.792), unchanged with the YOLOv8 (46.9%), the samples and KITTI raw unchanged;
+    2 measured the same as 1."""
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
 
     def __post_init__(self) -> None:
