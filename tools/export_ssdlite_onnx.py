@@ -8,8 +8,9 @@ exporter (opset 18+, batch dimension dynamic), and every tensor of the graph tha
 of the weights file becomes external data pointing at its bytes in
 `ssdlite_person.safetensors` (checked byte for byte), so the weights ship once. What the
 exporter computed (the nine stride-2 kernels padded for TF 'SAME' padding, shape constants)
-stays inside the graph (~0.4 MB). tests/test_engines.py holds onnxruntime's boxes and scores to
-torch's within 1e-4 on real images.
+stays inside the graph (0.19 MB in all). The exporter's stack traces (paths of this checkout) are
+dropped, so the file is the same from any clone with the same torch. tests/test_engines.py
+holds onnxruntime's boxes and scores to torch's within 1e-4 on real images.
 """
 
 from __future__ import annotations
@@ -85,6 +86,10 @@ def export(weights: Path, out: Path) -> int:
             entry = tensor.external_data.add()
             entry.key, entry.value = key, str(val)
         external += 1
+    for node in model.graph.node:  # the exporter's stack traces name this checkout's paths
+        node.doc_string = ""
+        del node.metadata_props[:]
+    del model.metadata_props[:]
     model.producer_name = "mcaptools tools/export_ssdlite_onnx.py"
     model.doc_string = (
         "SSDLite-MobileNetV2 person detector (mcaptools.detect.ssdlite_torch.SSDLiteNet); "
