@@ -354,7 +354,7 @@ def test_detecting_on_onnxruntime_does_not_import_torch() -> None:
         "import sys, numpy as np\n"
         "from mcaptools.detect import DetectorConfig\n"
         "from mcaptools.detect.loader import load_detector\n"
-        "d = load_detector('ssdlite', DetectorConfig(device='auto'))\n"
+        "d = load_detector('ssdlite', DetectorConfig(device='cpu'))\n"
         "d.detect([np.zeros((375, 1242, 3), np.uint8)])\n"
         "sys.exit('torch' in sys.modules)"
     )
