@@ -243,11 +243,13 @@ class _Run:
     def route(
         self, message: RawMessage, decoded: Decoded | ImageHeader | None
     ) -> list[SyncedPair[Frame]]:
-        """Feeds a message the run needs (`decoded`: what `decode` made of it) to its stage;
-        the camera frames it resolves (paired with a scan, or known to have none)."""
-        if not self.wanted(message):
+        """Feeds a decoded message (`decoded`: what `decode` made of it; None for one the run
+        does not need or could not decode) to its stage; the camera frames it resolves
+        (paired with a scan, or known to have none)."""
+        channel = self.reader.channel(message.channel_id)
+        if decoded is None or channel is None:
             return self.matcher.advance(message.log_time_ns)
-        topic = self.reader.channel(message.channel_id).topic  # type: ignore[union-attr]
+        topic = channel.topic
         if isinstance(decoded, LidarScan):
             self.report.scans += 1
             self.write_range_image(decoded)

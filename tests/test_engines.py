@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import struct
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -183,7 +184,7 @@ def test_cgroup_quota(tmp_path: Path, text: str, expected: float | None) -> None
 
 def test_threads_follow_the_cores_and_the_limit(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(runtime, "_thread_limit", None)
-    monkeypatch.setattr(runtime, "_loaded", lambda _: None)  # leave torch's threads alone
+    monkeypatch.delitem(sys.modules, "torch", raising=False)  # leave torch's threads alone
     monkeypatch.setattr(runtime, "cgroup_cpu_quota", lambda: 1.5)
     monkeypatch.setattr(runtime.os, "sched_getaffinity", lambda _: {0, 1, 2, 3})
     assert runtime.usable_cores() == 2  # a 1.5-CPU quota rounds up, under the 4 cores

@@ -435,22 +435,16 @@ def fused_boxes(judgement: Judgement) -> Boxes:
 def tiles_to_see(
     tiles: Sequence[Tile], proposals: Boxes, x_s: Float32Array | None, choice: TileChoice
 ) -> list[Tile]:
-    """The tiles the camera is shown (`GuidedConfig.tiles`): all; those holding a LiDAR
-    return (x_s > 0) or overlapping a proposal (seen); those overlapping a proposal
-    (proposed)."""
-    if choice == "all":
+    """The tiles the camera is shown (`GuidedConfig.tiles`): all; those overlapping a
+    proposal (proposed); those or the ones holding a LiDAR return, x_s > 0 (seen; all of
+    them where there is no depth image to say)."""
+    if choice == "all" or (choice == "seen" and x_s is None):
         return list(tiles)
+    b = proposals.xyxy
     kept = []
-    for tile in tiles:
-        x0, y0, x1, y1 = tile
-        boxes = proposals.xyxy
-        overlaps = bool(
-            len(boxes)
-            and (
-                (boxes[:, 0] < x1) & (boxes[:, 2] > x0) & (boxes[:, 1] < y1) & (boxes[:, 3] > y0)
-            ).any()
-        )
-        seen = choice == "seen" and x_s is not None and bool((x_s[y0:y1, x0:x1] > 0).any())
-        if overlaps or seen or (choice == "seen" and x_s is None):
-            kept.append(tile)
+    for x0, y0, x1, y1 in tiles:
+        proposed = bool(((b[:, 0] < x1) & (b[:, 2] > x0) & (b[:, 1] < y1) & (b[:, 3] > y0)).any())
+        seen = x_s is not None and choice == "seen" and bool((x_s[y0:y1, x0:x1] > 0).any())
+        if proposed or seen:
+            kept.append((x0, y0, x1, y1))
     return kept

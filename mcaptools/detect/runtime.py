@@ -16,6 +16,7 @@ from __future__ import annotations
 import importlib
 import math
 import os
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -75,7 +76,7 @@ def limit_threads(threads: int) -> None:
     """Caps the intra-op threads of the networks loaded after it (and of torch, if loaded)."""
     global _thread_limit
     _thread_limit = max(1, threads)
-    torch = _loaded("torch")
+    torch = sys.modules.get("torch")  # only if loaded: importing it costs 1-2 s
     if torch is not None:
         torch.set_num_threads(_thread_limit)
 
@@ -83,12 +84,6 @@ def limit_threads(threads: int) -> None:
 def thread_count() -> int:
     """Intra-op threads for a network: the limit set, else every usable core."""
     return _thread_limit if _thread_limit is not None else usable_cores()
-
-
-def _loaded(name: str) -> Any:
-    import sys
-
-    return sys.modules.get(name)
 
 
 def cuda_available() -> bool:

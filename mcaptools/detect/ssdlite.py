@@ -40,9 +40,15 @@ import numpy as np
 import numpy.typing as npt
 
 from mcaptools.detect import DetectorConfig
-from mcaptools.detect.runtime import Engine, OnnxEngine, resolve_device, resolve_engine
+from mcaptools.detect.runtime import (
+    Engine,
+    OnnxEngine,
+    resolve_device,
+    resolve_engine,
+    torch_device,
+)
 from mcaptools.errors import UsageError
-from mcaptools.types import Boxes, Float32Array, FloatArray, IntArray, UInt8Array
+from mcaptools.types import Boxes, Float32Array, IntArray, UInt8Array
 
 WEIGHTS_PATH = Path(__file__).parent / "weights" / "ssdlite_person.safetensors"
 AnyFloatArray = npt.NDArray[np.floating[Any]]
@@ -112,7 +118,7 @@ class AnchorSpec:
 ANCHORS = AnchorSpec()
 
 
-def grid_anchors(spec: AnchorSpec = ANCHORS) -> FloatArray:
+def grid_anchors(spec: AnchorSpec = ANCHORS) -> Float32Array:
     """(N, 4) float32 anchors [ymin, xmin, ymax, xmax], normalised, ordered (layer, y, x, anchor).
 
     The graph's float32 arithmetic step by step: stride 1/n, offset stride/2, centres
@@ -399,7 +405,6 @@ class TorchNetwork:
     def __init__(self, weights: Path, device: str) -> None:
         import torch
 
-        from mcaptools.detect.runtime import torch_device
         from mcaptools.detect.ssdlite_torch import load_net
 
         self.torch = torch
@@ -425,12 +430,9 @@ class SSDLiteDetector:
     name = "ssdlite"
     input_size = (GRAPH.input_side, GRAPH.input_side)
 
-    def __init__(
-        self,
-        config: DetectorConfig | None = None,
-        weights: Path = WEIGHTS_PATH,
-        onnx: Path = ONNX_PATH,
-    ) -> None:
+    def __init__(self, config: DetectorConfig | None = None, weights: Path = WEIGHTS_PATH) -> None:
+        """`weights`: the safetensors file; onnxruntime runs the ONNX graph beside it (same
+        name, .onnx), whose tensors are read from it."""
         self.config = config or DetectorConfig()
         if not weights.is_file():
             raise UsageError(
@@ -441,13 +443,13 @@ class SSDLiteDetector:
         self.engine: Engine = resolve_engine(self.config.engine, device)
         self.network: Network
         if self.engine == "onnxruntime":
-            if onnx.parent != weights.parent or onnx.stem != weights.stem:
-                raise UsageError(f"{onnx}: the ONNX graph must lie beside its weights {weights}")
+            onnx = weights.with_suffix(".onnx")
             what = f"the bundled detector's ONNX graph {onnx.name}"
             self.network = OnnxEngine(onnx, device, what)
         else:
             self.network = TorchNetwork(weights, device)
-        self.anchors = read_safetensors(weights)[0][ANCHORS_KEY]
+        # the weights file's anchors, bit for bit (tests/test_ssdlite.py), without reading it
+        self.anchors = grid_anchors()
         self._batch = np.empty((0, 3, GRAPH.input_side, GRAPH.input_side), np.float32)
 
     def preprocess(self, images: Sequence[UInt8Array]) -> Float32Array:
