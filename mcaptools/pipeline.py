@@ -38,7 +38,7 @@ from mcaptools.detect.guided import (
     widened,
 )
 from mcaptools.detect.tiling import detect_tiled
-from mcaptools.errors import InputError
+from mcaptools.errors import InputError, UsageError
 from mcaptools.fuse import (
     FrameDetections,
     FusionConfig,
@@ -50,6 +50,8 @@ from mcaptools.fuse import (
 )
 from mcaptools.io.atomic import atomic_output
 from mcaptools.io.decode import Decoded
+from mcaptools.io.encode import outputs
+from mcaptools.io.encode.outputs import ROS2, OutputEncoding, output_encoding
 from mcaptools.io.read import LogReader, LogSurvey, RawMessage, ReorderConfig, StreamItem
 from mcaptools.io.sync import ScanMatcher, SyncConfig, SyncedPair
 from mcaptools.io.write import AnnotatedWriter, RunInfo
@@ -107,6 +109,9 @@ class PipelineConfig:
     """Columns (azimuth bins) of the range image; None = fitted to the first scan."""
     only_annotations: bool = False
     """Write the new channels alone (a sidecar), not the copy of the input."""
+    output_encoding: str = "auto"
+    """The new channels' encoding: protobuf (Foxglove schemas), ros2 (CDR, ros2msg), or auto
+    (ros2 for a log whose cameras are ROS 2 messages, so a ROS 2 bag stays one)."""
     detector: str = "ssdlite"
     """ssdlite (the bundled detector), a path to YOLO weights, or none (depth images only)."""
     detector_config: DetectorConfig = field(default_factory=DetectorConfig)
@@ -126,6 +131,11 @@ class PipelineConfig:
     """How a track's 3D speed comes from its positions."""
     lidar_only: LidarOnlyConfig = field(default_factory=LidarOnlyConfig)
     """When a track only the LiDAR has seen is reported (`track.camera`)."""
+
+    def __post_init__(self) -> None:
+        if self.output_encoding not in outputs.ENCODING_CHOICES:
+            choices = ", ".join(outputs.ENCODING_CHOICES)
+            raise UsageError(f"output encoding {self.output_encoding!r}: expected one of {choices}")
 
     @property
     def detects(self) -> bool:
@@ -181,6 +191,7 @@ class _Run:
         sensors: Sensors,
         config: PipelineConfig,
         writer: AnnotatedWriter,
+        encoding: OutputEncoding,
         report: RunReport,
         stages: _Stages,
         detector: Detector | None,
@@ -191,7 +202,7 @@ class _Run:
         self.rig = Rig(survey, sensors, detects=detector is not None, warnings=report.warnings)
         self.matcher: ScanMatcher[Frame] = ScanMatcher(config.sync)
         self.channels = AnnotationChannels(
-            writer, sensors, detects=detector is not None, tracks=tracks
+            writer, sensors, encoding, detects=detector is not None, tracks=tracks
         )
         self.trackers = (
             {
@@ -464,11 +475,15 @@ def annotate_log(
             detector = loader.load_detector(
                 config.detector, config.detector_config, config.person_class
             )
+    camera_encodings = [c.message_encoding for c in survey.channels if c.topic in sensors.cameras]
+    encoding = output_encoding(outputs.resolve(config.output_encoding, camera_encodings))
     report = RunReport(
         in_path,
         out_path,
         sensors,
-        mixed_encodings=survey.profile == "ros2" and not config.only_annotations,
+        mixed_encodings=survey.profile == "ros2"
+        and encoding.message_encoding != ROS2.message_encoding
+        and not config.only_annotations,
         input_bytes=survey.size_bytes,
     )
     if reader.lost_summary is not None:
@@ -481,10 +496,14 @@ def annotate_log(
     with (
         atomic_output(out_path, (in_path,)) as stream,
         AnnotatedWriter(
-            stream, survey, run_info, only_annotations=config.only_annotations
+            stream,
+            survey,
+            run_info,
+            only_annotations=config.only_annotations,
+            sidecar_profile=encoding.sidecar_profile,
         ) as writer,
     ):
-        run = _Run(reader, survey, sensors, config, writer, report, stages, detector)
+        run = _Run(reader, survey, sensors, config, writer, encoding, report, stages, detector)
         try:
             _stream_through(run, progress, total)
             record_losses(report, survey, reader)

@@ -19,6 +19,7 @@ from mcap.writer import Writer
 from mcaptools.errors import InputError, UsageError
 from mcaptools.fuse import FusionConfig
 from mcaptools.info import inspect_log
+from mcaptools.io.decode import plain_image
 from mcaptools.io.sync import SyncConfig
 from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.schemas.mcaptools.pedestrian_boxes_pb2 import PedestrianBox, PedestrianBoxes
@@ -45,19 +46,21 @@ def test_depth_channels_are_written(tmp_path: Path, encoding: str) -> None:
     depth = messages(out, "/camera/front/image/depth")
     images = messages(out, "/camera/front/image")
     assert [t for t, _ in depth] == [t for t, _ in images], "depth has the image's log time"
-    msg = RawImage.FromString(depth[0][1])
+    new = "cdr" if encoding == "ros2" else "protobuf"  # the input's encoding (auto)
+    msg = plain_image(new, depth[0][1])
     assert (msg.width, msg.height, msg.encoding) == (W, H, "32FC1")
-    d = np.frombuffer(msg.data, "<f4").reshape(H, W)
+    d = msg.depth()
+    assert d is not None
     # The wall (8 m x 3 m, 10 m ahead, f = 50 px) covers columns 12..52 and rows 16.5..31.5.
     rows, cols = np.nonzero(d)
     assert (cols.min(), cols.max(), rows.min(), rows.max()) == (12, 52, 17, 31)
     assert np.count_nonzero(d) > 0.8 * 40 * 15
     np.testing.assert_allclose(d[d > 0], WALL_M, atol=1e-3)
-    color = RawImage.FromString(messages(out, "/camera/front/image/depth_color")[0][1])
-    assert color.encoding == "rgb8" and len(color.data) == W * H * 3
+    color = plain_image(new, messages(out, "/camera/front/image/depth_color")[0][1])
+    assert color.encoding == "rgb8" and color.rgb() is not None
     ranges = messages(out, "/lidar/top/points/range_image")
     assert len(ranges) == 5
-    r = RawImage.FromString(ranges[0][1])
+    r = plain_image(new, ranges[0][1])
     assert r.encoding == "32FC1" and r.frame_id == "lidar_top"
 
 
@@ -154,10 +157,13 @@ def test_only_annotations_writes_a_sidecar(tmp_path: Path) -> None:
     src = write_log(tmp_path / "in.mcap", "ros2")
     out = tmp_path / "side.mcap"
     assert annotate_log(
-        src, tmp_path / "full.mcap", PipelineConfig(detector="none")
+        src, tmp_path / "full.mcap", PipelineConfig(detector="none", output_encoding="protobuf")
     ).mixed_encodings
     assert not annotate_log(
-        src, out, PipelineConfig(detector="none", only_annotations=True)
+        src, tmp_path / "ros2.mcap", PipelineConfig(detector="none")
+    ).mixed_encodings
+    assert not annotate_log(
+        src, out, PipelineConfig(detector="none", only_annotations=True, output_encoding="protobuf")
     ).mixed_encodings
     with out.open("rb") as f:
         reader = make_reader(f)

@@ -47,7 +47,7 @@ def ped_annotate(
         if report.mixed_encodings:
             err().print(
                 f"note: {input_path} is a ROS 2 bag; {output_path} adds protobuf channels to it, "
-                "which `ros2 bag play` refuses; --only-annotations writes a sidecar instead",
+                "which `ros2 bag play` refuses; --output-encoding ros2 keeps it one encoding",
                 markup=False,
             )
     for warning in report.warnings:

@@ -44,6 +44,12 @@ class GuidedTilesChoice(str, Enum):
     proposed = "proposed"
 
 
+class OutputEncodingChoice(str, Enum):
+    auto = "auto"
+    protobuf = "protobuf"
+    ros2 = "ros2"
+
+
 class FusionChoice(str, Enum):
     rgb = "rgb"
     naive = "naive"
@@ -201,8 +207,17 @@ OnlyAnnotationsOpt = Annotated[
     bool,
     typer.Option(
         "--only-annotations",
-        help="Write only the new channels (a sidecar to open beside IN in Foxglove); use it "
-        "for ROS 2 bags, which must not mix encodings.",
+        help="Write only the new channels (a sidecar to open beside IN in a viewer), not the "
+        "copy of IN.",
+    ),
+]
+OutputEncodingOpt = Annotated[
+    OutputEncodingChoice,
+    typer.Option(
+        help="The new channels' encoding: ros2 (sensor_msgs/Image, "
+        "foxglove_msgs/ImageAnnotations, visualization_msgs/MarkerArray, "
+        "mcaptools/msg/PedestrianBoxes: the output stays a ROS 2 bag), protobuf (Foxglove's "
+        "schemas), or auto: ros2 when IN's cameras are ROS 2 messages, else protobuf."
     ),
 ]
 FusionOpt = Annotated[
@@ -241,6 +256,7 @@ def pipeline_config(
     range_rows: RangeRowsOpt = None,
     range_cols: RangeColsOpt = None,
     only_annotations: OnlyAnnotationsOpt = False,
+    output_encoding: OutputEncodingOpt = OutputEncodingChoice.auto,
     detector: DetectorOpt = "ssdlite",
     device: DeviceOpt = Device.auto,
     engine: EngineOpt = EngineChoice.auto,
@@ -283,6 +299,7 @@ def pipeline_config(
         range_rows=range_rows,
         range_cols=range_cols,
         only_annotations=only_annotations,
+        output_encoding=output_encoding.value,
     )
 
 

@@ -19,9 +19,9 @@ import cv2
 import numpy as np
 
 from mcaptools.depth import depth_to_jet
-from mcaptools.errors import InputError, OutputError
+from mcaptools.errors import DecodeError, InputError, OutputError
 from mcaptools.eval.truth import ByStamp, ignored
-from mcaptools.io.decode.foxglove import depth_image
+from mcaptools.io.decode import plain_image
 from mcaptools.io.read import LogReader, RawMessage
 from mcaptools.names import DEPTH, DETECTIONS, TRACKS, TRUTH
 from mcaptools.types import Boxes, BoxesMessage, CameraFrame, Float32Array, UInt8Array
@@ -184,8 +184,13 @@ def _take(
                 frames[topic][header.stamp_ns].rgb = decoded.rgb
         return
     if topic.endswith(DEPTH_SUFFIX) and topic[: -len(DEPTH_SUFFIX)] in frames:
-        stamp, depth = depth_image(item.data)
-        frame = frames[topic[: -len(DEPTH_SUFFIX)]].get(stamp)
+        channel = reader.channel(item.channel_id)
+        try:
+            image = plain_image(channel.message_encoding if channel else "", item.data)
+        except DecodeError:  # a damaged message: no depth for this frame, not a failure
+            return
+        frame = frames[topic[: -len(DEPTH_SUFFIX)]].get(image.stamp_ns)
+        depth = image.depth()
         if frame is not None and depth is not None:
             frame.depth = depth
         return

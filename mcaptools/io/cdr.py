@@ -146,6 +146,9 @@ class CdrBuilder:
     def uint32(self, value: int) -> CdrBuilder:
         return self._scalar("I", 4, value)
 
+    def float32(self, value: float) -> CdrBuilder:
+        return self._scalar("f", 4, value)
+
     def float64(self, value: float) -> CdrBuilder:
         return self._scalar("d", 8, value)
 

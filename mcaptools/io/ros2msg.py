@@ -18,9 +18,12 @@ POINT_CLOUD2 = "sensor_msgs/msg/PointCloud2"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 PEDESTRIAN_BOXES = "mcaptools/msg/PedestrianBoxes"
+IMAGE_ANNOTATIONS = "foxglove_msgs/msg/ImageAnnotations"
+MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
 
 _DEFINITIONS: dict[str, str] = {
     "builtin_interfaces/Time": "int32 sec\nuint32 nanosec\n",
+    "builtin_interfaces/Duration": "int32 sec\nuint32 nanosec\n",
     "std_msgs/Header": "builtin_interfaces/Time stamp\nstring frame_id\n",
     "sensor_msgs/Image": (
         "std_msgs/Header header\nuint32 height\nuint32 width\nstring encoding\n"
@@ -59,6 +62,48 @@ _DEFINITIONS: dict[str, str] = {
         "float64 score\nuint8 source\nfloat64 range_m\nfloat64 visibility\n"
     ),
     "mcaptools/PedestrianBoxes": "std_msgs/Header header\nPedestrianBox[] boxes\n",
+    # foxglove_msgs (ros-foxglove-msgs): what Foxglove draws on ROS 2 images
+    "foxglove_msgs/Point2": "float64 x\nfloat64 y\n",
+    "foxglove_msgs/Color": "float64 r\nfloat64 g\nfloat64 b\nfloat64 a\n",
+    "foxglove_msgs/CircleAnnotation": (
+        "builtin_interfaces/Time timestamp\nfoxglove_msgs/Point2 position\nfloat64 diameter\n"
+        "float64 thickness\nfoxglove_msgs/Color fill_color\nfoxglove_msgs/Color outline_color\n"
+    ),
+    "foxglove_msgs/PointsAnnotation": (
+        "uint8 UNKNOWN=0\nuint8 POINTS=1\nuint8 LINE_LOOP=2\nuint8 LINE_STRIP=3\n"
+        "uint8 LINE_LIST=4\nbuiltin_interfaces/Time timestamp\nuint8 type\n"
+        "foxglove_msgs/Point2[] points\nfoxglove_msgs/Color outline_color\n"
+        "foxglove_msgs/Color[] outline_colors\nfoxglove_msgs/Color fill_color\n"
+        "float64 thickness\n"
+    ),
+    "foxglove_msgs/TextAnnotation": (
+        "builtin_interfaces/Time timestamp\nfoxglove_msgs/Point2 position\nstring text\n"
+        "float64 font_size\nfoxglove_msgs/Color text_color\n"
+        "foxglove_msgs/Color background_color\n"
+    ),
+    "foxglove_msgs/ImageAnnotations": (
+        "foxglove_msgs/CircleAnnotation[] circles\nfoxglove_msgs/PointsAnnotation[] points\n"
+        "foxglove_msgs/TextAnnotation[] texts\n"
+    ),
+    # visualization_msgs/Marker as Humble and Jazzy define it (with the texture fields)
+    "geometry_msgs/Point": "float64 x\nfloat64 y\nfloat64 z\n",
+    "geometry_msgs/Pose": "Point position\nQuaternion orientation\n",
+    "std_msgs/ColorRGBA": "float32 r\nfloat32 g\nfloat32 b\nfloat32 a\n",
+    "visualization_msgs/UVCoordinate": "float32 u\nfloat32 v\n",
+    "visualization_msgs/MeshFile": "string filename\nuint8[] data\n",
+    "visualization_msgs/Marker": (
+        "int32 ARROW=0\nint32 CUBE=1\nint32 SPHERE=2\nint32 CYLINDER=3\nint32 LINE_STRIP=4\n"
+        "int32 LINE_LIST=5\nint32 CUBE_LIST=6\nint32 SPHERE_LIST=7\nint32 POINTS=8\n"
+        "int32 TEXT_VIEW_FACING=9\nint32 MESH_RESOURCE=10\nint32 TRIANGLE_LIST=11\n"
+        "int32 ARROW_STRIP=12\nint32 ADD=0\nint32 MODIFY=0\nint32 DELETE=2\nint32 DELETEALL=3\n"
+        "std_msgs/Header header\nstring ns\nint32 id\nint32 type\nint32 action\n"
+        "geometry_msgs/Pose pose\ngeometry_msgs/Vector3 scale\nstd_msgs/ColorRGBA color\n"
+        "builtin_interfaces/Duration lifetime\nbool frame_locked\ngeometry_msgs/Point[] points\n"
+        "std_msgs/ColorRGBA[] colors\nstring texture_resource\n"
+        "sensor_msgs/CompressedImage texture\nUVCoordinate[] uv_coordinates\nstring text\n"
+        "string mesh_resource\nMeshFile mesh_file\nbool mesh_use_embedded_materials\n"
+    ),
+    "visualization_msgs/MarkerArray": "Marker[] markers\n",
 }
 
 _DEPENDENCIES: dict[str, tuple[str, ...]] = {
@@ -71,6 +116,38 @@ _DEPENDENCIES: dict[str, tuple[str, ...]] = {
     "geometry_msgs/TransformStamped": ("std_msgs/Header", "geometry_msgs/Transform"),
     "tf2_msgs/TFMessage": ("geometry_msgs/TransformStamped",),
     "mcaptools/PedestrianBoxes": ("std_msgs/Header", "mcaptools/PedestrianBox"),
+    "foxglove_msgs/CircleAnnotation": (
+        "builtin_interfaces/Time",
+        "foxglove_msgs/Point2",
+        "foxglove_msgs/Color",
+    ),
+    "foxglove_msgs/PointsAnnotation": (
+        "builtin_interfaces/Time",
+        "foxglove_msgs/Point2",
+        "foxglove_msgs/Color",
+    ),
+    "foxglove_msgs/TextAnnotation": (
+        "builtin_interfaces/Time",
+        "foxglove_msgs/Point2",
+        "foxglove_msgs/Color",
+    ),
+    "foxglove_msgs/ImageAnnotations": (
+        "foxglove_msgs/CircleAnnotation",
+        "foxglove_msgs/PointsAnnotation",
+        "foxglove_msgs/TextAnnotation",
+    ),
+    "geometry_msgs/Pose": ("geometry_msgs/Point", "geometry_msgs/Quaternion"),
+    "visualization_msgs/Marker": (
+        "std_msgs/Header",
+        "geometry_msgs/Pose",
+        "geometry_msgs/Vector3",
+        "std_msgs/ColorRGBA",
+        "builtin_interfaces/Duration",
+        "sensor_msgs/CompressedImage",
+        "visualization_msgs/UVCoordinate",
+        "visualization_msgs/MeshFile",
+    ),
+    "visualization_msgs/MarkerArray": ("visualization_msgs/Marker",),
 }
 
 

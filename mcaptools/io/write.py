@@ -26,12 +26,11 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, BinaryIO
 
-from google.protobuf.message import Message as ProtoMessage
 from mcap.writer import CompressionType, IndexType, Writer
-from mcap_protobuf.schema import build_file_descriptor_set
 
 from mcaptools import __version__
 from mcaptools.errors import OutputError
+from mcaptools.io.encode.outputs import Schema
 from mcaptools.io.read import LogSurvey, RawAttachment, RawMessage, RawMetadata, StreamItem
 from mcaptools.io.record import METADATA_NAME, RESULT_NAME, run_record
 
@@ -118,7 +117,9 @@ class AnnotatedWriter:
     """Writes OUT: the copy (unless `only_annotations`) and the annotation channels.
 
     A context manager: leaving the block stops the writer thread (`finish` completes OUT).
-    `background=False` runs the mcap Writer in the caller's thread (same bytes, slower).
+    `sidecar_profile`: the MCAP profile of an `only_annotations` file (a copy keeps the
+    input's). `background=False` runs the mcap Writer in the caller's thread (same bytes,
+    slower).
     """
 
     def __init__(
@@ -128,6 +129,7 @@ class AnnotatedWriter:
         run: RunInfo,
         *,
         only_annotations: bool = False,
+        sidecar_profile: str = "",
         background: bool = True,
     ) -> None:
         self._only_annotations = only_annotations
@@ -137,7 +139,8 @@ class AnnotatedWriter:
             compression=CompressionType.ZSTD,
             index_types=index_types(survey, only_annotations),
         )
-        self._writer.start(profile="" if only_annotations else survey.profile, library=LIBRARY)
+        profile = sidecar_profile if only_annotations else survey.profile
+        self._writer.start(profile=profile, library=LIBRARY)
         self._schema_ids: dict[int, int] = {0: 0}
         self._channel_ids: dict[int, int] = {}
         self._annotation_schemas: dict[str, int] = {}
@@ -177,30 +180,26 @@ class AnnotatedWriter:
 
     # --- annotation channels ---------------------------------------------------------------
 
-    def add_channel(self, topic: str, message_class: type[ProtoMessage]) -> None:
-        """Registers an annotation channel (protobuf) once; call in a fixed order."""
+    def add_channel(self, topic: str, schema: Schema, message_encoding: str) -> None:
+        """Registers an annotation channel once (its schema once per name); call in a fixed
+        order."""
         if topic in self._topics:
             return
         self._worker.drain()  # the Writer is not thread-safe: let the worker finish first
-        name = message_class.DESCRIPTOR.full_name
-        if name not in self._annotation_schemas:
-            fds = build_file_descriptor_set(message_class=message_class)
-            self._annotation_schemas[name] = self._writer.register_schema(
-                name=name, encoding="protobuf", data=fds.SerializeToString()
+        if schema.name not in self._annotation_schemas:
+            self._annotation_schemas[schema.name] = self._writer.register_schema(
+                name=schema.name, encoding=schema.encoding, data=schema.data
             )
         self._topics[topic] = self._writer.register_channel(
-            topic, "protobuf", self._annotation_schemas[name], {}
+            topic, message_encoding, self._annotation_schemas[schema.name], {}
         )
 
-    def annotate(self, topic: str, log_time_ns: int, message: ProtoMessage | bytes) -> None:
-        """Queues an annotation message (or its deterministic serialisation) at `log_time_ns`
-        (the log time of what it annotates)."""
+    def annotate(self, topic: str, log_time_ns: int, data: bytes) -> None:
+        """Queues an annotation message (its bytes) at `log_time_ns` (the log time of what it
+        annotates)."""
         channel_id = self._topics[topic]
         sequence = self._seq.get(channel_id, 0)
         self._seq[channel_id] = sequence + 1
-        data = (
-            message if isinstance(message, bytes) else message.SerializeToString(deterministic=True)
-        )
         self._push(_ANNOTATION, channel_id, log_time_ns, log_time_ns, sequence, data)
 
     # --- the copy ---------------------------------------------------------------------------

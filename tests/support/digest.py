@@ -15,11 +15,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
-from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoders
+from mcap_ros2.decoder import DecoderFactory as Ros2Decoders
 from scipy.optimize import linear_sum_assignment  # type: ignore[import-untyped]
 
+from mcaptools.io.decode import plain_image
+from mcaptools.io.decode.common import PlainImage
+from mcaptools.io.encode.ros2 import MARKER_CUBE, MARKER_TEXT
 from mcaptools.io.read import LogReader, RawMessage
 from mcaptools.types import BoxesMessage
 
@@ -38,19 +41,20 @@ def image_moments(path: Path) -> dict[str, Any]:
         for _, channel, message in reader.iter_messages(log_time_order=True):
             out["counts"][channel.topic] = out["counts"].get(channel.topic, 0) + 1
             if channel.topic.endswith(IMAGE_SUFFIXES):
-                img = RawImage.FromString(message.data)
+                img = plain_image(channel.message_encoding, message.data)
                 row = [message.log_time, img.width, img.height, *_moments(img)]
                 out["images"].setdefault(channel.topic, []).append(row)
     return out
 
 
-def _moments(img: RawImage) -> list[int]:
-    if img.encoding == "32FC1":
-        depth = np.frombuffer(img.data, "<f4").reshape(img.height, img.width)
+def _moments(img: PlainImage) -> list[int]:
+    depth = img.depth()
+    if depth is not None:
         rows, cols = np.nonzero(depth > 0)
         mm = np.round(depth[rows, cols].astype(np.float64) * 1000).astype(np.int64)
         return [len(rows), int(mm.sum()), int(cols.sum()), int(rows.sum())]
-    rgb = np.frombuffer(img.data, np.uint8).reshape(img.height, img.width, 3)
+    rgb = img.rgb()
+    assert rgb is not None, f"{img.encoding} image of {img.width}x{img.height}"
     rows, cols = np.nonzero(rgb.any(axis=2))
     sums = rgb[rows, cols].astype(np.int64).sum(axis=0)
     return [len(rows), *(int(v) for v in sums), int(cols.sum()), int(rows.sum())]
@@ -93,17 +97,31 @@ def box_rows(messages: list[BoxesMessage]) -> list[dict[str, Any]]:
 
 
 def scene_rows(path: Path, topic: str = "/pedestrians/scene") -> list[dict[str, Any]]:
-    """Per SceneUpdate: its log time, and each cube as [entity id, x, y, z (m), label]."""
+    """Per SceneUpdate (or ROS 2 MarkerArray): its log time, and each cube as [entity id, x,
+    y, z (m), label] (a marker's entity id: its id, the track's, as a single camera's
+    SceneUpdate names it)."""
     out = []
+    factories = [ProtobufDecoders(), Ros2Decoders()]
     with path.open("rb") as f:
-        for _, _, message in make_reader(f).iter_messages(topics=[topic], log_time_order=True):
-            update = SceneUpdate.FromString(message.data)
+        reader = make_reader(f, decoder_factories=factories)
+        for _, _, message, decoded in reader.iter_decoded_messages(
+            topics=[topic], log_time_order=True
+        ):
             cubes = []
-            for entity in update.entities:
-                for cube in entity.cubes:
-                    p = cube.pose.position
-                    label = " ".join(t.text for t in entity.texts)
-                    cubes.append([entity.id, *(round(v, DECIMALS) for v in (p.x, p.y, p.z)), label])
+            if hasattr(decoded, "markers"):  # visualization_msgs/msg/MarkerArray
+                labels = {m.id: m.text for m in decoded.markers if m.type == MARKER_TEXT}
+                for m in decoded.markers:
+                    if m.type == MARKER_CUBE:
+                        p = m.pose.position
+                        xyz = (round(v, DECIMALS) for v in (p.x, p.y, p.z))
+                        cubes.append([str(m.id), *xyz, labels.get(m.id, "")])
+            else:
+                for entity in decoded.entities:
+                    for cube in entity.cubes:
+                        p = cube.pose.position
+                        label = " ".join(t.text for t in entity.texts)
+                        xyz = (round(v, DECIMALS) for v in (p.x, p.y, p.z))
+                        cubes.append([entity.id, *xyz, label])
             out.append({"log_time": message.log_time, "cubes": cubes})
     return out
 

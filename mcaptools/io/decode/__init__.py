@@ -11,6 +11,8 @@ Kinds and what their decoders return (topic and log_time are passed in by the re
   "calibration"  -> CameraCalibration    (foxglove.CameraCalibration, sensor_msgs/msg/CameraInfo)
   "transforms"   -> list[Transform]      (foxglove.FrameTransform(s), tf2_msgs/msg/TFMessage)
   "boxes"        -> BoxesMessage         (mcaptools.PedestrianBoxes, protobuf or ros2msg)
+`plain_image(message_encoding, data)` reads an uncompressed image message as it is (what
+reads ped-annotate's own depth and colour channels back, in either encoding).
 Image decoders also have a `header` function -> ImageHeader (stamp, frame_id, size) that does
 not touch the pixels, for runs that never look at them.
 Decoders raise `mcaptools.errors.DecodeError` (with the reason) on a message they cannot read.
@@ -22,6 +24,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal, TypeAlias
 
+from mcaptools.io.decode.common import PlainImage
 from mcaptools.types import (
     BoxesMessage,
     CameraCalibration,
@@ -65,3 +68,15 @@ def decoder_for(
 
         return ros2.decoder_for(schema_name, schema_data)
     return None
+
+
+def plain_image(message_encoding: str, data: bytes) -> PlainImage:
+    """An uncompressed image message (foxglove.RawImage or sensor_msgs/msg/Image, by the
+    channel's message encoding) as it is; DecodeError when it cannot be read."""
+    if message_encoding == CDR:
+        from mcaptools.io.decode import ros2
+
+        return ros2.plain_image(data)
+    from mcaptools.io.decode import foxglove
+
+    return foxglove.plain_image(data)

@@ -22,6 +22,38 @@ INTENSITY_FIELD = "intensity"
 XYZ_FIELDS = ("x", "y", "z")
 
 
+DEPTH_ENCODING = "32FC1"
+"""The encoding of ped-annotate's depth images: little-endian float32 metres."""
+
+
+@dataclass(frozen=True)
+class PlainImage:
+    """An uncompressed image message as it is (foxglove.RawImage, sensor_msgs/msg/Image): what
+    reads ped-annotate's own image channels back (depth 32FC1, colour rgb8)."""
+
+    stamp_ns: int
+    frame_id: str
+    width: int
+    height: int
+    encoding: str
+    step: int
+    data: Buffer
+
+    def depth(self) -> Float32Array | None:
+        """(H, W) metres of a 32FC1 image with rows of 4 * width bytes; None otherwise."""
+        w, h = self.width, self.height
+        if self.encoding != DEPTH_ENCODING or self.step != 4 * w or len(self.data) != 4 * w * h:
+            return None
+        return np.frombuffer(self.data, dtype="<f4").reshape(h, w).astype(np.float32)
+
+    def rgb(self) -> UInt8Array | None:
+        """(H, W, 3) of an rgb8 image with rows of 3 * width bytes; None otherwise."""
+        w, h = self.width, self.height
+        if self.encoding != "rgb8" or self.step != 3 * w or len(self.data) != 3 * w * h:
+            return None
+        return np.frombuffer(self.data, dtype=np.uint8).reshape(h, w, 3).copy()
+
+
 def guarded(what: str, fn: Callable[[bytes, str, int], T]) -> Callable[[bytes, str, int], T]:
     """Wrap decoder `fn` so that every failure is a DecodeError naming topic, time and `what`.
 

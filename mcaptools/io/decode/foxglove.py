@@ -18,6 +18,7 @@ from mcaptools.errors import DecodeError
 from mcaptools.io.decode import Decoded, Decoder, DecoderKind
 from mcaptools.io.decode.common import (
     FieldSpec,
+    PlainImage,
     PointLayout,
     apply_pose,
     check_raw_layout,
@@ -35,7 +36,6 @@ from mcaptools.types import (
     BoxesMessage,
     CameraCalibration,
     CameraFrame,
-    Float32Array,
     ImageHeader,
     LidarScan,
     Transform,
@@ -218,24 +218,12 @@ def decoder_for(schema_name: str) -> Decoder | None:
     return Decoder(kind, guarded(schema_name, fn), guarded(schema_name, header) if header else None)
 
 
-DEPTH_ENCODING = "32FC1"
-"""The encoding of ped-annotate's depth images: little-endian float32 metres."""
-
-
-def depth_image(data: bytes) -> tuple[int, Float32Array | None]:
-    """(stamp, (H, W) metres) of a foxglove.RawImage 32FC1 as `encode.foxglove.depth_image`
-    writes it (ped-annotate's C/depth); depth None when the message is not one."""
+def plain_image(data: bytes) -> PlainImage:
+    """A foxglove.RawImage as it is (its pixels not interpreted); DecodeError if damaged."""
     msg = PbRawImage()
     try:
         msg.ParseFromString(data)
-    except ProtobufDecodeError:  # a damaged message: no depth for this frame, not a failure
-        return -1, None
+    except ProtobufDecodeError as err:
+        raise DecodeError(f"not a foxglove.RawImage: {err}") from err
     stamp = int(msg.timestamp.seconds) * NS_PER_S + int(msg.timestamp.nanos)
-    if (
-        msg.encoding != DEPTH_ENCODING
-        or msg.step != 4 * msg.width
-        or len(msg.data) != msg.step * msg.height
-    ):
-        return stamp, None
-    depth = np.frombuffer(msg.data, dtype="<f4").reshape(msg.height, msg.width)
-    return stamp, np.asarray(depth, np.float32)
+    return PlainImage(stamp, msg.frame_id, msg.width, msg.height, msg.encoding, msg.step, msg.data)

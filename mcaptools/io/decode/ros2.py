@@ -20,6 +20,7 @@ from mcaptools.io.cdr import CdrReader
 from mcaptools.io.decode import Decoded, Decoder, DecoderKind
 from mcaptools.io.decode.common import (
     FieldSpec,
+    PlainImage,
     PointLayout,
     check_raw_layout,
     extract_points,
@@ -74,6 +75,12 @@ def _image_fields(data: bytes) -> tuple[int, str, int, int, str, int, memoryview
     r.uint8()  # is_bigendian: irrelevant for 8-bit channels
     step = r.uint32()
     return stamp_ns, frame_id, height, width, encoding, step, r.byte_sequence()
+
+
+def plain_image(data: bytes) -> PlainImage:
+    """A sensor_msgs/msg/Image as it is (its pixels not interpreted); DecodeError if damaged."""
+    stamp_ns, frame_id, height, width, encoding, step, pixels = _image_fields(data)
+    return PlainImage(stamp_ns, frame_id, width, height, encoding, step, pixels)
 
 
 def decode_image(data: bytes, topic: str, log_time_ns: int) -> CameraFrame:

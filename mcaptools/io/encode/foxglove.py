@@ -7,7 +7,6 @@ message class of each schema name, for registering a channel."""
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -33,13 +32,21 @@ from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.duration_pb2 import Duration
 from google.protobuf.timestamp_pb2 import Timestamp
 
+from mcaptools.io.encode.drawing import (
+    LABEL_BACKGROUND,
+    LABEL_LIFT_M,
+    TRACK_CUBE_COLOR,
+    Cube,
+    Layer,
+    corners,
+    label_position,
+)
 from mcaptools.schemas.mcaptools.pedestrian_boxes_pb2 import PedestrianBox, PedestrianBoxes
 from mcaptools.types import Boxes, CameraCalibration, Float32Array, Transform, UInt8Array
 from mcaptools.units import NS_PER_S
 
 __all__ = [
     "SCHEMAS",
-    "Cube",
     "ImageAnnotations",
     "PedestrianBoxes",
     "RawImage",
@@ -138,53 +145,34 @@ def pedestrian_boxes(boxes: Boxes, frame_id: str, stamp_ns: int) -> PedestrianBo
     return msg
 
 
-@dataclass(frozen=True)
-class BoxStyle:
-    """How a set of boxes is drawn on the camera image: RGBA colour in [0, 1], line width in
-    pixels, label font size in pixels."""
-
-    color: tuple[float, float, float, float]
-    thickness: float = 2.0
-    font_size: float = 12.0
+_LABEL_BACKGROUND = Color(
+    r=LABEL_BACKGROUND[0], g=LABEL_BACKGROUND[1], b=LABEL_BACKGROUND[2], a=LABEL_BACKGROUND[3]
+)
 
 
-DETECTION_STYLE = BoxStyle((0.0, 1.0, 0.0, 1.0))
-"""Detections: green."""
-TRACK_STYLE = BoxStyle((0.0, 1.0, 1.0, 1.0), thickness=3.0)
-"""Tracks: cyan."""
-_LABEL_BACKGROUND = Color(r=0.0, g=0.0, b=0.0, a=0.6)
-
-
-def box_annotations(
-    layers: list[tuple[Boxes, BoxStyle, list[str]]], stamp_ns: int
-) -> ImageAnnotations:
+def box_annotations(layers: list[Layer], stamp_ns: int) -> ImageAnnotations:
     """A foxglove.ImageAnnotations: each box a 4-point LINE_LOOP, each label a text above it
     (TextAnnotation positions are bottom-left). `layers`: (boxes, style, one label per box)."""
     stamp = timestamp(stamp_ns)
     msg = ImageAnnotations()
     for boxes, style, labels in layers:
         color = Color(r=style.color[0], g=style.color[1], b=style.color[2], a=style.color[3])
-        for (x0, y0, x1, y1), label in zip(boxes.xyxy.tolist(), labels, strict=True):
-            corners = [
-                Point2(x=x0, y=y0),
-                Point2(x=x1, y=y0),
-                Point2(x=x1, y=y1),
-                Point2(x=x0, y=y1),
-            ]
+        for box, label in zip(boxes.xyxy.tolist(), labels, strict=True):
             msg.points.append(
                 PointsAnnotation(
                     timestamp=stamp,
                     type=PointsAnnotation.Type.LINE_LOOP,
-                    points=corners,
+                    points=[Point2(x=x, y=y) for x, y in corners(box)],
                     outline_color=color,
                     thickness=style.thickness,
                 )
             )
             if label:
+                x, y = label_position(box, style)
                 msg.texts.append(
                     TextAnnotation(
                         timestamp=stamp,
-                        position=Point2(x=x0, y=max(y0 - 2.0, style.font_size)),
+                        position=Point2(x=x, y=y),
                         text=label,
                         font_size=style.font_size,
                         text_color=color,
@@ -192,23 +180,6 @@ def box_annotations(
                     )
                 )
     return msg
-
-
-@dataclass(frozen=True)
-class Cube:
-    """One tracked pedestrian in 3D: `entity_id`, centre (x, y, z) in `frame_id` (metres),
-    size (x, y, z) metres, and its label."""
-
-    entity_id: str
-    frame_id: str
-    centre: tuple[float, float, float]
-    size: tuple[float, float, float]
-    label: str
-
-
-TRACK_CUBE_COLOR = (0.0, 1.0, 1.0, 0.5)
-LABEL_LIFT_M = 0.3
-"""How far above a cube its label floats."""
 
 
 def scene_update(cubes: list[Cube], stamp_ns: int, lifetime_ns: int) -> SceneUpdate:
