@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 from mcaptools.errors import InputError, UsageError
 from mcaptools.io.read import LogSurvey
+from mcaptools.names import DEPTH, DEPTH_COLOR, RANGE_IMAGE
 
 
 @dataclass(frozen=True)
@@ -25,15 +26,16 @@ def select_sensors(
     Without `lidar_required` a log with no LiDAR is fine, and so are uncalibrated cameras
     when the log has no LiDAR to project, or when no camera has a calibration (then they are
     processed on the camera alone)."""
-    images = survey.topics_of_kind("image")
-    calibrations = survey.topics_of_kind("calibration")
     scans = survey.topics_of_kind("scan")
+    every_image = survey.topics_of_kind("image")
+    images = [t for t in every_image if not derived_image(t, every_image, scans)]
+    calibrations = survey.topics_of_kind("calibration")
     found = (
         f"image topics: {_names(images)}; calibration topics: {_names(calibrations)}; "
         f"point-cloud topics: {_names(scans)}"
     )
     for topic in cameras:
-        if topic not in images:
+        if topic not in every_image:
             raise UsageError(f"{survey.path}: --camera {topic} is not an image topic ({found})")
     camera_only = not lidar_required and not scans
     chosen: dict[str, str | None] = {}
@@ -68,6 +70,16 @@ def select_sensors(
             )
         lidar = scans[0] if scans else None
     return Sensors(chosen, lidar)
+
+
+def derived_image(topic: str, images: list[str], scans: list[str]) -> bool:
+    """Whether image topic `topic` is one ped-annotate made (C/depth, C/depth_color of an image
+    topic C, L/range_image of a point-cloud topic L): an annotated log's cameras are its
+    input's, not its depth images (taken only when --camera names them)."""
+    made = (DEPTH, DEPTH_COLOR)
+    return any(topic == c + m for c in images for m in made) or any(
+        topic == s + RANGE_IMAGE for s in scans
+    )
 
 
 def _names(topics: list[str]) -> str:

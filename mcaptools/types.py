@@ -215,6 +215,28 @@ class Boxes:
 
 
 @dataclass(frozen=True)
+class SceneCube:
+    """One cube of a 3D scene message: `centre` and `size` (3,) metres in `frame_id`, its
+    entity id and label (ped-annotate's /pedestrians/scene: a tracked pedestrian)."""
+
+    entity_id: str
+    frame_id: str
+    centre: FloatArray
+    size: FloatArray
+    label: str
+
+
+@dataclass(frozen=True)
+class SceneMessage:
+    """The cubes of one foxglove.SceneUpdate or visualization_msgs/msg/MarkerArray."""
+
+    topic: str
+    stamp_ns: int
+    log_time_ns: int
+    cubes: list[SceneCube]
+
+
+@dataclass(frozen=True)
 class BoxesMessage:
     """Boxes of one image with the image's identity (one `mcaptools.PedestrianBoxes`)."""
 

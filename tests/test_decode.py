@@ -104,6 +104,7 @@ def stamp(msg_field: Any, ns: int = STAMP_NS) -> None:
         ("foxglove.FrameTransform", "transforms"),
         ("foxglove.FrameTransforms", "transforms"),
         ("mcaptools.PedestrianBoxes", "boxes"),
+        ("foxglove.SceneUpdate", "scene"),
     ],
 )
 def test_foxglove_kinds(schema: str, kind: str) -> None:
@@ -120,6 +121,7 @@ def test_foxglove_kinds(schema: str, kind: str) -> None:
         ("sensor_msgs/msg/CameraInfo", "calibration"),
         ("tf2_msgs/msg/TFMessage", "transforms"),
         ("mcaptools/msg/PedestrianBoxes", "boxes"),
+        ("visualization_msgs/msg/MarkerArray", "scene"),
     ],
 )
 def test_ros2_kinds(schema: str, kind: str) -> None:
@@ -131,7 +133,7 @@ def test_ros2_kinds(schema: str, kind: str) -> None:
 @pytest.mark.parametrize(
     ("message_encoding", "schema", "schema_encoding"),
     [
-        ("protobuf", "foxglove.SceneUpdate", "protobuf"),
+        ("protobuf", "foxglove.Grid", "protobuf"),
         ("protobuf", "sensor_msgs/msg/Image", "ros2msg"),
         ("cdr", "foxglove.RawImage", "protobuf"),
         ("cdr", "std_msgs/msg/String", "ros2msg"),

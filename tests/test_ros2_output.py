@@ -195,3 +195,29 @@ def test_our_own_types_are_what_their_text_says() -> None:
         "fill_color",
         "thickness",
     ]
+
+
+def test_both_encodings_carry_the_same_cubes(night: dict[str, Path]) -> None:
+    """The scene decoders (`mcaptools export --format rerun` reads them) give the same cubes
+    from foxglove.SceneUpdate and from visualization_msgs/MarkerArray."""
+    from mcaptools.io.read import LogReader, RawMessage
+    from mcaptools.types import SceneMessage
+
+    def cubes(path: Path) -> list[tuple[int, str, list[float], str]]:
+        reader = LogReader(path)
+        reader.survey()
+        out = []
+        for item in reader.stream():
+            if isinstance(item, RawMessage):
+                decoded = reader.decode(item)
+                if isinstance(decoded, SceneMessage):
+                    for c in decoded.cubes:
+                        track = c.entity_id.rsplit("#", 1)[-1]
+                        out.append((decoded.stamp_ns, track, [*c.centre, *c.size], c.label))
+        return out
+
+    ros2, protobuf = cubes(night["auto"]), cubes(night["protobuf"])
+    assert len(ros2) == len(protobuf) > 0
+    for a, b in zip(ros2, protobuf, strict=True):
+        assert a[0] == b[0] and a[1] == b[1] and a[3] == b[3]
+        np.testing.assert_allclose(a[2], b[2], rtol=0, atol=1e-6)  # MarkerArray: float64 too

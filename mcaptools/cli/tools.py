@@ -354,6 +354,7 @@ def eval_(
 class ExportFormat(str, Enum):
     mot = "mot"
     coco = "coco"
+    rerun = "rerun"
 
 
 class ExportChannel(str, Enum):
@@ -366,14 +367,18 @@ class ExportChannel(str, Enum):
     help=(
         "Export a boxes channel (C/pedestrians/tracks, detections or truth) of a log as "
         "MOTChallenge txt (frame,id,x,y,w,h,conf,-1,-1,-1; frames and pixels from 1; one file "
-        "per camera) or COCO json (bbox [x, y, w, h] from 0; all cameras in one file)."
+        "per camera) or COCO json (bbox [x, y, w, h] from 0; all cameras in one file); or "
+        "the whole annotated log as a Rerun recording (--format rerun: images, pinholes, "
+        "depth, LiDAR points, every boxes channel and the 3D cubes, on one log-time timeline; "
+        "needs pip install 'mcaptools[rerun]')."
     )
 )
 def export(
     input_path: Annotated[Path, typer.Argument(metavar="OUT", help="Annotated MCAP log.")],
-    fmt: Annotated[ExportFormat, typer.Option("--format", help="mot or coco.")],
+    fmt: Annotated[ExportFormat, typer.Option("--format", help="mot, coco or rerun.")],
     channel: Annotated[
-        ExportChannel, typer.Option(help="Which boxes: tracks, detections or truth.")
+        ExportChannel,
+        typer.Option(help="Which boxes: tracks, detections or truth (rerun: all of them)."),
     ] = ExportChannel.tracks,
     camera: Annotated[
         list[str] | None,
@@ -386,13 +391,16 @@ def export(
         typer.Option(
             metavar="PATH",
             help="File to write (a folder for mot with several cameras). Default: beside OUT, "
-            "OUT_<channel>.txt, OUT_<channel>.json or OUT_<channel>_mot/.",
+            "OUT_<channel>.txt, OUT_<channel>.json, OUT_<channel>_mot/ or OUT.rrd.",
         ),
     ] = None,
 ) -> None:
     from mcaptools.export import export_log
+    from mcaptools.export_rerun import export_rerun
 
-    summary = guarded(
-        lambda: export_log(input_path, fmt.value, channel.value, tuple(camera or ()), output)
-    )
+    cameras = tuple(camera or ())
+    if fmt == ExportFormat.rerun:
+        summary: object = guarded(lambda: export_rerun(input_path, output, cameras))
+    else:
+        summary = guarded(lambda: export_log(input_path, fmt.value, channel.value, cameras, output))
     out().print(f"wrote {summary}", markup=False, soft_wrap=True)

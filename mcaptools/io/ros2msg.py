@@ -21,6 +21,13 @@ PEDESTRIAN_BOXES = "mcaptools/msg/PedestrianBoxes"
 IMAGE_ANNOTATIONS = "foxglove_msgs/msg/ImageAnnotations"
 MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
 
+MARKER_CUBE = 1
+MARKER_TEXT = 9
+"""visualization_msgs/Marker.CUBE and TEXT_VIEW_FACING."""
+MARKER_LABELS_SUFFIX = "/labels"
+"""ped-annotate's /pedestrians/scene as a MarkerArray: a track's cube in the namespace of its
+camera topic, its label (TEXT_VIEW_FACING, same id) in that namespace + this."""
+
 _DEFINITIONS: dict[str, str] = {
     "builtin_interfaces/Time": "int32 sec\nuint32 nanosec\n",
     "builtin_interfaces/Duration": "int32 sec\nuint32 nanosec\n",

@@ -22,8 +22,8 @@ from scipy.optimize import linear_sum_assignment  # type: ignore[import-untyped]
 
 from mcaptools.io.decode import plain_image
 from mcaptools.io.decode.common import PlainImage
-from mcaptools.io.encode.ros2 import MARKER_CUBE, MARKER_TEXT
 from mcaptools.io.read import LogReader, RawMessage
+from mcaptools.io.ros2msg import MARKER_CUBE, MARKER_TEXT
 from mcaptools.types import BoxesMessage
 
 IMAGE_SUFFIXES = ("/depth", "/range_image", "/depth_color")

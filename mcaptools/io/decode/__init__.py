@@ -11,6 +11,8 @@ Kinds and what their decoders return (topic and log_time are passed in by the re
   "calibration"  -> CameraCalibration    (foxglove.CameraCalibration, sensor_msgs/msg/CameraInfo)
   "transforms"   -> list[Transform]      (foxglove.FrameTransform(s), tf2_msgs/msg/TFMessage)
   "boxes"        -> BoxesMessage         (mcaptools.PedestrianBoxes, protobuf or ros2msg)
+  "scene"        -> SceneMessage         (foxglove.SceneUpdate, visualization_msgs/MarkerArray:
+                                          their cubes, as ped-annotate's /pedestrians/scene)
 `plain_image(message_encoding, data)` reads an uncompressed image message as it is (what
 reads ped-annotate's own depth and colour channels back, in either encoding).
 Image decoders also have a `header` function -> ImageHeader (stamp, frame_id, size) that does
@@ -31,11 +33,14 @@ from mcaptools.types import (
     CameraFrame,
     ImageHeader,
     LidarScan,
+    SceneMessage,
     Transform,
 )
 
-DecoderKind: TypeAlias = Literal["image", "scan", "calibration", "transforms", "boxes"]
-Decoded: TypeAlias = CameraFrame | LidarScan | CameraCalibration | list[Transform] | BoxesMessage
+DecoderKind: TypeAlias = Literal["image", "scan", "calibration", "transforms", "boxes", "scene"]
+Decoded: TypeAlias = (
+    CameraFrame | LidarScan | CameraCalibration | list[Transform] | BoxesMessage | SceneMessage
+)
 
 PROTOBUF = "protobuf"
 CDR = "cdr"

@@ -12,6 +12,7 @@ from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform as PbFra
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms as PbFrameTransforms
 from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud as PbPointCloud
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage as PbRawImage
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate as PbSceneUpdate
 from google.protobuf.message import DecodeError as ProtobufDecodeError
 
 from mcaptools.errors import DecodeError
@@ -38,6 +39,8 @@ from mcaptools.types import (
     CameraFrame,
     ImageHeader,
     LidarScan,
+    SceneCube,
+    SceneMessage,
     Transform,
 )
 from mcaptools.units import NS_PER_S
@@ -192,6 +195,25 @@ def decode_boxes(data: bytes, topic: str, log_time_ns: int) -> BoxesMessage:
     return BoxesMessage(topic, msg.frame_id, _stamp_ns(msg.timestamp), log_time_ns, boxes)
 
 
+def decode_scene(data: bytes, topic: str, log_time_ns: int) -> SceneMessage:
+    """foxglove.SceneUpdate -> its cubes (an entity's texts joined as the label); the stamp
+    is its first entity's (0 for an update with none)."""
+    msg = _parse(PbSceneUpdate, data)
+    cubes = [
+        SceneCube(
+            entity.id,
+            entity.frame_id,
+            np.array([c.pose.position.x, c.pose.position.y, c.pose.position.z], np.float64),
+            np.array([c.size.x, c.size.y, c.size.z], np.float64),
+            " ".join(t.text for t in entity.texts),
+        )
+        for entity in msg.entities
+        for c in entity.cubes
+    ]
+    stamp = _stamp_ns(msg.entities[0].timestamp) if msg.entities else 0
+    return SceneMessage(topic, stamp, log_time_ns, cubes)
+
+
 _HEADERS: dict[str, Callable[[bytes, str, int], ImageHeader]] = {
     "foxglove.RawImage": raw_image_header,
     "foxglove.CompressedImage": compressed_image_header,
@@ -205,6 +227,7 @@ _DECODERS: dict[str, tuple[DecoderKind, Callable[[bytes, str, int], Decoded]]] =
     "foxglove.FrameTransform": ("transforms", decode_frame_transform),
     "foxglove.FrameTransforms": ("transforms", decode_frame_transforms),
     "mcaptools.PedestrianBoxes": ("boxes", decode_boxes),
+    "foxglove.SceneUpdate": ("scene", decode_scene),
 }
 
 

@@ -37,6 +37,8 @@ from mcaptools.types import (
     CameraFrame,
     ImageHeader,
     LidarScan,
+    SceneCube,
+    SceneMessage,
     Transform,
 )
 from mcaptools.units import NS_PER_S
@@ -193,17 +195,26 @@ def _field(obj: Any, name: str, default: float = 0.0) -> Any:
     return default if value is None else value
 
 
-def _boxes_decoder(schema_name: str, schema_data: bytes) -> Callable[[bytes, str, int], Decoded]:
-    """A PedestrianBoxes decoder built from the channel's own ros2msg text."""
+def _dynamic(schema_name: str, schema_data: bytes) -> Callable[[bytes], Any]:
+    """mcap_ros2's parser of the channel's own ros2msg text; where the text is broken, one
+    that fails every message with the reason."""
     try:
-        parse = generate_dynamic(schema_name, schema_data.decode("utf-8"))[schema_name]
+        parse: Callable[[bytes], Any] = generate_dynamic(schema_name, schema_data.decode("utf-8"))[
+            schema_name
+        ]
     except Exception as err:  # the schema text, not a message, is broken: every message fails
         reason = f"schema {schema_name!r} cannot be parsed ({type(err).__name__}: {err})"
 
-        def broken(data: bytes, topic: str, log_time_ns: int) -> BoxesMessage:
+        def broken(data: bytes) -> Any:
             raise DecodeError(reason)
 
         return broken
+    return parse
+
+
+def _boxes_decoder(schema_name: str, schema_data: bytes) -> Callable[[bytes, str, int], Decoded]:
+    """A PedestrianBoxes decoder built from the channel's own ros2msg text."""
+    parse = _dynamic(schema_name, schema_data)
 
     def decode(data: bytes, topic: str, log_time_ns: int) -> BoxesMessage:
         msg = parse(bytes(data))
@@ -222,6 +233,40 @@ def _boxes_decoder(schema_name: str, schema_data: bytes) -> Callable[[bytes, str
         )
         stamp_ns = int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
         return BoxesMessage(topic, str(msg.header.frame_id), stamp_ns, log_time_ns, boxes)
+
+    return decode
+
+
+def _scene_decoder(schema_name: str, schema_data: bytes) -> Callable[[bytes, str, int], Decoded]:
+    """A visualization_msgs/MarkerArray decoder (its CUBE markers, each labelled with the
+    text marker that `io/encode/ros2.py` pairs with it), from the channel's own text."""
+    parse = _dynamic(schema_name, schema_data)
+
+    def decode(data: bytes, topic: str, log_time_ns: int) -> SceneMessage:
+        markers = list(parse(bytes(data)).markers)
+        labels = {
+            (str(m.ns), int(m.id)): str(m.text)
+            for m in markers
+            if int(m.type) == ros2msg.MARKER_TEXT
+        }
+        cubes = []
+        for m in markers:
+            if int(m.type) != ros2msg.MARKER_CUBE:
+                continue
+            p, s = m.pose.position, m.scale
+            ns = str(m.ns)
+            cubes.append(
+                SceneCube(
+                    f"{ns}#{int(m.id)}",
+                    str(m.header.frame_id),
+                    np.array([p.x, p.y, p.z], np.float64),
+                    np.array([s.x, s.y, s.z], np.float64),
+                    labels.get((ns + ros2msg.MARKER_LABELS_SUFFIX, int(m.id)), ""),
+                )
+            )
+        stamp = markers[0].header.stamp if markers else None
+        stamp_ns = int(stamp.sec) * NS_PER_S + int(stamp.nanosec) if stamp is not None else 0
+        return SceneMessage(topic, stamp_ns, log_time_ns, cubes)
 
     return decode
 
@@ -252,4 +297,6 @@ def decoder_for(schema_name: str, schema_data: bytes) -> Decoder | None:
         )
     if key == ros2msg.short_name(ros2msg.PEDESTRIAN_BOXES):
         return Decoder("boxes", guarded(schema_name, _boxes_decoder(schema_name, schema_data)))
+    if key == ros2msg.short_name(ros2msg.MARKER_ARRAY):
+        return Decoder("scene", guarded(schema_name, _scene_decoder(schema_name, schema_data)))
     return None

@@ -19,7 +19,7 @@ from mcaptools.io.encode.drawing import (
     corners,
     label_position,
 )
-from mcaptools.io.ros2msg import PointField
+from mcaptools.io.ros2msg import MARKER_CUBE, MARKER_LABELS_SUFFIX, MARKER_TEXT, PointField
 from mcaptools.types import Boxes, CameraCalibration, Float32Array, Transform, UInt8Array
 from mcaptools.units import NS_PER_S
 
@@ -159,13 +159,8 @@ def image_annotations(layers: Sequence[Layer], stamp_ns: int) -> bytes:
     return b.getvalue()
 
 
-MARKER_CUBE = 1
-MARKER_TEXT = 9
-"""visualization_msgs/Marker.CUBE and TEXT_VIEW_FACING (action ADD = 0)."""
 LABEL_HEIGHT_M = 0.3
 """Height of a cube's label text (a TEXT_VIEW_FACING marker's scale.z)."""
-LABELS_SUFFIX = "/labels"
-"""The labels' marker namespace: the cubes' (the camera topic) and this."""
 
 
 def _marker(
@@ -199,7 +194,7 @@ def _marker(
 def marker_array(cubes: Sequence[Cube], stamp_ns: int, lifetime_ns: int) -> bytes:
     """A visualization_msgs/msg/MarkerArray (RViz, Foxglove): per cube a CUBE marker
     (namespace the camera topic, id the track id) and its label (TEXT_VIEW_FACING, in the
-    namespace + LABELS_SUFFIX) above it; each vanishes after `lifetime_ns` unless renewed.
+    namespace + MARKER_LABELS_SUFFIX) above it; each vanishes after `lifetime_ns` unless renewed.
     The twin of `foxglove.scene_update`."""
     b = CdrBuilder().uint32(2 * len(cubes))
     r, g, bl, _ = TRACK_CUBE_COLOR
@@ -224,7 +219,7 @@ def marker_array(cubes: Sequence[Cube], stamp_ns: int, lifetime_ns: int) -> byte
             stamp_ns,
             lifetime_ns,
             kind=MARKER_TEXT,
-            namespace=cube.namespace + LABELS_SUFFIX,
+            namespace=cube.namespace + MARKER_LABELS_SUFFIX,
             position=(x, y, top),
             scale=(0.0, 0.0, LABEL_HEIGHT_M),
             color=(r, g, bl, 1.0),
