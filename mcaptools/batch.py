@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING, Any, Literal
 from mcaptools import interrupt
 from mcaptools.detect.runtime import limit_threads, usable_cores
 from mcaptools.errors import InputError, McapToolsError, OutputError, UsageError
+from mcaptools.io.decode.native import NativeStderr
 from mcaptools.io.read import check_mcap
 from mcaptools.io.record import METADATA_NAME, RESULT_NAME, read_run_records, run_record
 from mcaptools.pipeline import PipelineConfig, annotate_log
@@ -215,7 +216,8 @@ def run_one(
             detector = _cached_detector(
                 config.detector, config.detector_config, config.person_class
             )
-        report = annotate_log(job.input_path, job.output_path, config, on_frames, detector)
+        with NativeStderr():  # libjpeg's complaints become the log's warnings
+            report = annotate_log(job.input_path, job.output_path, config, on_frames, detector)
     except McapToolsError as err:
         return _failed(job, str(err), start)
     except Exception as err:  # a bug in one log must not end the batch

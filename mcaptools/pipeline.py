@@ -60,6 +60,7 @@ from mcaptools.report import (
     CameraStats,
     RunReport,
     damage_first,
+    decoder_warnings,
     late_warnings,
     lost_summary,
     record_losses,
@@ -525,7 +526,7 @@ def annotate_log(
                     "lost": "; ".join(report.lost()),
                 }
             )
-    report.warnings += late_warnings(report, config.reorder)
+    report.warnings += late_warnings(report, config.reorder) + decoder_warnings(in_path, reader)
     report.stage_s = stages.seconds
     report.output_bytes = out_path.stat().st_size
     report.wall_s = time.perf_counter() - start

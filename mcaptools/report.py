@@ -110,6 +110,21 @@ def late_warnings(report: RunReport, reorder: ReorderConfig) -> list[str]:
     ]
 
 
+def decoder_warnings(path: Path, reader: LogReader) -> list[str]:
+    """One warning per topic whose images made the decoder's C libraries print (libjpeg's
+    'Corrupt JPEG data: ...'): where first, its first line, on how many images. The images
+    were decoded (libjpeg fills what it could not read with grey) and processed."""
+    out = []
+    for topic, said in sorted(reader.decoder_said.items()):
+        first = said.text.splitlines()[0]
+        more = f", and on {said.count - 1} more of its images" if said.count > 1 else ""
+        out.append(
+            f"{path}: {topic} at log time {said.log_time_ns / NS_PER_S:.3f} s: the image "
+            f"decoder said {first!r}{more}; those images were processed as decoded"
+        )
+    return out
+
+
 def record_losses(report: RunReport, survey: LogSurvey, reader: LogReader) -> None:
     """What of the input the survey and the stream could not read, into `report`."""
     report.decode_errors = merge_counts(survey.decode_errors, reader.decode_errors)

@@ -38,9 +38,10 @@ def ped_annotate(
     config: PipelineConfig,
     quiet: QuietOpt = False,
 ) -> None:
+    from mcaptools.io.decode.native import NativeStderr
     from mcaptools.pipeline import annotate_log
 
-    with progress_bar(quiet, "ped-annotate") as progress, stop_on_signals():
+    with NativeStderr(), progress_bar(quiet, "ped-annotate") as progress, stop_on_signals():
         report = guarded(lambda: annotate_log(input_path, output_path, config, progress))
     if not quiet:
         print_report(report)

@@ -50,7 +50,7 @@ from mcaptools import interrupt
 from mcaptools.errors import DecodeError, InputError
 from mcaptools.io.bounded import bounded
 from mcaptools.io.breaks import MCAP_MAGIC, Break, diagnose, first_line
-from mcaptools.io.decode import Decoded, Decoder, decoder_for
+from mcaptools.io.decode import Decoded, Decoder, decoder_for, native
 from mcaptools.names import TF_STATIC_TOPIC
 from mcaptools.types import (
     CameraCalibration,
@@ -252,6 +252,9 @@ class LogReader:
         self.decode_errors: dict[str, int] = {}
         self.decode_reasons: dict[str, str] = {}
         """The first decode error of each topic (both passes)."""
+        self.decoder_said: dict[str, native.Said] = {}
+        """Per topic, what the image decoder's C libraries printed (`io/decode/native.py`):
+        the first message's log time and text, and how many messages made them print."""
         self.lost_chunks: list[_ChunkDamage] = []
         """Chunks of the streaming pass that could not be decompressed: skipped."""
         self.crc_failures: list[int] = []
@@ -654,6 +657,14 @@ class LogReader:
         except DecodeError as err:
             self._undecodable(topic, err)
             return None
+        finally:
+            text = native.take()
+            if text:
+                known = self.decoder_said.get(topic)
+                if known is None:
+                    self.decoder_said[topic] = native.Said(message.log_time_ns, text)
+                else:
+                    known.count += 1
 
     def decode_header(self, message: RawMessage) -> ImageHeader | None:
         """An image message's header without its pixels, or None (not an image, or

@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from mcaptools.errors import DecodeError
+from mcaptools.io.decode import native
 from mcaptools.io.decode.common import Buffer
 from mcaptools.types import UInt8Array
 
@@ -40,10 +41,13 @@ def decode_compressed(data: Buffer, fmt: str) -> UInt8Array:
     """
     width, height = compressed_size(data, fmt)
     check_compressed(data)
+    start = native.mark()
     try:
         rgb = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), IMREAD_FLAGS)
     except cv2.error as err:
         raise DecodeError(f"{len(data)} bytes of format {fmt!r}: OpenCV failed ({err})") from err
+    finally:
+        native.said(start)  # what libjpeg/libpng printed, for the reader to warn about
     if rgb is None or rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise DecodeError(f"{len(data)} bytes of format {fmt!r} are not a decodable image")
     if rgb.shape[:2] != (height, width):
