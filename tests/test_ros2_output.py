@@ -221,3 +221,28 @@ def test_both_encodings_carry_the_same_cubes(night: dict[str, Path]) -> None:
     for a, b in zip(ros2, protobuf, strict=True):
         assert a[0] == b[0] and a[1] == b[1] and a[3] == b[3]
         np.testing.assert_allclose(a[2], b[2], rtol=0, atol=1e-6)  # MarkerArray: float64 too
+
+
+def test_pymcap_cli_doctor_finds_no_error(night: dict[str, Path]) -> None:
+    """pymcap-cli's doctor (not a dependency: run where it is installed, on PATH or in
+    MCAPTOOLS_PYMCAP_CLI) reports no error on outputs of both encodings, the ROS 2 sidecar
+    and the ROS 2 sample input."""
+    import json
+    import os
+    import shutil
+    import subprocess
+
+    doctor = os.environ.get("MCAPTOOLS_PYMCAP_CLI") or shutil.which("pymcap-cli")
+    if doctor is None:
+        pytest.skip("pymcap-cli is not installed (pip install pymcap-cli, in its own venv)")
+    for path in (*night.values(), NIGHT):
+        result = subprocess.run(
+            [doctor, "doctor", str(path), "--format", "jsonl"],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+        lines = [json.loads(line) for line in result.stdout.splitlines() if line.strip()]
+        summary = [r for r in lines if r.get("type") == "summary"]
+        errors = [r for r in lines if r.get("severity") == "error"]
+        assert summary and summary[0]["errors"] == 0 and not errors, (path, errors)

@@ -13,8 +13,9 @@ import pytest
 from google.protobuf.descriptor_pb2 import FileDescriptorSet
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Channel, Message
+from mcap.records import Channel, Message, SummaryOffset
 from mcap.stream_reader import StreamReader
 from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
@@ -85,7 +86,7 @@ def _truth(i: int) -> BoxesMessage:
 
 
 def _write_drive(path: Path, encoding: Any, **options: Any) -> None:
-    with SensorLogWriter(path, encoding, **options) as w:
+    with SensorLogWriter(path, encoding, attachments=True, **options) as w:
         w.add_metadata("drive", {"source": "test", "frames": str(N_FRAMES)})
         w.add_attachment("calib.txt", "text/plain", b"P2: 1 2 3", T0)
         w.write_transforms("/tf_static", _static(), T0)
@@ -506,3 +507,25 @@ def test_compressed_images_must_be_what_their_format_says(
         pytest.raises(UsageError, match=f"{COMPRESSED} at 5 ns: {match}"),
     ):
         w.write_compressed_image(COMPRESSED, "c", 5, 6, fmt, data)
+
+
+def test_a_log_without_attachments_has_no_attachment_index_group(tmp_path: Path) -> None:
+    """No summary offset for an empty AttachmentIndex group (pymcap-cli's doctor calls it
+    SUMMARY_OFFSET_WITHOUT_GROUP); a writer that may attach says so, and gets the index."""
+
+    def groups(path: Path) -> set[int]:
+        with path.open("rb") as f:
+            return {r.group_opcode for r in StreamReader(f).records if isinstance(r, SummaryOffset)}
+
+    plain, attached = tmp_path / "plain.mcap", tmp_path / "attached.mcap"
+    with SensorLogWriter(plain, "ros2") as w:
+        w.add_metadata("drive", {"source": "test"})
+        with pytest.raises(UsageError, match="attachments=True"):
+            w.add_attachment("a.txt", "text/plain", b"x", T0)
+    with SensorLogWriter(attached, "ros2", attachments=True) as w:
+        w.add_attachment("a.txt", "text/plain", b"x", T0)
+    assert Opcode.ATTACHMENT_INDEX not in groups(plain)
+    assert Opcode.METADATA_INDEX in groups(plain)
+    assert Opcode.ATTACHMENT_INDEX in groups(attached)
+    with attached.open("rb") as f:
+        assert len(list(make_reader(f).iter_attachments())) == 1

@@ -79,6 +79,15 @@ def compressed_format(data: bytes) -> CompressedFormat | None:
     return None
 
 
+def _index_types(use_summary: bool, attachments: bool) -> IndexType:
+    """Every index (none without a summary), but no attachment index for a log without
+    attachments: the mcap Writer would record a summary offset for the empty group, which
+    pymcap-cli's doctor reports as an error (as `io/write.index_types` does for OUT)."""
+    if not use_summary:
+        return IndexType.NONE
+    return IndexType.ALL if attachments else IndexType.ALL & ~IndexType.ATTACHMENT
+
+
 def _check_compressed(topic: str, stamp_ns: int, fmt: str, data: bytes) -> None:
     if fmt not in _SIGNATURES:
         raise UsageError(
@@ -134,6 +143,7 @@ class SensorLogWriter:
         chunk_size: int = 1 << 20,
         use_chunking: bool = True,
         use_summary: bool = True,
+        attachments: bool = False,
     ) -> None:
         if encoding not in ("foxglove", "ros2"):
             raise UsageError(f"unknown log encoding {encoding!r}: use 'foxglove' or 'ros2'")
@@ -154,8 +164,9 @@ class SensorLogWriter:
             repeat_schemas=use_summary,
             use_statistics=use_summary,
             use_summary_offsets=use_summary,
-            index_types=IndexType.ALL if use_summary else IndexType.NONE,
+            index_types=_index_types(use_summary, attachments),
         )
+        self._attachments = attachments
         self._writer.start(profile=ROS2_PROFILE if encoding == "ros2" else "", library=LIBRARY)
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, _Channel] = {}
@@ -187,6 +198,11 @@ class SensorLogWriter:
         self._writer.add_metadata(name, dict(data))
 
     def add_attachment(self, name: str, media_type: str, data: bytes, log_time_ns: int) -> None:
+        """An attachment record (a writer made with `attachments=True` only)."""
+        if not self._attachments:
+            raise UsageError(
+                f"{self.path}: add_attachment on a SensorLogWriter made without attachments=True"
+            )
         self._writer.add_attachment(
             create_time=0, log_time=log_time_ns, name=name, media_type=media_type, data=data
         )

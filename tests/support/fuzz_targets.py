@@ -835,6 +835,7 @@ def write_small_log(path: Path, v: LogVariant) -> Path:
         chunk_size=SMALL_CHUNK_BYTES,
         use_chunking=v.chunked,
         use_summary=v.indexed,
+        attachments=True,
     ) as w:
         w.write_transforms("/tf_static", _transforms(), 0)
         w.write_calibration("/camera/front/camera_info", _calibration(), 0, 0)
