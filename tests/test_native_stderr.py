@@ -8,49 +8,23 @@ import subprocess
 import sys
 from pathlib import Path
 
-import cv2
-import numpy as np
-
-from mcaptools.io.sensorlog import SensorLogWriter
-from mcaptools.types import LidarScan, Transform
-from tests.support.logs import MS, OPTICAL, H, W, calibration, wall_points
+from tests.support.logs import write_log
 
 CORRUPT = (1, 3)
 """Frames whose JPEG loses the second half of its entropy-coded data (EOI kept)."""
 
 
-def jpeg_log(path: Path, frames: int = 5) -> Path:
-    """The wall log of tests/support/logs.py with JPEG frames, `CORRUPT` ones damaged."""
-    rng = np.random.default_rng(0)
-    with SensorLogWriter(path, "foxglove") as w:
-        w.write_transforms(
-            "/tf_static",
-            [
-                Transform(
-                    "base_link",
-                    "lidar_top",
-                    0,
-                    np.array([0, 0, 1.8]),
-                    np.array([0, 0, 0, 1.0]),
-                    True,
-                ),
-                Transform("base_link", "camera_front", 0, np.array([0, 0, 1.8]), OPTICAL, True),
-            ],
-            0,
-        )
-        w.write_calibration("/camera/front/camera_info", calibration("camera_front"), 0, 0)
-        for i in range(frames):
-            t = 1_000 * MS + i * 100 * MS
-            w.write_scan(LidarScan("/lidar/top/points", "lidar_top", t, t, wall_points(seed=i)))
-            image = rng.integers(0, 256, (H, W, 3), dtype=np.uint8)
-            data = cv2.imencode(".jpg", image)[1].tobytes()
-            if i in CORRUPT:
-                data = data[: len(data) // 2] + b"\xff\xd9"
-            stamp = t + 3 * MS
-            w.write_compressed_image(
-                "/camera/front/image", "camera_front", stamp, stamp, "jpeg", data
-            )
-    return path
+def jpeg_log(path: Path) -> Path:
+    """The wall log of tests/support/logs.py in JPEG, `CORRUPT` frames damaged: their scan
+    (the entropy-coded data after the SOS marker) cut in half, the EOI marker kept."""
+
+    def damaged(i: int, data: bytes) -> bytes:
+        if i not in CORRUPT:
+            return data
+        scan = data.index(b"\xff\xda")
+        return data[: scan + (len(data) - scan) // 2] + b"\xff\xd9"
+
+    return write_log(path, jpeg=damaged, blob=(10, 10, 40, 30))
 
 
 def test_ped_annotate_says_libjpegs_complaint_once_in_the_warning_format(tmp_path: Path) -> None:

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Literal
 
+import cv2
 import numpy as np
 
 from mcaptools.io.sensorlog import SensorLogWriter
@@ -43,9 +45,11 @@ def write_log(
     use_summary: bool = True,
     chunk_size: int = 1 << 20,
     blob: tuple[int, int, int, int] | None = None,
+    jpeg: Callable[[int, bytes], bytes] | None = None,
 ) -> Path:
     """A log at 10 Hz: camera frames `camera_offset_ns` after each scan; `blob` (x0, y0, x1,
-    y1) draws a white rectangle in every image (what tests.support.doubles.BlobDetector finds)."""
+    y1) draws a white rectangle in every image (what tests.support.doubles.BlobDetector finds).
+    `jpeg`: images written as JPEG, frame i's bytes as `jpeg(i, bytes)` makes them."""
     with SensorLogWriter(path, encoding, use_summary=use_summary, chunk_size=chunk_size) as w:
         if with_transforms:
             tfs = [
@@ -77,5 +81,12 @@ def write_log(
                 if blob is not None:
                     rgb[blob[1] : blob[3], blob[0] : blob[2]] = 255
                 stamp = t + camera_offset_ns
-                w.write_image(CameraFrame(f"/camera/{c}/image", f"camera_{c}", stamp, stamp, rgb))
+                frame = CameraFrame(f"/camera/{c}/image", f"camera_{c}", stamp, stamp, rgb)
+                if jpeg is None:
+                    w.write_image(frame)
+                    continue
+                data = jpeg(
+                    i, cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))[1].tobytes()
+                )
+                w.write_compressed_image(frame.topic, frame.frame_id, stamp, stamp, "jpeg", data)
     return path
