@@ -260,7 +260,15 @@ def export_rerun(log: Path, output: Path | None, cameras: tuple[str, ...] = ()) 
     rr = _rerun()
     reader = LogReader(log)
     survey = reader.survey()
-    sensors = select_sensors(survey, cameras, None, lidar_required=False)
+    try:
+        sensors = select_sensors(survey, cameras, None, lidar_required=False)
+    except InputError as err:
+        if survey.topics_of_kind("boxes"):  # boxes, but no camera to draw them on
+            raise InputError(
+                f"{log}: no camera images (an --only-annotations sidecar?): export the full "
+                "annotated log, whose images the boxes are drawn on"
+            ) from err
+        raise
     out = output if output is not None else log.with_suffix(".rrd")
     if out.suffix != ".rrd":
         raise UsageError(f"--output {out}: a Rerun recording ends in .rrd")

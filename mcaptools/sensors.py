@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 from mcaptools.errors import InputError, UsageError
 from mcaptools.io.read import LogSurvey
-from mcaptools.names import DEPTH, DEPTH_COLOR, RANGE_IMAGE
+from mcaptools.names import DEPTH, DEPTH_COLOR, PEDESTRIANS, RANGE_IMAGE
 
 
 @dataclass(frozen=True)
@@ -28,7 +28,8 @@ def select_sensors(
     processed on the camera alone)."""
     scans = survey.topics_of_kind("scan")
     every_image = survey.topics_of_kind("image")
-    images = [t for t in every_image if not derived_image(t, every_image, scans)]
+    made_for = set(every_image) | annotated_topics(survey.topics_of_kind("boxes"))
+    images = [t for t in every_image if not derived_image(t, made_for)]
     calibrations = survey.topics_of_kind("calibration")
     found = (
         f"image topics: {_names(images)}; calibration topics: {_names(calibrations)}; "
@@ -72,14 +73,20 @@ def select_sensors(
     return Sensors(chosen, lidar)
 
 
-def derived_image(topic: str, images: list[str], scans: list[str]) -> bool:
-    """Whether image topic `topic` is one ped-annotate made (C/depth, C/depth_color of an image
-    topic C, L/range_image of a point-cloud topic L): an annotated log's cameras are its
-    input's, not its depth images (taken only when --camera names them)."""
-    made = (DEPTH, DEPTH_COLOR)
-    return any(topic == c + m for c in images for m in made) or any(
-        topic == s + RANGE_IMAGE for s in scans
-    )
+def annotated_topics(boxes: list[str]) -> set[str]:
+    """The camera topics C that boxes channels C/pedestrians/... annotate (present in a
+    sidecar, whose cameras' own images are not)."""
+    return {t.split(PEDESTRIANS + "/", 1)[0] for t in boxes if PEDESTRIANS + "/" in t}
+
+
+def derived_image(topic: str, made_for: set[str]) -> bool:
+    """Whether image topic `topic` is one ped-annotate made: C/depth or C/depth_color of a
+    camera C in `made_for` (the log's image and annotated topics), or a range image. An
+    annotated log's cameras are its input's, not its depth images (taken only when --camera
+    names them)."""
+    if topic.endswith(RANGE_IMAGE):
+        return True
+    return any(topic.endswith(m) and topic[: -len(m)] in made_for for m in (DEPTH, DEPTH_COLOR))
 
 
 def _names(topics: list[str]) -> str:

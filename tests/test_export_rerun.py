@@ -139,3 +139,15 @@ def test_track_labels_name_id_source_and_range() -> None:
         range_m=[12.34, 0.0],
     )
     assert track_labels(boxes) == ["id 3 FUSED 12.3 m", "id 7 DEPTH"]
+
+
+def test_a_sidecar_is_refused_with_what_to_do(three_cameras: Path, tmp_path: Path) -> None:
+    """A sidecar has the boxes and the depth images but not the cameras they are drawn on."""
+    from mcaptools.errors import InputError
+
+    src = write_log(tmp_path / "in.mcap", cameras=CAMERAS, blob=(20, 10, 36, 40))
+    side = tmp_path / "side.mcap"
+    annotate_log(src, side, PipelineConfig(only_annotations=True), detector=BlobDetector())
+    with pytest.raises(InputError, match="sidecar"):
+        export_rerun(side, tmp_path / "side.rrd")
+    assert not (tmp_path / "side.rrd").exists()

@@ -126,3 +126,15 @@ def test_sensors_of_a_log(
     assert type(raised.value) is (UsageError if kind == "usage" else InputError)
     assert str(raised.value).startswith(f"log.mcap: {message}"), raised.value
     assert "image topics:" in str(raised.value), "the message lists what the log has"
+
+
+def test_ped_annotates_own_images_are_not_cameras() -> None:
+    from mcaptools.sensors import annotated_topics, derived_image
+
+    made_for = {"/cam/image"} | annotated_topics(["/side/image/pedestrians/tracks"])
+    assert derived_image("/cam/image/depth", made_for)
+    assert derived_image("/cam/image/depth_color", made_for)
+    assert derived_image("/side/image/depth", made_for)  # a sidecar: C itself is absent
+    assert derived_image("/lidar/top/points/range_image", made_for)
+    assert not derived_image("/cam/image", made_for)
+    assert not derived_image("/other/depth", made_for)  # a depth camera of the robot's own
