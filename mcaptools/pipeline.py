@@ -69,6 +69,7 @@ from mcaptools.rig import CameraView, Rig
 from mcaptools.sensors import Sensors, select_sensors
 from mcaptools.track.camera import CameraTracking, LidarOnlyConfig, TrackPlace
 from mcaptools.track.flow import FlowConfig
+from mcaptools.track.lag import HeldFrame, LaggedTracks
 from mcaptools.track.position3d import PositionConfig, VelocityConfig
 from mcaptools.track.tracker import TrackerConfig
 from mcaptools.types import (
@@ -83,6 +84,20 @@ from mcaptools.types import (
 )
 
 READ_AHEAD = 8
+
+
+@dataclass(frozen=True)
+class _Written:
+    """What a camera frame writes: its detections, its tracks (None: not tracked) and their
+    cubes."""
+
+    frame: Frame
+    found: FrameDetections
+    tracks: Boxes | None
+    places: list[TrackPlace]
+    lidar_frame: str
+
+
 """Records read and decoded ahead of the frame being worked on (`mcaptools.readahead`): two
 or three frames' messages (an image, a scan, transforms). 16 measured no faster on KITTI raw
 and held ~15 MB more."""
@@ -132,8 +147,16 @@ class PipelineConfig:
     """How a track's 3D speed comes from its positions."""
     lidar_only: LidarOnlyConfig = field(default_factory=LidarOnlyConfig)
     """When a track only the LiDAR has seen is reported (`track.camera`)."""
+    track_lag: int = 2
+    """Frames a camera frame's tracks wait before they are written, so that a track confirmed
+    within them is reported from its first frame (`track.lag`; 0: written as tracked).
+    Measured (BENCHMARKS.md "Tracks reported from their first frame"): paper-table Kalman
+    LAMR 71.0% -> 69.5% (lag 1 69.6%, 3 69.3%) at the same precision; the samples' tracks day
+    16 -> 18 of 43 true, night 5 -> 7 of 29."""
 
     def __post_init__(self) -> None:
+        if self.track_lag < 0:
+            raise UsageError(f"track lag must be >= 0 frames, got {self.track_lag}")
         if self.output_encoding not in outputs.ENCODING_CHOICES:
             choices = ", ".join(outputs.ENCODING_CHOICES)
             raise UsageError(f"output encoding {self.output_encoding!r}: expected one of {choices}")
@@ -215,6 +238,8 @@ class _Run:
             if tracks
             else {}
         )
+        self.lagged = {c: LaggedTracks(config.track_lag) for c in self.trackers}
+        """Each camera's tracked frames waiting `track_lag` frames to be written."""
         self.fusion = replace(
             config.fusion,
             depth_detector=resolved_depth_detector(config.fusion.depth_detector, config.detector),
@@ -280,7 +305,8 @@ class _Run:
             return self.matcher.advance(message.log_time_ns)
 
     def process(self, pair: SyncedPair[Frame]) -> None:
-        """One resolved camera frame, as the method goes: depth, detect, track, write."""
+        """One resolved camera frame, as the method goes: depth, detect, track, write (its
+        tracks once `track_lag` newer frames could confirm more of them: `track.lag`)."""
         frame, scan = pair.camera, pair.scan
         view = self.view(pair)
         x_s = self.depth_image(frame, scan, view) if view is not None else None
@@ -288,13 +314,46 @@ class _Run:
             return
         with self.stages("detect"):
             found = self.detect(frame, x_s, scan, view)
-        tracks = self.track(frame, found, scan, view)
-        stats = self.report.cameras[frame.topic]
-        stats.count_detections(found.fused.source)
-        if tracks is not None:
-            stats.count_tracks(tracks.track_id)
+        tracked = self.track(frame, found, scan, view)
+        header = ImageHeader(
+            frame.topic, frame.frame_id, frame.stamp_ns, frame.log_time_ns, 0, 0
+        )  # what the writing needs of the frame (not its pixels, held for `track_lag` frames)
+        if tracked is None:
+            self.write(_Written(header, found, None, [], ""))
+            return
+        tracks, tentative, written = tracked
+        held = HeldFrame(frame.log_time_ns, tracks, tentative, replace(written, frame=header))
+        for ready in self.lagged[frame.topic].push(held):
+            self.write_held(ready)
+
+    def write_held(self, held: HeldFrame) -> None:
+        written = held.payload
+        assert isinstance(written, _Written)
+        self.write(replace(written, tracks=held.tracks))
+
+    def write(self, w: _Written) -> None:
+        """A frame's detections, tracks (and cubes) and drawing, and its counts."""
+        stats = self.report.cameras[w.frame.topic]
+        stats.count_detections(w.found.fused.source)
         with self.stages("write"):
-            self.channels.detections(frame, found, tracks)
+            if w.tracks is not None:
+                stats.count_tracks(w.tracks.track_id)
+                self.channels.tracks(w.frame, w.tracks, w.places, w.lidar_frame)
+            self.channels.detections(w.frame, w.found, w.tracks)
+
+    def flush_held(self) -> None:
+        """The frames still held (the end of the log)."""
+        for lagged in self.lagged.values():
+            for held in lagged.flush():
+                self.write_held(held)
+
+    def watermark(self) -> int | None:
+        """The log time of the oldest frame whose annotations are still to come: one the
+        matcher has not paired yet, or one held for `track_lag`; None when none is."""
+        times = [self.matcher.pending_log_time_ns]
+        times += [lagged.oldest_log_time_ns for lagged in self.lagged.values()]
+        known = [t for t in times if t is not None]
+        return min(known) if known else None
 
     # --- the steps ---
 
@@ -398,9 +457,10 @@ class _Run:
         found: FrameDetections,
         scan: LidarScan | None,
         view: CameraView | None,
-    ) -> Boxes | None:
+    ) -> tuple[Boxes, Boxes, _Written] | None:
         """The camera's confirmed tracks after this frame, located in 3D where the scan
-        allows, and written; None for a run that does not track, or a frame that came late."""
+        allows, its tentative ones, and what to write; None for a run that does not track, or
+        a frame that came late."""
         if not self.trackers or self.late(frame):
             return None
         tracking = self.trackers[frame.topic]
@@ -414,9 +474,8 @@ class _Run:
                 if len(tracks):
                     tracks, places = tracking.locate(tracks, *where)
         lidar_frame = scan.frame_id if scan is not None else ""
-        with self.stages("write"):
-            self.channels.tracks(frame, tracks, places, lidar_frame)
-        return tracks
+        tentative = tracking.tracker.tentative()
+        return tracks, tentative, _Written(frame, found, tracks, places, lidar_frame)
 
     def late(self, frame: CameraFrame) -> bool:
         """Whether `frame` is stamped before the camera's last tracked frame (the input is out
@@ -556,9 +615,10 @@ def _stream_through(run: _Run, progress: ProgressFn | None, total: int) -> None:
         if pairs and progress is not None:
             progress(done, total)
         with stages("write"):
-            writer.flush_before(run.matcher.pending_log_time_ns)
+            writer.flush_before(run.watermark())
     for pair in run.matcher.finish():
         run.process(pair)
         done += 1
+    run.flush_held()
     if progress is not None:
         progress(done, total)

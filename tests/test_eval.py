@@ -104,11 +104,12 @@ def test_detections_by_hand(blob_log: Path) -> None:
 def test_tracks_by_hand(blob_log: Path) -> None:
     m = run_json(str(blob_log), "--channel", "tracks")
     t = m["overall"]["tracking"]
-    # tracks are confirmed from the second frame: 5 TP on person 1, 5 FP on the second
-    # blob, the track on the distractor removed; FN = 2 (first frame) + 5 (person 2)
-    assert (t["TP"], t["FP"], t["FN"], t["IDSW"]) == (5, 5, 7, 0)
-    assert math.isclose(t["MOTA"], 1 - (7 + 5) / 12)
-    assert math.isclose(t["IDF1"], 2 * 5 / (2 * 5 + 5 + 7))
+    # tracks are confirmed at their second frame and, written 2 frames late (track_lag),
+    # reported from their first: 6 TP on person 1, 6 FP on the second blob, the track on the
+    # distractor removed; FN = 6 (person 2, who has no blob)
+    assert (t["TP"], t["FP"], t["FN"], t["IDSW"]) == (6, 6, 6, 0)
+    assert math.isclose(t["MOTA"], 1 - (6 + 6) / 12)
+    assert math.isclose(t["IDF1"], 2 * 6 / (2 * 6 + 6 + 6))
     assert 0 < t["HOTA"] < 1
 
 
@@ -207,8 +208,9 @@ def test_report_frames_show_boxes_above_depth(blob_log: Path, tmp_path: Path) ->
         # the missed person: truth only (thin yellow); the depth image of the wall below
         assert tuple(image[25, 22]) == YELLOW
         assert image[H:].any() and not image[H:].any(axis=2).all()
-    # the false positive blob: a detection in the first frame, a confirmed track in the last
-    assert tuple(first[25, 30]) == GREEN
+    # the false positive blob: a track in both (confirmed at its second frame, reported from
+    # its first: track_lag), drawn over its detection
+    assert tuple(first[25, 30]) == CYAN
     assert tuple(last[25, 30]) == CYAN
 
 

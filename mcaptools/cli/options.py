@@ -220,6 +220,16 @@ OutputEncodingOpt = Annotated[
         "schemas), or auto: ros2 when IN's cameras are ROS 2 messages, else protobuf."
     ),
 ]
+TrackLagOpt = Annotated[
+    int,
+    typer.Option(
+        metavar="FRAMES",
+        min=0,
+        help="Frames a camera frame's tracks wait before they are written, so a track "
+        "confirmed within them (a weak box's second hit, a LiDAR-only track's 3D checks) is "
+        "reported from its first frame; 0 writes each frame as it is tracked.",
+    ),
+]
 FusionOpt = Annotated[
     FusionChoice,
     typer.Option(
@@ -268,6 +278,7 @@ def pipeline_config(
     stack: StackOpt = StackChoice.vertical,
     depth_detector: DepthDetectorOpt = DepthDetectorChoice.auto,
     guided_tiles: GuidedTilesOpt = GuidedTilesChoice.proposed,
+    track_lag: TrackLagOpt = 2,
 ) -> PipelineConfig:
     """The pipeline's config from the options of the command line."""
     from mcaptools.detect import DetectorConfig
@@ -300,6 +311,7 @@ def pipeline_config(
         range_cols=range_cols,
         only_annotations=only_annotations,
         output_encoding=output_encoding.value,
+        track_lag=track_lag,
     )
 
 

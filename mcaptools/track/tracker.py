@@ -396,6 +396,21 @@ class Tracker:
             if not t.confirmed and t.rgb_hits == 0 and BoxSource.DEPTH in t.seen_by
         }
 
+    def tentative(self) -> Boxes:
+        """The tracks not confirmed (not reported) that a box updated in this frame, each
+        with that box, score, source and range: what `track.lag` reports for this frame if
+        a later frame confirms them."""
+        seen = [
+            t for t in self._tracks if not t.confirmed and t.seen_by and t.observed_box is not None
+        ]
+        return Boxes.create(
+            np.array([t.observed_box for t in seen]).reshape(-1, 4),
+            score=[t.score for t in seen],
+            track_id=[t.track_id for t in seen],
+            source=[t.source for t in seen],
+            range_m=[t.range_m for t in seen],
+        )
+
     def confirm(self, track_id: int, score: float = 0.0) -> None:
         """Confirms a live track on other evidence than the camera's (a LiDAR-only track that
         kept a person's size and a walking speed): reported from this frame on, scored at

@@ -1,0 +1,85 @@
+"""Fixed-lag reporting (`track.lag`): a track confirmed within `lag` frames of its first is
+reported from that first frame; frames leave in order, `lag` behind, and all at the end."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mcaptools.errors import UsageError
+from mcaptools.eval.truth import read_boxes
+from mcaptools.names import TRACKS
+from mcaptools.pipeline import PipelineConfig, annotate_log
+from mcaptools.track.lag import HeldFrame, LaggedTracks
+from mcaptools.track.tracker import TrackerConfig
+from mcaptools.types import Boxes, BoxSource
+from tests.support.doubles import BlobDetector
+from tests.support.logs import write_log
+
+
+def boxes(ids: list[int], score: float = 0.4, x: float = 0.0) -> Boxes:
+    return Boxes.create(
+        [[x + 10.0 * i, 0.0, x + 10.0 * i + 5, 20.0] for i in ids],
+        score=[score] * len(ids),
+        track_id=ids,
+        source=[BoxSource.DEPTH] * len(ids),
+    )
+
+
+def frame(t: int, reported: list[int], tentative: list[int], score: float = 0.72) -> HeldFrame:
+    return HeldFrame(t, boxes(reported, score), boxes(tentative, x=t / 100))
+
+
+def test_a_track_confirmed_later_is_reported_from_its_first_held_frame() -> None:
+    lagged = LaggedTracks(2)
+    assert lagged.push(frame(0, [], [1])) == []
+    assert lagged.push(frame(1, [], [1, 2])) == []
+    assert lagged.oldest_log_time_ns == 0
+    out = lagged.push(frame(2, [1], []))  # track 1 confirmed here
+    assert [f.log_time_ns for f in out] == [0]
+    assert out[0].tracks.track_id.tolist() == [1] and out[0].filled == 1
+    np.testing.assert_allclose(out[0].tracks.score, [0.72])  # the confirmation's score
+    np.testing.assert_allclose(out[0].tracks.xyxy, boxes([1], x=0.0).xyxy)  # its own box
+    rest = lagged.flush()
+    assert [f.log_time_ns for f in rest] == [1, 2]
+    assert rest[0].tracks.track_id.tolist() == [1]  # track 2 never confirmed: not reported
+    assert lagged.oldest_log_time_ns is None
+
+
+def test_frames_beyond_the_lag_are_gone_and_reported_tracks_are_not_filled_twice() -> None:
+    lagged = LaggedTracks(1)
+    assert lagged.push(frame(0, [], [1])) == []
+    first = lagged.push(frame(1, [], [1]))
+    assert first[0].tracks.track_id.tolist() == []  # released before track 1 was confirmed
+    second = lagged.push(frame(2, [1], []))
+    assert second[0].tracks.track_id.tolist() == [1]
+    again = lagged.push(frame(3, [1], [1]))  # already reported: nothing to fill
+    assert again[0].filled == 0
+
+
+def test_lag_zero_holds_nothing() -> None:
+    lagged = LaggedTracks(0)
+    out = lagged.push(frame(0, [], [1]))
+    assert len(out) == 1 and out[0].tracks.track_id.tolist() == []
+    with pytest.raises(UsageError):
+        LaggedTracks(-1)
+    with pytest.raises(UsageError):
+        PipelineConfig(track_lag=-1)
+
+
+def test_the_pipeline_reports_a_weak_track_from_its_first_frame(tmp_path: Path) -> None:
+    """Boxes too weak to be reported at once (0.9 under a confirm score of 0.95) wait for a
+    second hit: with a lag the first frame gets its track too, and every frame is written."""
+    src = write_log(tmp_path / "in.mcap", blob=(20, 10, 36, 40))
+    got = {}
+    for lag in (0, 2):
+        out = tmp_path / f"lag{lag}.mcap"
+        config = PipelineConfig(track_lag=lag, tracker=TrackerConfig(confirm_score=0.95))
+        report = annotate_log(src, out, config, detector=BlobDetector())
+        tracks = read_boxes(out, (TRACKS,)).channels[TRACKS]["/camera/front/image"]
+        got[lag] = [len(tracks[s]) for s in sorted(tracks)]
+        assert report.cameras["/camera/front/image"].longest_track == sum(got[lag])
+    assert got[0] == [0, 1, 1, 1, 1]
+    assert got[2] == [1, 1, 1, 1, 1]
