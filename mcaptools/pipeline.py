@@ -315,9 +315,11 @@ class _Run:
         with self.stages("detect"):
             found = self.detect(frame, x_s, scan, view)
         tracked = self.track(frame, found, scan, view)
+        height, width = frame.rgb.shape[:2]
+        # what the writing needs of the frame: not its pixels, held for `track_lag` frames
         header = ImageHeader(
-            frame.topic, frame.frame_id, frame.stamp_ns, frame.log_time_ns, 0, 0
-        )  # what the writing needs of the frame (not its pixels, held for `track_lag` frames)
+            frame.topic, frame.frame_id, frame.stamp_ns, frame.log_time_ns, width, height
+        )
         if tracked is None:
             self.write(_Written(header, found, None, [], ""))
             return
