@@ -25,6 +25,7 @@ from mcaptools.errors import OutputError, UsageError
 from mcaptools.io import ros2msg
 from mcaptools.io.decode.compressed import JPEG_SOI, PNG_SIGNATURE
 from mcaptools.io.encode import foxglove, ros2
+from mcaptools.io.write import indexes
 from mcaptools.names import TF_STATIC_TOPIC, LogEncoding
 from mcaptools.types import BoxesMessage, CameraCalibration, CameraFrame, LidarScan, Transform
 
@@ -77,15 +78,6 @@ def compressed_format(data: bytes) -> CompressedFormat | None:
         if data.startswith(signature):
             return fmt
     return None
-
-
-def _index_types(use_summary: bool, attachments: bool) -> IndexType:
-    """Every index (none without a summary), but no attachment index for a log without
-    attachments: the mcap Writer would record a summary offset for the empty group, which
-    pymcap-cli's doctor reports as an error (as `io/write.index_types` does for OUT)."""
-    if not use_summary:
-        return IndexType.NONE
-    return IndexType.ALL if attachments else IndexType.ALL & ~IndexType.ATTACHMENT
 
 
 def _check_compressed(topic: str, stamp_ns: int, fmt: str, data: bytes) -> None:
@@ -164,7 +156,7 @@ class SensorLogWriter:
             repeat_schemas=use_summary,
             use_statistics=use_summary,
             use_summary_offsets=use_summary,
-            index_types=_index_types(use_summary, attachments),
+            index_types=indexes(attachments) if use_summary else IndexType.NONE,
         )
         self._attachments = attachments
         self._writer.start(profile=ROS2_PROFILE if encoding == "ros2" else "", library=LIBRARY)

@@ -104,13 +104,17 @@ class RunInfo:
         return run_record(self.input_path, self.input_size, self.config)
 
 
-def index_types(survey: LogSurvey, only_annotations: bool) -> IndexType:
-    """Every index, but no attachment index where no attachment will be written: the mcap
+def indexes(attachments: bool) -> IndexType:
+    """Every index, but no attachment index for a file that will hold no attachment: the mcap
     Writer would record a summary offset for the empty group, which readers such as
-    pymcap-cli's doctor report as an error. A log whose survey cannot say keeps it."""
-    if only_annotations or survey.attachments == 0:
-        return IndexType.ALL & ~IndexType.ATTACHMENT
-    return IndexType.ALL
+    pymcap-cli's doctor report as an error (OUT here; `io/sensorlog.py`'s logs too)."""
+    return IndexType.ALL if attachments else IndexType.ALL & ~IndexType.ATTACHMENT
+
+
+def index_types(survey: LogSurvey, only_annotations: bool) -> IndexType:
+    """OUT's indexes: an attachment index only where the copy may hold one (a log whose
+    survey cannot say keeps it)."""
+    return indexes(not only_annotations and survey.attachments != 0)
 
 
 class AnnotatedWriter:
