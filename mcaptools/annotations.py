@@ -143,13 +143,16 @@ class AnnotationChannels:
         return str(track_id) if len(self.sensors.cameras) == 1 else f"{camera}#{track_id}"
 
 
+def range_text(boxes: Boxes, i: int) -> str:
+    """' 8.4 m': box i's range when known, else ''."""
+    return f" {boxes.range_m[i]:.1f} m" if boxes.range_m[i] > 0 else ""
+
+
 def track_label(tracks: Boxes, i: int) -> str:
     """'id 3 8.4 m': the track id and its range when known."""
-    text = f"id {int(tracks.track_id[i])}"
-    return text + (f" {tracks.range_m[i]:.1f} m" if tracks.range_m[i] > 0 else "")
+    return f"id {int(tracks.track_id[i])}" + range_text(tracks, i)
 
 
 def detection_label(boxes: Boxes, i: int) -> str:
     """'RGB 0.87 12.3 m': the source, the score and the range when known."""
-    text = f"{BoxSource(int(boxes.source[i])).name} {boxes.score[i]:.2f}"
-    return text + (f" {boxes.range_m[i]:.1f} m" if boxes.range_m[i] > 0 else "")
+    return f"{BoxSource(int(boxes.source[i])).name} {boxes.score[i]:.2f}" + range_text(boxes, i)

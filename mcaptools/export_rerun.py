@@ -34,6 +34,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from mcaptools.annotations import detection_label, range_text
 from mcaptools.errors import DecodeError, InputError, UsageError
 from mcaptools.io.atomic import atomic_path
 from mcaptools.io.decode import plain_image
@@ -86,17 +87,7 @@ def camera_entity(camera: str, sensors: Sensors) -> str:
 def track_labels(boxes: Boxes) -> list[str]:
     """'id 3 DEPTH 12.3 m': a track's id, its source in this frame and its range if known."""
     return [
-        f"id {int(boxes.track_id[i])} {BoxSource(int(boxes.source[i])).name}"
-        + (f" {boxes.range_m[i]:.1f} m" if boxes.range_m[i] > 0 else "")
-        for i in range(len(boxes))
-    ]
-
-
-def detection_labels(boxes: Boxes) -> list[str]:
-    """'RGB 0.87 12.3 m': the source, the score and the range when known."""
-    return [
-        f"{BoxSource(int(boxes.source[i])).name} {boxes.score[i]:.2f}"
-        + (f" {boxes.range_m[i]:.1f} m" if boxes.range_m[i] > 0 else "")
+        f"id {int(boxes.track_id[i])} {BoxSource(int(boxes.source[i])).name}" + range_text(boxes, i)
         for i in range(len(boxes))
     ]
 
@@ -193,7 +184,7 @@ class _Recording:
             common |= {"class_ids": boxes.track_id, "labels": track_labels(boxes)}
         elif layer == "detections":
             # labelled on hover only: the tracks' labels are the ones drawn
-            labels = detection_labels(boxes)
+            labels = [detection_label(boxes, i) for i in range(len(boxes))]
             common |= {"colors": COLORS[layer], "labels": labels, "show_labels": False}
         else:
             common |= {"colors": COLORS[layer]}
