@@ -88,12 +88,11 @@ READ_AHEAD = 8
 
 @dataclass(frozen=True)
 class _Written:
-    """What a camera frame writes: its detections, its tracks (None: not tracked) and their
-    cubes."""
+    """What a camera frame writes beside its tracks: its detections, and where its located
+    tracks are in 3D (their cubes)."""
 
     frame: Frame
     found: FrameDetections
-    tracks: Boxes | None
     places: list[TrackPlace]
     lidar_frame: str
 
@@ -238,7 +237,9 @@ class _Run:
             if tracks
             else {}
         )
-        self.lagged = {c: LaggedTracks(config.track_lag) for c in self.trackers}
+        self.lagged: dict[str, LaggedTracks[_Written]] = {
+            c: LaggedTracks(config.track_lag) for c in self.trackers
+        }
         """Each camera's tracked frames waiting `track_lag` frames to be written."""
         self.fusion = replace(
             config.fusion,
@@ -321,33 +322,31 @@ class _Run:
             frame.topic, frame.frame_id, frame.stamp_ns, frame.log_time_ns, width, height
         )
         if tracked is None:
-            self.write(_Written(header, found, None, [], ""))
+            self.write(_Written(header, found, [], ""), None)
             return
-        tracks, tentative, written = tracked
-        held = HeldFrame(frame.log_time_ns, tracks, tentative, replace(written, frame=header))
-        for ready in self.lagged[frame.topic].push(held):
-            self.write_held(ready)
+        tracks, tentative, places, lidar_frame = tracked
+        written = _Written(header, found, places, lidar_frame)
+        for ready in self.lagged[frame.topic].push(
+            HeldFrame(frame.log_time_ns, tracks, tentative, written)
+        ):
+            self.write(ready.payload, ready.tracks)
 
-    def write_held(self, held: HeldFrame) -> None:
-        written = held.payload
-        assert isinstance(written, _Written)
-        self.write(replace(written, tracks=held.tracks))
-
-    def write(self, w: _Written) -> None:
-        """A frame's detections, tracks (and cubes) and drawing, and its counts."""
+    def write(self, w: _Written, tracks: Boxes | None) -> None:
+        """A frame's detections, tracks (None: not tracked) and their cubes, the drawing of
+        both, and their counts."""
         stats = self.report.cameras[w.frame.topic]
         stats.count_detections(w.found.fused.source)
         with self.stages("write"):
-            if w.tracks is not None:
-                stats.count_tracks(w.tracks.track_id)
-                self.channels.tracks(w.frame, w.tracks, w.places, w.lidar_frame)
-            self.channels.detections(w.frame, w.found, w.tracks)
+            if tracks is not None:
+                stats.count_tracks(tracks.track_id)
+                self.channels.tracks(w.frame, tracks, w.places, w.lidar_frame)
+            self.channels.detections(w.frame, w.found, tracks)
 
     def flush_held(self) -> None:
         """The frames still held (the end of the log)."""
         for lagged in self.lagged.values():
             for held in lagged.flush():
-                self.write_held(held)
+                self.write(held.payload, held.tracks)
 
     def watermark(self) -> int | None:
         """The log time of the oldest frame whose annotations are still to come: one the
@@ -459,10 +458,10 @@ class _Run:
         found: FrameDetections,
         scan: LidarScan | None,
         view: CameraView | None,
-    ) -> tuple[Boxes, Boxes, _Written] | None:
+    ) -> tuple[Boxes, Boxes, list[TrackPlace], str] | None:
         """The camera's confirmed tracks after this frame, located in 3D where the scan
-        allows, its tentative ones, and what to write; None for a run that does not track, or
-        a frame that came late."""
+        allows, its tentative ones, the places of those located and the LiDAR's frame; None
+        for a run that does not track, or a frame that came late."""
         if not self.trackers or self.late(frame):
             return None
         tracking = self.trackers[frame.topic]
@@ -476,8 +475,7 @@ class _Run:
                 if len(tracks):
                     tracks, places = tracking.locate(tracks, *where)
         lidar_frame = scan.frame_id if scan is not None else ""
-        tentative = tracking.tracker.tentative()
-        return tracks, tentative, _Written(frame, found, tracks, places, lidar_frame)
+        return tracks, tracking.tracker.tentative(), places, lidar_frame
 
     def late(self, frame: CameraFrame) -> bool:
         """Whether `frame` is stamped before the camera's last tracked frame (the input is out

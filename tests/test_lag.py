@@ -28,12 +28,14 @@ def boxes(ids: list[int], score: float = 0.4, x: float = 0.0) -> Boxes:
     )
 
 
-def frame(t: int, reported: list[int], tentative: list[int], score: float = 0.72) -> HeldFrame:
-    return HeldFrame(t, boxes(reported, score), boxes(tentative, x=t / 100))
+def frame(
+    t: int, reported: list[int], tentative: list[int], score: float = 0.72
+) -> HeldFrame[None]:
+    return HeldFrame(t, boxes(reported, score), boxes(tentative, x=t / 100), None)
 
 
 def test_a_track_confirmed_later_is_reported_from_its_first_held_frame() -> None:
-    lagged = LaggedTracks(2)
+    lagged: LaggedTracks[None] = LaggedTracks(2)
     assert lagged.push(frame(0, [], [1])) == []
     assert lagged.push(frame(1, [], [1, 2])) == []
     assert lagged.oldest_log_time_ns == 0
@@ -49,7 +51,7 @@ def test_a_track_confirmed_later_is_reported_from_its_first_held_frame() -> None
 
 
 def test_frames_beyond_the_lag_are_gone_and_reported_tracks_are_not_filled_twice() -> None:
-    lagged = LaggedTracks(1)
+    lagged: LaggedTracks[None] = LaggedTracks(1)
     assert lagged.push(frame(0, [], [1])) == []
     first = lagged.push(frame(1, [], [1]))
     assert first[0].tracks.track_id.tolist() == []  # released before track 1 was confirmed
@@ -60,7 +62,7 @@ def test_frames_beyond_the_lag_are_gone_and_reported_tracks_are_not_filled_twice
 
 
 def test_lag_zero_holds_nothing() -> None:
-    lagged = LaggedTracks(0)
+    lagged: LaggedTracks[None] = LaggedTracks(0)
     out = lagged.push(frame(0, [], [1]))
     assert len(out) == 1 and out[0].tracks.track_id.tolist() == []
     with pytest.raises(UsageError):

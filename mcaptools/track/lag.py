@@ -16,15 +16,18 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Generic, TypeVar
 
 import numpy as np
 
 from mcaptools.errors import UsageError
 from mcaptools.types import Boxes
 
+P = TypeVar("P")
+
 
 @dataclass
-class HeldFrame:
+class HeldFrame(Generic[P]):
     """One tracked frame waiting to be written: what it reports (`tracks`, filled in as later
     frames confirm tracks) and the tracks it saw but did not report (`tentative`). `payload`
     is the caller's (what else it writes with the frame)."""
@@ -32,17 +35,17 @@ class HeldFrame:
     log_time_ns: int
     tracks: Boxes
     tentative: Boxes
-    payload: object = None
+    payload: P
     filled: int = 0
     """Boxes added to `tracks` by later confirmations."""
 
 
 @dataclass
-class LaggedTracks:
+class LaggedTracks(Generic[P]):
     """The held frames of one camera."""
 
     lag: int
-    held: deque[HeldFrame] = field(default_factory=deque)
+    held: deque[HeldFrame[P]] = field(default_factory=deque)
     reported: set[int] = field(default_factory=set)
     """Track ids reported in some frame so far."""
 
@@ -50,7 +53,7 @@ class LaggedTracks:
         if self.lag < 0:
             raise UsageError(f"track lag must be >= 0 frames, got {self.lag}")
 
-    def push(self, frame: HeldFrame) -> list[HeldFrame]:
+    def push(self, frame: HeldFrame[P]) -> list[HeldFrame[P]]:
         """Adds a tracked frame (its newly reported tracks filled into the held frames); the
         frames now `lag` behind, to write, oldest first."""
         new = [int(t) for t in frame.tracks.track_id if int(t) not in self.reported]
@@ -65,7 +68,7 @@ class LaggedTracks:
             out.append(self.held.popleft())
         return out
 
-    def flush(self) -> list[HeldFrame]:
+    def flush(self) -> list[HeldFrame[P]]:
         """Every held frame, oldest first (the end of the log)."""
         out = list(self.held)
         self.held.clear()
@@ -77,7 +80,7 @@ class LaggedTracks:
         return self.held[0].log_time_ns if self.held else None
 
 
-def _fill(frame: HeldFrame, track_id: int, score: float) -> None:
+def _fill(frame: HeldFrame[P], track_id: int, score: float) -> None:
     """`track_id`'s tentative box of `frame` added to its reported tracks, scored `score`."""
     row = np.flatnonzero(frame.tentative.track_id == track_id)
     if row.size == 0 or np.any(frame.tracks.track_id == track_id):
