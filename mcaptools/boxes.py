@@ -51,3 +51,9 @@ def clip_to_image(xyxy: FloatArray, width: int, height: int) -> FloatArray:
     out[:, 0::2] = np.clip(out[:, 0::2], 0.0, width)
     out[:, 1::2] = np.clip(out[:, 1::2], 0.0, height)
     return out
+
+
+def either_right(a: float, b: float) -> float:
+    """The score of a box two sensors both found: 1 - (1 - a)(1 - b), the chance that at
+    least one is right if each is, independently, as sure as its calibrated score says."""
+    return 1.0 - (1.0 - a) * (1.0 - b)

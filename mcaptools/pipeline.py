@@ -344,8 +344,8 @@ class _Run:
 
     def flush_held(self) -> None:
         """The frames still held (the end of the log)."""
-        for lagged in self.lagged.values():
-            for held in lagged.flush():
+        for camera, lagged in self.lagged.items():
+            for held in lagged.flush(self.trackers[camera].tracker.cut_short()):
                 self.write(held.payload, held.tracks)
 
     def watermark(self) -> int | None:

@@ -85,3 +85,28 @@ def test_the_pipeline_reports_a_weak_track_from_its_first_frame(tmp_path: Path) 
         assert report.cameras["/camera/front/image"].longest_track == sum(got[lag])
     assert got[0] == [0, 1, 1, 1, 1]
     assert got[2] == [1, 1, 1, 1, 1]
+
+
+def test_the_end_of_the_log_reports_the_tracks_it_left_waiting_at_their_own_scores() -> None:
+    lagged: LaggedTracks[None] = LaggedTracks(2)
+    lagged.push(frame(0, [1], [2]))
+    lagged.push(frame(1, [1], [2, 3]))
+    rest = lagged.flush(cut_short={1, 2})  # 1 is reported already; 3 is not cut short
+    assert [f.tracks.track_id.tolist() for f in rest] == [[1, 2], [1, 2]]
+    np.testing.assert_allclose([f.tracks.score[1] for f in rest], [0.4, 0.4])  # their own
+    assert [f.filled for f in rest] == [1, 1]
+
+
+def test_a_single_frame_log_gets_its_weak_tracks_too(tmp_path: Path) -> None:
+    """One frame: no second hit can come, so a track too weak to be reported at once is
+    reported at the end of the log, at its own score (with a lag; without, never)."""
+    src = write_log(tmp_path / "in.mcap", frames=1, blob=(20, 10, 36, 40))
+    got = {}
+    for lag in (0, 2):
+        out = tmp_path / f"lag{lag}.mcap"
+        config = PipelineConfig(track_lag=lag, tracker=TrackerConfig(confirm_score=0.95))
+        annotate_log(src, out, config, detector=BlobDetector())
+        tracks = read_boxes(out, (TRACKS,)).channels[TRACKS]["/camera/front/image"]
+        got[lag] = [t.score.tolist() for t in tracks.values()]
+    assert got[0] == [[]]
+    assert got[2] == [[pytest.approx(0.9)]]

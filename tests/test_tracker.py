@@ -346,11 +346,38 @@ def test_a_confident_box_is_reported_from_its_first_frame_a_weaker_one_after_a_s
     assert len(run(Tracker(off), iter([(rgb(walker(0), score=0.99), NONE)]))[0]) == 0
 
 
+def test_a_weak_camera_box_the_lidar_confirms_starts_a_track_reported_at_once() -> None:
+    """A camera box under the birth score starts no track alone; with the depth box it
+    overlaps, their combined score decides: reported from its first frame (FUSED) when that
+    reaches the confirm score, and the depth box starts no second, depth-only track."""
+    cfg = TrackerConfig()
+    weak = (cfg.low_score + cfg.birth_score) / 2
+    lidar = depth(walker(0)).with_columns(score=[0.9])
+    out = run(Tracker(cfg), iter([(rgb(walker(0), score=weak), lidar)]))[0]
+    assert ids(out) == {1} and list(out.source) == [BoxSource.FUSED]
+    assert float(out.score[0]) == pytest.approx(1 - (1 - weak) * 0.1)
+    tracker = Tracker(cfg)
+    assert len(run(tracker, iter([(rgb(walker(0), score=weak), NONE)]))[0]) == 0
+    assert tracker.tentative().track_id.size == 0  # nothing born
+    # a pair too weak together: the camera box is dropped, the depth box waits alone
+    tracker = Tracker(cfg)
+    faint = depth(walker(0)).with_columns(score=[0.05])
+    assert len(run(tracker, iter([(rgb(walker(0), score=0.2), faint)]))[0]) == 0
+    assert list(tracker.tentative().source) == [BoxSource.DEPTH]
+    # far apart, no pair: the weak camera box starts nothing, the depth box a depth-only track
+    tracker = Tracker(cfg)
+    run(tracker, iter([(rgb(walker(0), score=weak), lidar.with_columns(xyxy=[box(600, 300)]))]))
+    assert list(tracker.tentative().source) == [BoxSource.DEPTH]
+
+
 def test_a_coasting_tracks_score_decays_with_each_missed_frame() -> None:
     cfg = TrackerConfig(coast_score_decay=0.5, max_reported_misses=None)
     frames = [(rgb(walker(k), score=0.9), NONE) for k in range(5)] + [(NONE, NONE)] * 3
     outs = run(Tracker(cfg), iter(frames))
     assert [float(o.score[0]) for o in outs[4:]] == pytest.approx([0.9, 0.45, 0.225, 0.1125])
+    default = run(Tracker(TrackerConfig()), iter(frames[:6]))[5]  # a coasting box: unsure
+    assert float(default.score[0]) == pytest.approx(0.9 * TrackerConfig().coast_score_decay)
+    assert TrackerConfig().coast_score_decay < 0.5
     assert [o.source[0] for o in outs[5:]] == [BoxSource.PREDICTED] * 3
     with pytest.raises(UsageError, match="coast_score_decay"):
         TrackerConfig(coast_score_decay=1.5)

@@ -46,7 +46,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from mcaptools.boxes import iou_matrix, nms
+from mcaptools.boxes import either_right, iou_matrix, nms
 from mcaptools.detect.calibration import ScoreCalibration
 from mcaptools.detect.geometric import Cluster, GeometricConfig, horizontal_basis, membership
 from mcaptools.detect.tiling import Tile
@@ -416,14 +416,14 @@ def _merge_keeping(camera: Boxes, confirming: list[Boxes], iou: float) -> _Merge
 
 def fused_boxes(judgement: Judgement) -> Boxes:
     """The frame's boxes with each confirmed pair as ONE FUSED box (the camera's box, scored
-    1 - (1 - s_rgb)(1 - s_depth)), then the unconfirmed camera and depth boxes."""
+    `either_right` of both), then the unconfirmed camera and depth boxes."""
     rgb, depth, pairs = judgement.rgb, judgement.depth, judgement.pairs
     score = rgb.score.copy()
     source = rgb.source.copy()
     range_m = rgb.range_m.copy()
     for r in np.unique(pairs[:, 0]):
         d = int(pairs[pairs[:, 0] == r, 1][np.argmax(depth.score[pairs[pairs[:, 0] == r, 1]])])
-        score[r] = 1.0 - (1.0 - score[r]) * (1.0 - depth.score[d])  # the best proposal only
+        score[r] = either_right(float(score[r]), float(depth.score[d]))  # the best proposal only
         source[r] = BoxSource.FUSED
         range_m[r] = depth.range_m[d]
     alone = np.setdiff1d(np.arange(len(depth)), pairs[:, 1])

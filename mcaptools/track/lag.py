@@ -68,8 +68,13 @@ class LaggedTracks(Generic[P]):
             out.append(self.held.popleft())
         return out
 
-    def flush(self) -> list[HeldFrame[P]]:
-        """Every held frame, oldest first (the end of the log)."""
+    def flush(self, cut_short: set[int] | frozenset[int] = frozenset()) -> list[HeldFrame[P]]:
+        """Every held frame, oldest first (the end of the log), with the tracks in `cut_short`
+        (tentative tracks the end of the log left waiting for a frame that could have
+        confirmed them) filled in where they were seen, each box with its own score."""
+        for track_id in sorted(cut_short - self.reported):
+            for earlier in self.held:
+                _fill(earlier, track_id, None)
         out = list(self.held)
         self.held.clear()
         return out
@@ -80,11 +85,14 @@ class LaggedTracks(Generic[P]):
         return self.held[0].log_time_ns if self.held else None
 
 
-def _fill(frame: HeldFrame[P], track_id: int, score: float) -> None:
-    """`track_id`'s tentative box of `frame` added to its reported tracks, scored `score`."""
+def _fill(frame: HeldFrame[P], track_id: int, score: float | None) -> None:
+    """`track_id`'s tentative box of `frame` added to its reported tracks, scored `score`
+    (None: the box's own)."""
     row = np.flatnonzero(frame.tentative.track_id == track_id)
     if row.size == 0 or np.any(frame.tracks.track_id == track_id):
         return
     box = frame.tentative.take(row[:1])
-    frame.tracks = Boxes.concat([frame.tracks, box.with_columns(score=np.array([score]))])
+    if score is not None:
+        box = box.with_columns(score=np.array([score]))
+    frame.tracks = Boxes.concat([frame.tracks, box])
     frame.filled += 1

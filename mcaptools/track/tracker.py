@@ -6,13 +6,15 @@ Per frame (`Tracker.update`):
 2. optical flow, measured in each track's box of the previous frame, updates its velocity;
 3. RGB boxes of high score are assigned to tracks (IoU cost, gated); then, as ByteTrack does,
    low-score RGB boxes to the tracks still unmatched, with a stricter IoU;
-4. matched tracks are updated with their RGB box; unmatched high-score RGB boxes start tracks
-   (reported at once when their score reaches `confirm_score`, else after `min_hits`);
+4. matched tracks are updated with their RGB box;
 5. depth boxes are assigned to all tracks (a track an RGB box updated can take a depth box
-   too: both sensors update its filter, the track is FUSED); unmatched depth boxes start
+   too: both sensors update its filter, the track is FUSED);
+6. each RGB box no track took is paired with a free depth box it overlaps, and starts a track
+   when its score, combined with its pair's, reaches `birth_score` (reported at once when it
+   reaches `confirm_score`, else after `min_hits`); the other free depth boxes start
    depth-only tracks, reported once an RGB box confirms them or the caller does (`confirm`:
    `track.camera` weighs their 3D size and speed);
-6. tracks that got no box coast (PREDICTED, their score decaying per missed frame) and are
+7. tracks that got no box coast (PREDICTED, their score decaying per missed frame) and are
    deleted after `max_age` missed frames.
 
 Call order for optical flow: `last_boxes()` (each live track's box in the previous frame:
@@ -38,7 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment  # type: ignore[import-untyped]
 
-from mcaptools.boxes import iou_matrix
+from mcaptools.boxes import either_right, iou_matrix
 from mcaptools.errors import UsageError
 from mcaptools.track.kalman import BoxFilter, BoxFilterFactory, KalmanConfig
 from mcaptools.types import Boxes, BoxSource, FloatArray, IntArray
@@ -110,9 +112,14 @@ class TrackerConfig:
     47.9% with the YOLOv8 of issue 10, 80.3% -> 79.5% with SSDLite (recall 0.604 -> 0.625 at
     precision 0.819 -> 0.843 for the YOLOv8): the estimate lags a walking pedestrian by a few
     pixels, and at IoU 0.5 a small one is lost by them."""
-    coast_score_decay: float = 0.8
+    coast_score_decay: float = 0.3
     """A coasting (PREDICTED) track is reported with its last score times this per missed
-    frame: the longer nothing sees it, the less sure its box is."""
+    frame: the longer nothing sees it, the less sure its box is. Calibrated as the detectors'
+    scores are: on the calibration logs (simulated seeds 300-303, day and night, 40 frames),
+    17 of 74 coasting boxes lay on a pedestrian (bundled SSDLite 13 of 42, the YOLOv8 of
+    issue 10 4 of 32) after a mean last score of 0.81: 0.23 / 0.81 = 0.28, so 0.3 (0.8
+    before; paper-table LAMR of the tracks 69.5% -> 68.7% with SSDLite, 46.4% -> 45.7% with
+    the YOLOv8, the same boxes: BENCHMARKS.md "Coasting scores, and pairs born together")."""
     tentative_max_age: int = 1
     """Missed frames a track not yet confirmed survives. ByteTrack's 0 kills a depth-only
     track at the first scan in which its far or sparse pedestrian makes no cluster, before
@@ -201,9 +208,8 @@ class Track:
     born_confirmed: bool = False
     """Born of a box strong enough to be reported at once (`TrackerConfig.confirm_score`)."""
     score: float = 0.0
-    """The score of the frame's box; both sensors' (FUSED): 1 - (1 - s_rgb)(1 - s_depth), the
-    chance that at least one is right if each is, independently, as sure as its calibrated
-    score says. A frame with no box keeps the last one (reported decayed)."""
+    """The score of the frame's box; both sensors' (FUSED): `either_right` of theirs. A frame
+    with no box keeps the last one (reported decayed)."""
     range_m: float = 0.0
     observed_box: FloatArray | None = None
     score_sum: float = 0.0
@@ -219,7 +225,7 @@ class Track:
         if not self.seen_by:
             self.observed_box = np.asarray(box, np.float64)
         if self.seen_by:
-            self.score = 1.0 - (1.0 - self.score) * (1.0 - score)
+            self.score = either_right(self.score, score)
         else:
             self.score = score
         self.seen_by = self.seen_by | {source}
@@ -285,15 +291,15 @@ class Tracker:
         rgb = rgb.take(rgb.score >= cfg.low_score)
         high = rgb.score >= cfg.high_score
         strong, weak = rgb.take(high), rgb.take(~high)
-        unmatched = self._associate(self._tracks, strong, BoxSource.RGB, cfg.min_iou)
+        free_strong = self._associate(self._tracks, strong, BoxSource.RGB, cfg.min_iou)
+        free_weak = np.arange(len(weak), dtype=np.int64)
         if cfg.low_score_min_iou < 1.0:
             rest = [t for t in self._tracks if not t.seen_by]
-            self._associate(rest, weak, BoxSource.RGB, cfg.low_score_min_iou)
-        born = unmatched[strong.score[unmatched] >= cfg.birth_score]
-        self._birth(strong.take(born), BoxSource.RGB)
-
-        unmatched = self._associate(self._tracks, depth, BoxSource.DEPTH, cfg.depth_min_iou)
-        self._birth(depth.take(unmatched), BoxSource.DEPTH)
+            free_weak = self._associate(rest, weak, BoxSource.RGB, cfg.low_score_min_iou)
+        free_depth = self._associate(self._tracks, depth, BoxSource.DEPTH, cfg.depth_min_iou)
+        free_rgb = Boxes.concat([strong.take(free_strong), weak.take(free_weak)])
+        used = self._birth_rgb(free_rgb, depth.take(free_depth))
+        self._birth(depth.take(np.delete(free_depth, used)), BoxSource.DEPTH)
 
         self._count_hits_and_misses()
         self._prune()
@@ -337,6 +343,39 @@ class Tracker:
         for i, j in matches:
             tracks[i].observe(boxes.xyxy[j], source, float(boxes.score[j]), float(boxes.range_m[j]))
         return unmatched
+
+    def _birth_rgb(self, rgb: Boxes, depth: Boxes) -> IntArray:
+        """Starts tracks from the RGB boxes no track took, each with the free depth box it
+        overlaps most (IoU >= `depth_min_iou`), if any: a box starts a track when its score,
+        combined with its pair's (`either_right`), reaches `birth_score`, and the track is
+        reported at once when that reaches `confirm_score`: a weak camera box the LiDAR
+        confirms is a strong detection (FUSED boxes are right as often as their combined
+        score says, BENCHMARKS.md "More tracker variants"). Measured (BENCHMARKS.md "Coasting
+        scores, and pairs born together"): the night sample's tracks 7 -> 8 of 29 true boxes
+        (a pedestrian at the image's edge, camera 0.50, LiDAR 0.93, in his only frame).
+        Returns the indices of the depth boxes used."""
+        cfg = self.config
+        pairs = np.zeros((0, 2), np.int64)
+        if len(rgb) and len(depth):
+            pairs, _, _ = linear_assignment(iou_cost(rgb.xyxy, depth.xyxy), 1.0 - cfg.depth_min_iou)
+        partner = dict(zip(pairs[:, 0].tolist(), pairs[:, 1].tolist(), strict=True))
+        used = []
+        for i in range(len(rgb)):
+            j = partner.get(i)
+            score = float(rgb.score[i])
+            if j is not None:
+                score = either_right(score, float(depth.score[j]))
+            if score < cfg.birth_score:
+                continue
+            self._birth(rgb.take(np.array([i])), BoxSource.RGB)
+            track = self._tracks[-1]
+            if j is not None:
+                track.observe(
+                    depth.xyxy[j], BoxSource.DEPTH, float(depth.score[j]), float(depth.range_m[j])
+                )
+                track.born_confirmed = track.score >= cfg.confirm_score
+                used.append(j)
+        return np.array(used, np.int64)
 
     def _birth(self, boxes: Boxes, source: BoxSource) -> None:
         for j in range(len(boxes)):
@@ -385,6 +424,12 @@ class Tracker:
         SSDLite 79.5% -> 79.1%; with `confirm_score` 0.5, 47.1% -> 46.1% and 78.0% -> 77.6%."""
         mean = t.score_sum / t.hits if t.hits else t.score
         return max(t.score, mean, t.score_floor)
+
+    def cut_short(self) -> set[int]:
+        """The live tracks a camera box started or updated that are still tentative: at the
+        end of the log, those one more frame could have confirmed (a single-frame log's every
+        camera track)."""
+        return {t.track_id for t in self._tracks if not t.confirmed and t.rgb_hits > 0}
 
     def depth_only(self) -> dict[int, FloatArray]:
         """The tracks no RGB box has updated, not yet confirmed, that a depth box updated in
