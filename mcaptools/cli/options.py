@@ -227,7 +227,9 @@ TrackLagOpt = Annotated[
         min=0,
         help="Frames a camera frame's tracks wait before they are written, so a track "
         "confirmed within them (a weak box's second hit, a LiDAR-only track's 3D checks) is "
-        "reported from its first frame; 0 writes each frame as it is tracked.",
+        "reported from its first frame, and at the end of the log the tracks still waiting "
+        "are reported at their own scores (a single-frame log's weak tracks too); 0 writes "
+        "each frame as it is tracked.",
     ),
 ]
 FusionOpt = Annotated[
