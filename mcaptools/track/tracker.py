@@ -349,8 +349,8 @@ class Tracker:
         overlaps most (IoU >= `depth_min_iou`), if any: a box starts a track when its score,
         combined with its pair's (`either_right`), reaches `birth_score`, and the track is
         reported at once when that reaches `confirm_score`: a weak camera box the LiDAR
-        confirms is a strong detection (FUSED boxes are right as often as their combined
-        score says, BENCHMARKS.md "More tracker variants"). Measured (BENCHMARKS.md "Coasting
+        confirms is a strong detection (the bundled detector's FUSED boxes are right as often
+        as their combined score says, BENCHMARKS.md "More tracker variants"). Measured (BENCHMARKS.md "Coasting
         scores, and pairs born together"): the night sample's tracks 7 -> 8 of 29 true boxes
         (a pedestrian at the image's edge, camera 0.50, LiDAR 0.93, in his only frame).
         Returns the indices of the depth boxes used."""
