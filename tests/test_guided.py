@@ -234,7 +234,7 @@ def test_the_bundled_lidar_calibration_is_a_fit_of_guided_depth_boxes() -> None:
     cal = lidar_calibration("auto")
     assert cal is not None and cal == ScoreCalibration.load(LIDAR_CALIBRATION)
     assert cal.detector.startswith("lidar shape score") and 0 < cal.hits < cal.boxes
-    assert "lidar_min_score 0.85" in cal.fitted_on
+    assert f"lidar_min_score {GUIDED.lidar_min_score}" in cal.fitted_on  # fitted at the gate
 
 
 @pytest.mark.parametrize(
