@@ -80,6 +80,9 @@ class FrameDetections:
     rgb: Boxes
     depth: Boxes
     fused: Boxes
+    weak_depth: Boxes = field(default_factory=Boxes.empty)
+    """LiDAR-only boxes under the gate: for the tracker to keep tracks it has, never reported
+    (`GuidedConfig.lidar_track_score`)."""
 
 
 def resolved_depth_detector(choice: DepthDetector, detector: str) -> DepthDetector:
@@ -234,7 +237,8 @@ def guided_detections(
     if config.fusion == "naive":
         judged = Judgement(rgb, depth_boxes, judgement.pairs)
         return FrameDetections(rgb, depth_boxes, fused_boxes(judged))
-    return FrameDetections(rgb, depth_boxes, fuse(rgb, depth_boxes, config))
+    weak = with_ranges(judgement.weak_depth, x_s)
+    return FrameDetections(rgb, depth_boxes, fuse(rgb, depth_boxes, config), weak)
 
 
 def frame_detections(

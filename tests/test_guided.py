@@ -3,6 +3,7 @@ mode through the pipeline on real logs."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -186,6 +187,26 @@ def test_each_proposal_is_judged_by_the_sensor_that_can(
     assert len(verdict.pairs) == min(rgb, depth)
     assert set(verdict.rgb.source) <= {BoxSource.RGB}
     assert set(verdict.depth.source) <= {BoxSource.DEPTH}
+
+
+def test_a_lidar_only_proposal_under_the_gate_is_kept_for_the_tracker_only() -> None:
+    """Between `lidar_track_score` and `lidar_min_score`: no detection, a weak depth box (as
+    ByteTrack's low-score boxes); under both, or judged by a bright crop: nothing."""
+    between = (GUIDED.lidar_track_score + GUIDED.lidar_min_score) / 2
+    proposals = Boxes.create([PERSON], score=[between], source=[BoxSource.DEPTH])
+    verdict = judge(proposals, [], [], Boxes.empty(), GUIDED, merge_iou=0.5)
+    assert (len(verdict.rgb), len(verdict.depth), len(verdict.weak_depth)) == (0, 0, 1)
+    assert verdict.weak_depth.source.tolist() == [BoxSource.DEPTH]
+    cal = ScoreCalibration("lidar", (0.5, 1.0), (0.2, 0.7), boxes=10, hits=4, fitted_on="test")
+    assert calibrated(verdict, cal).weak_depth.score[0] == pytest.approx(
+        cal.apply(np.array([between]))[0]
+    )
+    under = proposals.with_columns(score=GUIDED.lidar_track_score - 0.01)
+    assert len(judge(under, [], [], Boxes.empty(), GUIDED, merge_iou=0.5).weak_depth) == 0
+    seen = judge(proposals, [crop(0)], [Boxes.empty()], Boxes.empty(), GUIDED, merge_iou=0.5)
+    assert len(seen.weak_depth) == 0  # the camera saw it well and saw no person
+    off = replace(GUIDED, lidar_track_score=GUIDED.lidar_min_score)
+    assert len(judge(proposals, [], [], Boxes.empty(), off, merge_iou=0.5).weak_depth) == 0
 
 
 def test_a_crop_detection_away_from_its_proposal_does_not_confirm_it() -> None:

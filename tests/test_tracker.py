@@ -370,6 +370,24 @@ def test_a_weak_camera_box_the_lidar_confirms_starts_a_track_reported_at_once() 
     assert list(tracker.tentative().source) == [BoxSource.DEPTH]
 
 
+def test_weak_depth_boxes_keep_a_track_but_never_start_one() -> None:
+    """As ByteTrack's low-score round, for the LiDAR: a weak depth box updates a track no box
+    took this frame (it stays a depth-only track, offered for LiDAR confirmation), within
+    the stricter IoU; alone it starts nothing."""
+    cfg = TrackerConfig()
+    tracker = Tracker(cfg)
+    tracker.update(0, NONE, depth(walker(0)))
+    tracker.update(FRAME_NS, NONE, NONE, weak_depth=depth(walker(1)).with_columns(score=0.2))
+    assert list(tracker.depth_only()) == [1]  # seen by the LiDAR this frame: no miss
+    assert list(tracker.tentative().source) == [BoxSource.DEPTH]
+    far = depth(box(900, 100)).with_columns(score=0.2)
+    tracker.update(2 * FRAME_NS, NONE, NONE, weak_depth=far)
+    assert tracker.depth_only() == {}  # too far from the track: no update, no new track
+    alone = Tracker(cfg)
+    alone.update(0, NONE, NONE, weak_depth=depth(walker(0)))
+    assert alone.last_boxes() == {}
+
+
 def test_a_coasting_tracks_score_decays_with_each_missed_frame() -> None:
     cfg = TrackerConfig(coast_score_decay=0.5, max_reported_misses=None)
     frames = [(rgb(walker(k), score=0.9), NONE) for k in range(5)] + [(NONE, NONE)] * 3

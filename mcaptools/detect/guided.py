@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
@@ -91,6 +91,13 @@ class GuidedConfig:
     camera miss there does not reject the proposal (the LiDAR judges it)."""
     lidar_min_score: float = 0.85
     """Least shape score of a DEPTH box the camera could not judge."""
+    lidar_track_score: float = 0.8
+    """Least shape score of a LiDAR-only box under `lidar_min_score` that the tracker may use
+    to keep a track it already has (`Judgement.weak_depth`, as ByteTrack's low-score round
+    uses weak camera boxes): never a detection, never a track's first box. A far
+    pedestrian's cluster scores under the gate in some scans, and each such scan broke the
+    frames of 3D checks its LiDAR-only track needs (BENCHMARKS.md "The LiDAR's low-score
+    round"). `lidar_min_score` or more: off."""
     lidar_calibration: str = "auto"
     """How a DEPTH box's shape score becomes a calibrated one, on the detectors' scale (the
     precision measured at it): auto (the bundled `weights/lidar_shape.calibration.json`,
@@ -131,7 +138,7 @@ class GuidedConfig:
             raise UsageError(f"GuidedConfig.max_crops must be >= 0, got {self.max_crops}")
         if not self.min_width_m >= 0:
             raise UsageError(f"GuidedConfig.min_width_m must be >= 0, got {self.min_width_m}")
-        for name in ("confirm_iou", "lidar_min_score"):
+        for name in ("confirm_iou", "lidar_min_score", "lidar_track_score"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise UsageError(
                     f"GuidedConfig.{name} must be in [0, 1], got {getattr(self, name)}"
@@ -304,11 +311,14 @@ def from_crop(boxes: Boxes, window: Tile) -> Boxes:
 class Judgement:
     """The boxes of one frame after guided detection: `rgb` the camera's (whole image, tiles,
     and the crop detections that confirmed a proposal), `depth` the proposals kept (scored by
-    their shape score), `pairs` (K, 2) the (rgb, depth) rows of each confirmed proposal."""
+    their shape score), `pairs` (K, 2) the (rgb, depth) rows of each confirmed proposal,
+    `weak_depth` the LiDAR-only proposals under the gate the tracker may still use
+    (`GuidedConfig.lidar_track_score`)."""
 
     rgb: Boxes
     depth: Boxes
     pairs: npt.NDArray[np.int64]
+    weak_depth: Boxes = field(default_factory=Boxes.empty)
 
 
 LIDAR_CALIBRATION = Path(__file__).parent / "weights" / "lidar_shape.calibration.json"
@@ -329,12 +339,17 @@ def calibrated(judgement: Judgement, calibration: ScoreCalibration | None) -> Ju
     camera could not judge) calibrated. The depth box of a pair the camera confirmed keeps
     its shape score: the calibration measured how often the LiDAR alone is right, and a
     proposal the camera saw too is right far more often."""
-    if calibration is None or not len(judgement.depth):
+    if calibration is None:
         return judgement
     alone = np.ones(len(judgement.depth), bool)
     alone[judgement.pairs[:, 1]] = False
     scores = np.where(alone, calibration.apply(judgement.depth.score), judgement.depth.score)
-    return replace(judgement, depth=judgement.depth.with_columns(score=scores))
+    weak = judgement.weak_depth
+    return replace(
+        judgement,
+        depth=judgement.depth.with_columns(score=scores),
+        weak_depth=weak.with_columns(score=calibration.apply(weak.score)),
+    )
 
 
 def judge(
@@ -351,6 +366,7 @@ def judge(
     crop_of = {c.proposal: (c, b) for c, b in zip(crops, crop_boxes, strict=True)}
     confirming: list[Boxes] = []
     kept_depth: list[int] = []
+    weak: list[int] = []
     confirmed_by: list[int] = []  # per kept depth row: the row of `confirming`, or -1
     for i in range(len(proposals)):
         crop, found = crop_of.get(i, (None, Boxes.empty()))
@@ -365,6 +381,8 @@ def judge(
         elif proposals.score[i] >= config.lidar_min_score:
             kept_depth.append(i)
             confirmed_by.append(-1)
+        elif proposals.score[i] >= config.lidar_track_score:
+            weak.append(i)
     rgb = _merge_keeping(camera, confirming, merge_iou)
     depth = proposals.take(np.asarray(kept_depth, np.int64))
     pairs = [
@@ -374,6 +392,7 @@ def judge(
         rgb.boxes.with_columns(source=BoxSource.RGB),
         depth.with_columns(source=BoxSource.DEPTH),
         np.asarray(pairs, np.int64).reshape(-1, 2),
+        proposals.take(np.asarray(weak, np.int64)).with_columns(source=BoxSource.DEPTH),
     )
 
 

@@ -137,7 +137,7 @@ class CameraTracking:
                 )
                 flow = {i: (float(v[k, 0]), float(v[k, 1])) for k, i in enumerate(ids) if ok[k]}
         self.previous = frame.rgb
-        return self.tracker.update(frame.stamp_ns, found.rgb, found.depth, flow)
+        return self.tracker.update(frame.stamp_ns, found.rgb, found.depth, flow, found.weak_depth)
 
     def locate(
         self,

@@ -8,7 +8,9 @@ Per frame (`Tracker.update`):
    low-score RGB boxes to the tracks still unmatched, with a stricter IoU;
 4. matched tracks are updated with their RGB box;
 5. depth boxes are assigned to all tracks (a track an RGB box updated can take a depth box
-   too: both sensors update its filter, the track is FUSED);
+   too: both sensors update its filter, the track is FUSED); then weak depth boxes (LiDAR
+   clusters under the detection gate) to the tracks no box took, with the stricter IoU:
+   they keep a track, never start one;
 6. each RGB box no track took is paired with a free depth box it overlaps, and starts a track
    when its score, combined with its pair's, reaches `birth_score` (reported at once when it
    reaches `confirm_score`, else after `min_hits`); the other free depth boxes start
@@ -278,10 +280,11 @@ class Tracker:
         rgb: Boxes,
         depth: Boxes,
         flow: Mapping[int, tuple[float, float]] | None = None,
+        weak_depth: Boxes | None = None,
     ) -> Boxes:
-        """One camera frame: RGB and depth boxes (xyxy, score, range_m) and optional optical
-        flow {track_id: (vx, vy) px/s}. Returns the confirmed tracks' boxes (track_id, xyxy,
-        score, source FUSED/RGB/DEPTH/PREDICTED, range_m)."""
+        """One camera frame: RGB and depth boxes (xyxy, score, range_m), optional optical
+        flow {track_id: (vx, vy) px/s} and weak depth boxes (step 5). Returns the confirmed
+        tracks' boxes (track_id, xyxy, score, source FUSED/RGB/DEPTH/PREDICTED, range_m)."""
         cfg = self.config
         self._predict(stamp_ns)
         for t in self._tracks:
@@ -297,6 +300,9 @@ class Tracker:
             rest = [t for t in self._tracks if not t.seen_by]
             free_weak = self._associate(rest, weak, BoxSource.RGB, cfg.low_score_min_iou)
         free_depth = self._associate(self._tracks, depth, BoxSource.DEPTH, cfg.depth_min_iou)
+        if weak_depth is not None and len(weak_depth) and cfg.low_score_min_iou < 1.0:
+            rest = [t for t in self._tracks if not t.seen_by]
+            self._associate(rest, weak_depth, BoxSource.DEPTH, cfg.low_score_min_iou)
         free_rgb = Boxes.concat([strong.take(free_strong), weak.take(free_weak)])
         used = self._birth_rgb(free_rgb, depth.take(free_depth))
         self._birth(depth.take(np.delete(free_depth, used)), BoxSource.DEPTH)
@@ -350,10 +356,10 @@ class Tracker:
         combined with its pair's (`either_right`), reaches `birth_score`, and the track is
         reported at once when that reaches `confirm_score`: a weak camera box the LiDAR
         confirms is a strong detection (the bundled detector's FUSED boxes are right as often
-        as their combined score says, BENCHMARKS.md "More tracker variants"). Measured (BENCHMARKS.md "Coasting
-        scores, and pairs born together"): the night sample's tracks 7 -> 8 of 29 true boxes
-        (a pedestrian at the image's edge, camera 0.50, LiDAR 0.93, in his only frame).
-        Returns the indices of the depth boxes used."""
+        as their combined score says, BENCHMARKS.md "More tracker variants"). Measured
+        (BENCHMARKS.md "Coasting scores, and pairs born together"): the night sample's tracks
+        7 -> 8 of 29 true boxes (a pedestrian at the image's edge, camera 0.50, LiDAR 0.93,
+        in his only frame). Returns the indices of the depth boxes used."""
         cfg = self.config
         pairs = np.zeros((0, 2), np.int64)
         if len(rgb) and len(depth):
