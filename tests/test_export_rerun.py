@@ -16,6 +16,7 @@ from mcaptools.export_rerun import camera_entity, export_rerun, track_labels
 from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.sensors import Sensors
 from mcaptools.types import Boxes, BoxSource
+from tests.conftest import SAMPLE_LOGS as SAMPLES
 from tests.support.doubles import BlobDetector
 from tests.support.logs import write_log
 
@@ -23,7 +24,6 @@ rerun = pytest.importorskip("rerun", reason="rerun-sdk (the rerun extra) writes 
 from rerun.chunk import RrdReader  # noqa: E402
 
 CAMERAS = ("front", "left", "right")
-SAMPLES = Path(__file__).resolve().parents[1] / "sample_logs"
 
 
 def rows(path: Path) -> Counter[tuple[str, str]]:

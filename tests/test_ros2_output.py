@@ -27,6 +27,7 @@ from mcaptools.io.ros2msg import (
 )
 from mcaptools.names import DETECTIONS, TRACKS
 from mcaptools.pipeline import PipelineConfig, annotate_log
+from tests.conftest import SAMPLE_LOGS as SAMPLES
 from tests.support.doubles import BlobDetector
 from tests.support.logs import write_log
 
@@ -34,7 +35,6 @@ rosbags = pytest.importorskip("rosbags", reason="rosbags (the test extra) reads 
 from rosbags.highlevel import AnyReader  # noqa: E402
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore  # noqa: E402
 
-SAMPLES = Path(__file__).resolve().parents[1] / "sample_logs"
 NIGHT = SAMPLES / "night_ros2.mcap"
 DAY = SAMPLES / "day_foxglove.mcap"
 NEW_TYPES = {
