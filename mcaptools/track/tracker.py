@@ -300,7 +300,7 @@ class Tracker:
             rest = [t for t in self._tracks if not t.seen_by]
             free_weak = self._associate(rest, weak, BoxSource.RGB, cfg.low_score_min_iou)
         free_depth = self._associate(self._tracks, depth, BoxSource.DEPTH, cfg.depth_min_iou)
-        if weak_depth is not None and len(weak_depth) and cfg.low_score_min_iou < 1.0:
+        if weak_depth is not None and len(weak_depth):
             rest = [t for t in self._tracks if not t.seen_by]
             self._associate(rest, weak_depth, BoxSource.DEPTH, cfg.low_score_min_iou)
         free_rgb = Boxes.concat([strong.take(free_strong), weak.take(free_weak)])
