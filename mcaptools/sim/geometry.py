@@ -76,7 +76,7 @@ class Primitive:
     def corners(self) -> FloatArray:
         """(8, 3) world corners of the primitive's oriented bounding box."""
         local = _UNIT_CUBE_CORNERS * self.half_size
-        return local @ self.rotation.T + self.center
+        return np.asarray(local @ self.rotation.T + self.center, np.float64)
 
     def bounding_radius(self) -> float:
         """Radius of a sphere about `center` that contains the primitive."""
