@@ -71,7 +71,7 @@ from mcaptools.track.camera import CameraTracking, LidarOnlyConfig, TrackPlace
 from mcaptools.track.flow import FlowConfig
 from mcaptools.track.lag import HeldFrame, LaggedTracks
 from mcaptools.track.position3d import PositionConfig, VelocityConfig
-from mcaptools.track.tracker import TrackerConfig
+from mcaptools.track.tracker import TrackerConfig, same_pedestrian
 from mcaptools.types import (
     Boxes,
     BoxSource,
@@ -338,9 +338,21 @@ class _Run:
         stats.count_detections(w.found.fused.source)
         with self.stages("write"):
             if tracks is not None:
+                tracks, w = self.without_repeats(tracks, w)
                 stats.count_tracks(tracks.track_id)
                 self.channels.tracks(w.frame, tracks, w.places, w.lidar_frame)
             self.channels.detections(w.frame, w.found, tracks)
+
+    def without_repeats(self, tracks: Boxes, w: _Written) -> tuple[Boxes, _Written]:
+        """The frame's tracks less those repeating a better one (`same_pedestrian`), and
+        its places less theirs."""
+        cfg = self.trackers[w.frame.topic].tracker.config
+        repeat = same_pedestrian(tracks, cfg.repeat_overlap, cfg.repeat_range_gap_m)
+        if not repeat.any():
+            return tracks, w
+        gone = set(tracks.track_id[repeat].tolist())
+        places = [p for p in w.places if p.track_id not in gone]
+        return tracks.take(np.flatnonzero(~repeat)), replace(w, places=places)
 
     def flush_held(self) -> None:
         """The frames still held (the end of the log)."""

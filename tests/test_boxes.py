@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mcaptools.boxes import iou_matrix, nms
+from mcaptools.boxes import iou_matrix, nms, pair_box
 
 box_st = st.tuples(st.floats(0, 100), st.floats(0, 100), st.floats(0, 50), st.floats(0, 50)).map(
     lambda t: (t[0], t[1], t[0] + t[2], t[1] + t[3])
@@ -43,3 +43,12 @@ def test_nms_keeps_no_overlapping_pair(boxes: list[tuple[float, ...]], thr: floa
     np.fill_diagonal(kept, 0)
     assert np.all(kept <= thr)
     assert keep[0] == 0, "the best box is always kept"
+
+
+def test_a_pair_box_is_the_cameras_reaching_down_to_the_lidars_feet() -> None:
+    camera = [100.0, 50.0, 140.0, 150.0]  # a camera box that stops above the feet
+    lidar = [95.0, 80.0, 150.0, 190.0]  # a sparse cluster: no head, wider, on the ground
+    assert pair_box(camera, lidar).tolist() == [100.0, 50.0, 140.0, 190.0]
+    higher = [95.0, 80.0, 150.0, 120.0]  # a LiDAR box ending above the camera's stays out
+    assert pair_box(camera, higher).tolist() == camera
+    assert camera == [100.0, 50.0, 140.0, 150.0]  # the input is not changed

@@ -228,7 +228,9 @@ def test_a_pair_both_sensors_confirm_is_one_fused_box_scored_by_both() -> None:
     fused = fused_boxes(verdict)
     assert fused.source.tolist() == [BoxSource.FUSED, BoxSource.DEPTH]
     assert fused.score.tolist() == pytest.approx([1 - 0.1 * 0.4, 0.9])
-    np.testing.assert_allclose(fused.xyxy[0], THERE.xyxy[0])  # the camera's geometry
+    # the camera's geometry, down to the LiDAR's feet where those are lower
+    np.testing.assert_allclose(fused.xyxy[0, :3], THERE.xyxy[0, :3])
+    assert fused.xyxy[0, 3] == max(THERE.xyxy[0, 3], PERSON[3]) > THERE.xyxy[0, 3]
     assert fused.range_m[0] == 9.0  # the LiDAR's range
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +24,8 @@ from mcaptools.io.decode import plain_image
 from mcaptools.io.sync import SyncConfig
 from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.schemas.mcaptools.pedestrian_boxes_pb2 import PedestrianBox, PedestrianBoxes
+from mcaptools.track.tracker import TrackerConfig
+from mcaptools.types import Boxes, UInt8Array
 from tests.support.doubles import BlobDetector
 from tests.support.logs import MS, WALL_M, H, W, write_log
 
@@ -371,6 +374,42 @@ def test_kalman_fusion_tracks_a_pedestrian_in_2d_and_3d(tmp_path: Path) -> None:
     assert entity.id == "1" and entity.frame_id == "lidar_top"
     assert entity.cubes[0].pose.position.x == pytest.approx(WALL_M, abs=0.05)
     assert entity.lifetime.nanos > 0
+
+
+class _UpperBodyToo(BlobDetector):
+    """Each blob's box, and a second, weaker box on its upper 40% (a detector that sees a
+    pedestrian's upper body apart from the whole: IoU 0.41, under the tiles' merge IoU)."""
+
+    def detect(self, images: Sequence[UInt8Array]) -> list[Boxes]:
+        out = []
+        for boxes in super().detect(images):
+            upper = boxes.xyxy.copy()
+            upper[:, 3] = upper[:, 1] + 0.4 * (upper[:, 3] - upper[:, 1])
+            out.append(Boxes.concat([boxes, Boxes.create(upper, np.full(len(upper), 0.8))]))
+        return out
+
+
+@pytest.mark.parametrize("repeat_overlap", [0.75, 1.01])
+def test_a_track_inside_a_better_one_at_its_range_is_not_written(
+    tmp_path: Path, repeat_overlap: float
+) -> None:
+    """Two camera boxes on one blob start two tracks; both at the wall's range: the weaker,
+    inside the other, is the same pedestrian and is written neither as a box nor as a cube
+    (1.01 turns that off: both are written)."""
+    src = write_log(tmp_path / "in.mcap", frames=4, blob=(20, 18, 30, 40))
+    out = tmp_path / "out.mcap"
+    config = PipelineConfig(tracker=TrackerConfig(repeat_overlap=repeat_overlap))
+    annotate_log(src, out, config, detector=_UpperBodyToo())
+    tracks = [
+        PedestrianBoxes.FromString(d).boxes
+        for _, d in messages(out, "/camera/front/image/pedestrians/tracks")
+    ]
+    scenes = [SceneUpdate.FromString(d) for _, d in messages(out, "/pedestrians/scene")]
+    written = 1 if repeat_overlap <= 1 else 2
+    assert [len(t) for t in tracks] == [written] * 4
+    assert [len(s.entities) for s in scenes] == [written] * 4
+    if written == 1:
+        assert all(t[0].y_max == pytest.approx(40, abs=0.5) for t in tracks)  # the whole blob
 
 
 @pytest.mark.parametrize("stack", ["vertical", "batch"])

@@ -20,7 +20,13 @@ from mcaptools.track.kalman import (
     xyxy_to_z,
     z_to_xyxy,
 )
-from mcaptools.track.tracker import CHI2_4DOF_99, Tracker, TrackerConfig, linear_assignment
+from mcaptools.track.tracker import (
+    CHI2_4DOF_99,
+    Tracker,
+    TrackerConfig,
+    linear_assignment,
+    same_pedestrian,
+)
 from mcaptools.types import Boxes, BoxSource, FloatArray
 
 FPS = 30.0
@@ -174,6 +180,36 @@ def test_both_sensors_update_the_filter_and_the_track_is_fused() -> None:
     reported = run(Tracker(), iter(frames))
     np.testing.assert_allclose(reported[-1].xyxy[0], box(300, 300))
     assert list(reported[-1].source) == [BoxSource.FUSED]
+
+
+def test_a_fused_track_reports_the_cameras_box_down_to_the_lidars_feet() -> None:
+    legs_cut = box(300, 290, h=80)  # the camera sees the lit upper body: 250..330
+    whole = box(300, 300, h=100)  # the LiDAR's cluster, dropped onto the ground: 250..350
+    out = Tracker().update(0, rgb(legs_cut), depth(whole))
+    assert list(out.source) == [BoxSource.FUSED]
+    np.testing.assert_allclose(out.xyxy[0], [*legs_cut[:3], whole[3]])
+    alone = Tracker().update(0, rgb(legs_cut), NONE)  # no LiDAR box: the camera's as it is
+    np.testing.assert_allclose(alone.xyxy[0], legs_cut)
+
+
+def test_a_track_box_inside_a_better_one_at_its_range_is_a_repeat() -> None:
+    whole = box(300, 300)  # the whole pedestrian, 12 m
+    upper = box(302, 280, w=36, h=60)  # a second box on his upper body
+    beside = box(345, 300)  # a neighbour overlapping him by half
+    tracks = Boxes.create(
+        np.array([upper, whole, beside]), score=[0.8, 0.9, 0.7], range_m=[12.3, 12.0, 12.1]
+    )
+    assert same_pedestrian(tracks, 0.75, 1.0).tolist() == [True, False, False]
+    behind = tracks.with_columns(range_m=[20.0, 12.0, 12.1])  # a pedestrian behind him
+    assert not same_pedestrian(behind, 0.75, 1.0).any()
+    unknown = tracks.with_columns(range_m=[0.0, 12.0, 12.1])  # no LiDAR range: kept
+    assert not same_pedestrian(unknown, 0.75, 1.0).any()
+    better_upper = tracks.with_columns(score=[0.95, 0.9, 0.7])  # the better one stays
+    assert same_pedestrian(better_upper, 0.75, 1.0).tolist() == [False, True, False]
+    assert not same_pedestrian(tracks, 1.01, 1.0).any()  # off
+    for bad in ({"repeat_overlap": 0.0}, {"repeat_range_gap_m": -1.0}):
+        with pytest.raises(UsageError, match="repeat_"):
+            TrackerConfig(**bad)  # type: ignore[arg-type]
 
 
 def test_an_updated_track_reports_its_box_a_coasting_one_the_estimate() -> None:

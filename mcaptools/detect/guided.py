@@ -46,7 +46,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from mcaptools.boxes import either_right, iou_matrix, nms
+from mcaptools.boxes import either_right, iou_matrix, nms, pair_box
 from mcaptools.detect.calibration import ScoreCalibration
 from mcaptools.detect.geometric import Cluster, GeometricConfig, horizontal_basis, membership
 from mcaptools.detect.tiling import Tile
@@ -437,17 +437,22 @@ def fused_boxes(judgement: Judgement) -> Boxes:
     """The frame's boxes with each confirmed pair as ONE FUSED box (the camera's box, scored
     `either_right` of both), then the unconfirmed camera and depth boxes."""
     rgb, depth, pairs = judgement.rgb, judgement.depth, judgement.pairs
+    xyxy = rgb.xyxy.copy()
     score = rgb.score.copy()
     source = rgb.source.copy()
     range_m = rgb.range_m.copy()
     for r in np.unique(pairs[:, 0]):
         d = int(pairs[pairs[:, 0] == r, 1][np.argmax(depth.score[pairs[pairs[:, 0] == r, 1]])])
+        xyxy[r] = pair_box(xyxy[r], depth.xyxy[d])
         score[r] = either_right(float(score[r]), float(depth.score[d]))  # the best proposal only
         source[r] = BoxSource.FUSED
         range_m[r] = depth.range_m[d]
     alone = np.setdiff1d(np.arange(len(depth)), pairs[:, 1])
     return Boxes.concat(
-        [rgb.with_columns(score=score, source=source, range_m=range_m), depth.take(alone)]
+        [
+            rgb.with_columns(xyxy=xyxy, score=score, source=source, range_m=range_m),
+            depth.take(alone),
+        ]
     )
 
 

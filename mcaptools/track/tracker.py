@@ -42,10 +42,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment  # type: ignore[import-untyped]
 
-from mcaptools.boxes import either_right, iou_matrix
+from mcaptools.boxes import either_right, iou_matrix, pair_box
 from mcaptools.errors import UsageError
 from mcaptools.track.kalman import BoxFilter, BoxFilterFactory, KalmanConfig
-from mcaptools.types import Boxes, BoxSource, FloatArray, IntArray
+from mcaptools.types import BoolArray, Boxes, BoxSource, FloatArray, IntArray
 from mcaptools.units import NS_PER_S
 
 CHI2_4DOF_99 = 13.2767
@@ -129,6 +129,18 @@ class TrackerConfig:
     LAMR 71.9% -> 71.0% with the bundled detector (by day 65.9 -> 64.0, tracks precision
     0.781 -> 0.792), unchanged with the YOLOv8 (46.9%), the samples and KITTI raw unchanged;
     2 measured the same as 1."""
+    repeat_overlap: float = 0.75
+    """A reported track box that lies mostly (this share of the smaller box) in a
+    better-scored one at the same range (`repeat_range_gap_m`) is the same pedestrian seen
+    twice (a camera box of the upper body beside one of the whole person, each starting a
+    track) and is not written (`same_pedestrian`; the track lives on). Measured on the
+    paper-table logs (BENCHMARKS.md "A pair's box reaches the LiDAR's ground, one pedestrian
+    one track"): night false track boxes 16 -> 12, no true one lost; 0.6 and 0.7 lose a true
+    one on the day sample, 0.9 removes two of the four. 1.01: off."""
+    repeat_range_gap_m: float = 1.0
+    """Most range difference (m) of a repeat: the LiDAR tells a pedestrian behind another
+    from the same one twice. Boxes without a range (camera-only logs) are never repeats.
+    0.5-2.0 measured the same."""
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
 
     def __post_init__(self) -> None:
@@ -141,12 +153,42 @@ class TrackerConfig:
             raise UsageError(
                 f"TrackerConfig.coast_score_decay must be in [0, 1], got {self.coast_score_decay}"
             )
+        if not self.repeat_overlap > 0 or not self.repeat_range_gap_m >= 0:
+            raise UsageError(
+                "TrackerConfig needs repeat_overlap > 0 and repeat_range_gap_m >= 0, got "
+                f"{self.repeat_overlap}, {self.repeat_range_gap_m}"
+            )
         for name in ("min_hits", "min_rgb_hits", "max_age", "tentative_max_age"):
             if getattr(self, name) < 0:
                 raise UsageError(f"TrackerConfig.{name} must be >= 0, got {getattr(self, name)}")
 
 
 # --- cost functions (small and composable, as ByteTrack's matching module) ---
+
+
+def same_pedestrian(tracks: Boxes, min_overlap: float, max_range_gap_m: float) -> BoolArray:
+    """Which of a frame's track boxes repeat a better-scored one (ties: the earlier row
+    wins): most of the box (the intersection over the smaller box's area at least
+    `min_overlap`) lies in it, and the LiDAR puts both at one range (both ranges known, at
+    most `max_range_gap_m` apart). A box without a range is never a repeat."""
+    xyxy, rng = tracks.xyxy, tracks.range_m
+    area = np.maximum((xyxy[:, 2] - xyxy[:, 0]) * (xyxy[:, 3] - xyxy[:, 1]), 1e-9)
+    kept: list[int] = []
+    repeat = np.zeros(len(tracks), bool)
+    for i in np.argsort(-tracks.score, kind="stable"):
+        if rng[i] > 0 and kept:
+            k = np.asarray(kept)
+            w = np.minimum(xyxy[k, 2], xyxy[i, 2]) - np.maximum(xyxy[k, 0], xyxy[i, 0])
+            h = np.minimum(xyxy[k, 3], xyxy[i, 3]) - np.maximum(xyxy[k, 1], xyxy[i, 1])
+            inside = np.maximum(w, 0.0) * np.maximum(h, 0.0) >= min_overlap * np.minimum(
+                area[k], area[i]
+            )
+            near = (rng[k] > 0) & (np.abs(rng[k] - rng[i]) <= max_range_gap_m)
+            if np.any(inside & near):
+                repeat[i] = True
+                continue
+        kept.append(int(i))
+    return repeat
 
 
 def iou_cost(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -222,10 +264,13 @@ class Track:
     """Sensors whose box updated the track in the current frame."""
 
     def observe(self, box: FloatArray, source: BoxSource, score: float, range_m: float) -> None:
-        """One box of the frame (the RGB one, if any, comes first)."""
+        """One box of the frame (the RGB one, if any, comes first; a depth box after it takes
+        the reported box down to its feet, `pair_box`)."""
         self.filter.update_box(box, source)
         if not self.seen_by:
             self.observed_box = np.asarray(box, np.float64)
+        elif source == BoxSource.DEPTH and self.observed_box is not None:
+            self.observed_box = pair_box(self.observed_box, box)  # the camera's, to the feet
         if self.seen_by:
             self.score = either_right(self.score, score)
         else:
