@@ -10,6 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mcaptools.convert.kitti import object_calibration, read_velodyne
+from mcaptools.track.camera import CameraTracking
+from mcaptools.track.flow import FlowConfig
 from mcaptools.track.position3d import (
     PositionConfig,
     VelocityConfig,
@@ -17,7 +19,8 @@ from mcaptools.track.position3d import (
     box_position,
     box_positions,
 )
-from mcaptools.types import CameraCalibration
+from mcaptools.track.tracker import TrackerConfig
+from mcaptools.types import Boxes, BoxSource, CameraCalibration
 
 from .conftest import shared_data
 
@@ -129,6 +132,33 @@ def test_the_nearest_of_two_people_is_taken() -> None:
     found = box_position(np.concatenate([far, near]), T_CAM_LIDAR, CALIB, person_box())
     assert found is not None
     assert PERSON_X_M <= found.range_m <= PERSON_X_M + PERSON_DEPTH_M
+
+
+def test_an_occluder_nearer_than_the_range_the_lidar_gave_is_left_out() -> None:
+    """A car's side 3 m in front of the person hides his legs: the nearest mode is the car,
+    unless the box's points nearer than the range his own LiDAR cluster gave are left out."""
+    car = grid((5.0, 5.0), (-1.0, 1.0), (-1.5, -0.3), 0.03).astype(np.float32)
+    cloud = np.concatenate([wall(), person(), car])
+    box = person_box()
+    (hidden,) = box_positions(cloud, T_CAM_LIDAR, CALIB, np.array([box]))
+    assert hidden is not None and hidden.range_m == pytest.approx(5.0, abs=0.05)  # the car
+    cut = np.array([PERSON_X_M - PositionConfig().occluder_gap_m])
+    (found,) = box_positions(cloud, T_CAM_LIDAR, CALIB, np.array([box]), min_depth_m=cut)
+    assert found is not None
+    assert PERSON_X_M <= found.range_m <= PERSON_X_M + PERSON_DEPTH_M
+
+
+def test_a_track_the_lidar_saw_is_placed_behind_the_occluder_a_camera_track_in_front() -> None:
+    """`CameraTracking.locate`: a FUSED track carries its LiDAR cluster's range and is placed
+    there; a camera-only track's range is no cluster's, so its nearest mode is the car."""
+    car = grid((5.0, 5.0), (-1.0, 1.0), (-1.5, -0.3), 0.03).astype(np.float32)
+    cloud = np.concatenate([wall(), person(), car])
+    tracking = CameraTracking(TrackerConfig(), FlowConfig())
+    for source, where in ((BoxSource.FUSED, PERSON_X_M), (BoxSource.RGB, 5.0)):
+        tracks = Boxes.create([person_box()], track_id=[1], source=[source], range_m=[8.1])
+        located, places = tracking.locate(tracks, cloud, T_CAM_LIDAR, CALIB, 0)
+        assert located.range_m[0] == pytest.approx(where, abs=0.35)
+        assert len(places) == 1 and places[0].range_m == located.range_m[0]
 
 
 @settings(max_examples=40, deadline=None)

@@ -26,6 +26,7 @@ from mcaptools.track.position3d import (
 from mcaptools.track.tracker import Tracker, TrackerConfig
 from mcaptools.types import (
     Boxes,
+    BoxSource,
     CameraCalibration,
     CameraFrame,
     Float32Array,
@@ -153,7 +154,13 @@ class CameraTracking:
         detector's, and the places of those located. `world_from_lidar` (4, 4): the frame
         speeds are measured in (default: the LiDAR's own)."""
         world = np.eye(4) if world_from_lidar is None else world_from_lidar
-        positions = box_positions(points, lidar_to_camera, calib, tracks.xyxy, self.position)
+        lidar_seen = np.isin(tracks.source, (BoxSource.FUSED, BoxSource.DEPTH))
+        nearest = np.where(
+            lidar_seen & (tracks.range_m > 0), tracks.range_m - self.position.occluder_gap_m, 0.0
+        )
+        positions = box_positions(
+            points, lidar_to_camera, calib, tracks.xyxy, self.position, nearest
+        )
         places = []
         ranges = tracks.range_m.copy()
         for i, position in enumerate(positions):

@@ -63,6 +63,10 @@ class PositionConfig:
     """Half-width of the depth band around the mode that makes the cluster."""
     max_depth_m: float = 80.0
     """Points farther than this (z-depth) are ignored."""
+    occluder_gap_m: float = 1.0
+    """`CameraTracking.locate`: in the box of a track the LiDAR saw this frame (FUSED or
+    DEPTH, its range the cluster's), points nearer than that range by more than this are
+    something in front of the pedestrian (a parked car over his legs), not him."""
 
     def __post_init__(self) -> None:
         if not 0.0 < self.inner_fraction <= 1.0:
@@ -106,14 +110,19 @@ def box_positions(
     calib: CameraCalibration,
     boxes_xyxy: FloatArray,
     config: PositionConfig | None = None,
+    min_depth_m: FloatArray | None = None,
 ) -> list[Position3D | None]:
-    """`box_position` of each box (N, 4), the scan projected once for all of them."""
+    """`box_position` of each box (N, 4), the scan projected once for all of them;
+    `min_depth_m` (N,): points nearer than this in each box are left out (0: none)."""
     cfg = config or PositionConfig()
     hit = project_points(points_lidar, lidar_to_camera, calib, max_depth_m=cfg.max_depth_m)
     xyz = np.asarray(points_lidar, dtype=np.float64).reshape(-1, 3)
+    boxes = np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4)
+    nearest = np.zeros(len(boxes)) if min_depth_m is None else np.asarray(min_depth_m, float)
     found: list[Position3D | None] = []
-    for box in np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4):
-        inside = np.flatnonzero(_in_central_part(hit.col, hit.row, box, cfg.inner_fraction))
+    for box, near in zip(boxes, nearest, strict=True):
+        central = _in_central_part(hit.col, hit.row, box, cfg.inner_fraction)
+        inside = np.flatnonzero(central & (hit.depth >= near))
         found.append(_cluster(hit.depth[inside].astype(np.float64), xyz[hit.index[inside]], cfg))
     return found
 
