@@ -270,7 +270,9 @@ def main() -> None:
     parser.add_argument(
         "--depth-detector", default="auto", choices=("auto", "image", "geometric", "guided")
     )
-    parser.add_argument("--guided-tiles", default="proposed", choices=("all", "seen", "proposed"))
+    parser.add_argument(
+        "--guided-tiles", default="auto", choices=("auto", "all", "seen", "proposed")
+    )
     args = parser.parse_args()
     if not DATA.exists():
         sys.exit(f"real data not found at {DATA}")

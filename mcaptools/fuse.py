@@ -34,7 +34,6 @@ from mcaptools.detect.guided import (
     judge,
     tiles_to_see,
 )
-from mcaptools.detect.loader import BUNDLED
 from mcaptools.detect.tiling import Tile, TileConfig, crop, from_tile, merge
 from mcaptools.types import Boxes, BoxSource, Float32Array, UInt8Array
 
@@ -54,7 +53,7 @@ class FusionConfig:
     `stack`: vertical or batch (see the module docstring). `depth_detector`: guided (LiDAR
     clusters judged by a camera crop or by their shape, `mcaptools.detect.guided`), image
     (the detector sees x_s), geometric (LiDAR clusters), or auto (`resolved_depth_detector`:
-    guided for the bundled detector, image for a model of your own). `depth_view`: how x_s is
+    guided). `depth_view`: how x_s is
     drawn for the detector (grey or jet over 0..`depth_view_range_m`, points thickened by
     `depth_dilate_px`).
     """
@@ -85,16 +84,16 @@ class FrameDetections:
     (`GuidedConfig.lidar_track_score`)."""
 
 
-def resolved_depth_detector(choice: DepthDetector, detector: str) -> DepthDetector:
-    """What `--depth-detector auto` means for `detector`: guided for the bundled SSDLite, whose
-    camera misses small and dark pedestrians the LiDAR finds; image for a model of your own.
-    Measured (BENCHMARKS.md "The LiDAR finds, the camera confirms"; paper table data, LAMR of
-    the Kalman tracks): bundled SSDLite image 79.1% -> guided 72.2%; the YOLOv8 of issue 10
-    image 46.9% -> guided 54.8% (its camera sees what the LiDAR proposes, and LiDAR-only
-    boxes, right a third of the time, only add false ones)."""
+def resolved_depth_detector(choice: DepthDetector) -> DepthDetector:
+    """What `--depth-detector auto` means: guided, for the bundled SSDLite and a model of your
+    own alike (`GuidedConfig.resolved` sets the tiles and crops for each). Measured
+    (BENCHMARKS.md "Guided detection for a model of your own"; paper-table data, LAMR of the
+    Kalman tracks): bundled SSDLite image 79.1% -> guided 72.2% (before later gains); the
+    YOLOv8 of issue 10 image 45.5% -> guided 42.9% (every tile, no crops, the pairs' boxes
+    reaching the LiDAR's feet; by day 36.3% -> 31.6%, at night 47.1% -> 44.4%)."""
     if choice != "auto":
         return choice
-    return "guided" if detector == BUNDLED else "image"
+    return "guided"
 
 
 def depth_view(x_s: Float32Array, config: FusionConfig) -> UInt8Array:

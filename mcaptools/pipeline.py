@@ -243,9 +243,11 @@ class _Run:
         """Each camera's tracked frames waiting `track_lag` frames to be written."""
         self.fusion = replace(
             config.fusion,
-            depth_detector=resolved_depth_detector(config.fusion.depth_detector, config.detector),
+            depth_detector=resolved_depth_detector(config.fusion.depth_detector),
         )
         """The fusion config with `depth_detector` auto resolved for the run's detector."""
+        self.guided = config.guided.resolved(bundled=config.detector == loader.BUNDLED)
+        """The guided config with its tiles and crops auto resolved for the run's detector."""
         guided = self.fusion.depth_detector == "guided"
         self.lidar_calibration = (
             lidar_calibration(config.guided.lidar_calibration) if guided else None
@@ -416,9 +418,7 @@ class _Run:
             and view is not None
         ):
             proposals = self.proposals(scan, view)
-            judged = detect_guided(
-                self.detector, frame.rgb, proposals, fusion, self.config.guided, x_s
-            )
+            judged = detect_guided(self.detector, frame.rgb, proposals, fusion, self.guided, x_s)
             return guided_detections(calibrated(judged, self.lidar_calibration), x_s, fusion)
         else:
             (rgb,) = detect_tiled(self.detector, [frame.rgb], fusion.tile)
@@ -447,7 +447,7 @@ class _Run:
         score_of = {id(c): s for c, s in zip(clusters, scores, strict=True)}
         boxes = boxes.with_columns(score=[score_of[id(c)] for c in seen])
         calib = view.calibration
-        return widened(boxes, float(calib.P[0, 0]), calib.width, self.config.guided.min_width_m)
+        return widened(boxes, float(calib.P[0, 0]), calib.width, self.guided.min_width_m)
 
     def scored_clusters(self, scan: LidarScan, up: FloatArray) -> tuple[list[Cluster], list[float]]:
         """The scan's clusters and their shape scores, computed once per scan (every camera
@@ -458,8 +458,7 @@ class _Run:
             clusters = geometric_clusters(scan.points, up, geometric)
             unit = np.asarray(up, np.float64) / np.linalg.norm(up)
             scores = [
-                shape_score(scan.points, c, unit, geometric, self.config.guided).score
-                for c in clusters
+                shape_score(scan.points, c, unit, geometric, self.guided).score for c in clusters
             ]
             self._clusters = (key, clusters, scores)
         return self._clusters[1], self._clusters[2]

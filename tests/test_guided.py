@@ -130,8 +130,8 @@ def test_a_dark_crop_is_normalised_and_flagged() -> None:
     rng = np.random.default_rng(0)
     rgb = rng.integers(0, 30, (360, 640, 3)).astype(np.uint8)
     proposals = Boxes.create([[300, 40, 360, 220]], score=[0.9])
-    (plain,) = crops_for(proposals, rgb, GuidedConfig(contrast="none"))
-    (clahe,) = crops_for(proposals, rgb, GuidedConfig(contrast="clahe"))
+    (plain,) = crops_for(proposals, rgb, GuidedConfig(contrast="none").resolved(bundled=True))
+    (clahe,) = crops_for(proposals, rgb, GuidedConfig(contrast="clahe").resolved(bundled=True))
     assert plain.dark and clahe.dark
     assert mean_luma(clahe.image) > mean_luma(plain.image) + 20
 
@@ -390,5 +390,18 @@ def test_tiles_to_see_skips_tiles_without_lidar_returns_when_seen() -> None:
 
 
 def test_guided_tiles_must_be_known() -> None:
-    with pytest.raises(UsageError, match=r"GuidedConfig\.tiles must be all, seen or proposed"):
+    with pytest.raises(UsageError, match=r"GuidedConfig\.tiles must be auto, all, seen or"):
         GuidedConfig(tiles="some")  # type: ignore[arg-type]
+
+
+def test_auto_tiles_and_crops_are_set_for_the_detector() -> None:
+    bundled, own = GuidedConfig().resolved(bundled=True), GuidedConfig().resolved(bundled=False)
+    assert (bundled.tiles, bundled.max_crops) == ("proposed", 4)  # zoom for a 300 px input
+    assert (own.tiles, own.max_crops) == ("all", 0)  # a YOLO sees the tiles, not crops
+    chosen = GuidedConfig(tiles="seen", max_crops=2)
+    assert chosen.resolved(bundled=False) == chosen  # what the user chose stays
+    # unresolved auto values never reach the views: a run always resolves them first
+    with pytest.raises(UsageError, match="resolved"):
+        crops_for(Boxes.empty(), np.zeros((8, 8, 3), np.uint8), GuidedConfig())
+    with pytest.raises(UsageError, match="resolved"):
+        tiles_to_see(TILES, Boxes.empty(), None, "auto")

@@ -40,7 +40,7 @@ from mcaptools.detect.yolo import (
     resolve_person_class,
 )
 from mcaptools.errors import UsageError
-from mcaptools.types import Boxes, BoxesMessage, FloatArray, UInt8Array
+from mcaptools.types import Boxes, BoxesMessage, BoxSource, FloatArray, UInt8Array
 from tests.conftest import SAMPLE_LOGS, shared_data
 from tests.support.digest import box_rows, compare_box_rows
 from tests.support.golden import check_golden
@@ -672,7 +672,8 @@ pedestrians found (recall 0.721); the floor allows 2 more misses. (On the 640x36
 frames before it: 28 of 43, recall 0.651, floor 0.60.)"""
 DAY_PRECISION_FLOOR = 0.70
 """Measured 2026-12-18 on the same log: 31 of 42 detections true (precision 0.738); the floor
-allows 2 more false positives. (Before: 28 of 36, 0.778, the floor allowing 4 more.)"""
+allows 2 more false positives. (Before: 28 of 36, 0.778, the floor allowing 4 more.) The
+tracks, 2026-12-22 (guided, raw scores): 31 of 37 true (recall 0.721, precision 0.838)."""
 
 
 def sha256_of(path: Path) -> str:
@@ -723,8 +724,10 @@ def test_the_real_yolo_finds_the_golden_people_in_photos(fall_detection: Path) -
 
 def test_the_real_yolo_on_the_day_sample_log(fall_detection: Path, tmp_path: Path) -> None:
     """`ped-annotate --detector the.onnx --person-class 0` on the committed day sample log:
-    its detections matched one to one with the truth channel (IoU 0.5; truth boxes outside
-    the reasonable subset ignored, as `mcaptools eval` does)."""
+    its camera (RGB) detections, and its tracks, matched one to one with the truth channel
+    (IoU 0.5; truth boxes outside the reasonable subset ignored, as `mcaptools eval` does).
+    The detections channel also lists the LiDAR's boxes (guided: a pair's depth box beside
+    its camera box), which are not the detector's."""
     from typer.testing import CliRunner
 
     from mcaptools.cli import annotate_app
@@ -739,15 +742,20 @@ def test_the_real_yolo_on_the_day_sample_log(fall_detection: Path, tmp_path: Pat
     # no best_fp16.calibration.json beside the model: raw scores, and the user is told how
     assert f"raw scores (no {fall_detection.stem}.calibration.json" in result.output
     assert "mcaptools calibrate" in result.output
-    suffix = "/pedestrians/detections"
-    boxes = read_boxes(out, ("/pedestrians/truth", suffix))
+    channels = ("/pedestrians/detections", "/pedestrians/tracks")
+    boxes = read_boxes(out, ("/pedestrians/truth", *channels))
     truth = boxes.channels["/pedestrians/truth"][DAY_CAMERA]
-    found = boxes.channels[suffix][DAY_CAMERA]
-    assert len(truth) == SAMPLE_FRAMES and sorted(found) == sorted(truth), "every frame has both"
-    c = count([match_frame(found[t], truth[t], ignore=ignored(truth[t])) for t in sorted(truth)])
-    recall, precision = c.tp / (c.tp + c.fn), c.tp / (c.tp + c.fp)
-    figures = f"TP {c.tp}, FP {c.fp}, FN {c.fn}: recall {recall:.3f}, precision {precision:.3f}"
-    assert recall >= DAY_RECALL_FLOOR and precision >= DAY_PRECISION_FLOOR, figures
+    for suffix in channels:
+        found = boxes.channels[suffix][DAY_CAMERA]
+        assert len(truth) == SAMPLE_FRAMES and sorted(found) == sorted(truth), "every frame"
+        if suffix.endswith("detections"):
+            found = {t: b.take(np.flatnonzero(b.source == BoxSource.RGB)) for t, b in found.items()}
+        matches = [match_frame(found[t], truth[t], ignore=ignored(truth[t])) for t in sorted(truth)]
+        c = count(matches)
+        recall, precision = c.tp / (c.tp + c.fn), c.tp / (c.tp + c.fp)
+        figures = f"{suffix}: TP {c.tp}, FP {c.fp}, FN {c.fn}: recall {recall:.3f}, "
+        figures += f"precision {precision:.3f}"
+        assert recall >= DAY_RECALL_FLOOR and precision >= DAY_PRECISION_FLOOR, figures
 
 
 def test_ssdlite_by_name() -> None:

@@ -39,6 +39,7 @@ class EngineChoice(str, Enum):
 
 
 class GuidedTilesChoice(str, Enum):
+    auto = "auto"
     all = "all"
     seen = "seen"
     proposed = "proposed"
@@ -132,8 +133,9 @@ GuidedTilesOpt = Annotated[
     typer.Option(
         help="With guided detection, which tiles the detector sees beside the whole image and "
         "the proposals' crops: proposed (tiles a LiDAR proposal overlaps; measured as accurate "
-        "as all and ~1.6x faster on KITTI-size frames: BENCHMARKS.md), seen (tiles holding any "
-        "LiDAR return), all.",
+        "as all and ~1.6x faster on KITTI-size frames with the bundled detector: "
+        "BENCHMARKS.md), seen (tiles holding any LiDAR return), all; auto: proposed for the "
+        "bundled detector, all (and no crops) for a model of your own (measured best for each).",
     ),
 ]
 
@@ -254,8 +256,8 @@ DepthDetectorOpt = Annotated[
         help="guided: LiDAR clusters shaped like a person as proposals, each confirmed by "
         "the detector on a crop around it (when tall enough for the camera) or by its LiDAR "
         "shape score; geometric: those clusters, all kept; image: the detector also sees the "
-        "LiDAR depth image (the paper's stacking); auto: guided with the bundled detector, "
-        "image with a model of your own (measured best for each: BENCHMARKS.md)."
+        "LiDAR depth image (the paper's stacking); auto: guided (measured best with the "
+        "bundled detector and with a YOLOv8 of your own: BENCHMARKS.md)."
     ),
 ]
 
@@ -279,7 +281,7 @@ def pipeline_config(
     fusion: FusionOpt = FusionChoice.kalman,
     stack: StackOpt = StackChoice.vertical,
     depth_detector: DepthDetectorOpt = DepthDetectorChoice.auto,
-    guided_tiles: GuidedTilesOpt = GuidedTilesChoice.proposed,
+    guided_tiles: GuidedTilesOpt = GuidedTilesChoice.auto,
     track_lag: TrackLagOpt = 2,
 ) -> PipelineConfig:
     """The pipeline's config from the options of the command line."""

@@ -54,7 +54,7 @@ from mcaptools.errors import UsageError
 from mcaptools.types import Boxes, BoxSource, Float32Array, FloatArray, UInt8Array
 
 Contrast = Literal["none", "clahe", "stretch"]
-TileChoice = Literal["all", "seen", "proposed"]
+TileChoice = Literal["auto", "all", "seen", "proposed"]
 CLAHE_CLIP = 3.0
 """CLAHE's clip limit on the crop's luma (OpenCV's default is 40, far too strong for 8x8
 tiles of a small crop; 2-4 is the usual range)."""
@@ -78,8 +78,12 @@ class GuidedConfig:
     """Proposals at least this tall (camera pixels) are shown to the camera in a crop."""
     crop_context: float = 1.5
     """A crop's side over its proposal's box height."""
-    max_crops: int = 4
-    """Most crops a frame (the best-scoring proposals first): each costs one detector view."""
+    max_crops: int | None = None
+    """Most crops a frame (the best-scoring proposals first): each costs one detector view.
+    None: auto (`resolved`), 4 for the bundled SSDLite (its 300 px input misses the mid-sized
+    pedestrians a crop zooms in on), 0 for a model of your own (the YOLOv8 of issue 10 sees
+    them in the tiles, and its crop boxes were the night's surest false ones: BENCHMARKS.md
+    "Guided detection for a model of your own")."""
     confirm_iou: float = 0.3
     """A camera box confirms a proposal when their IoU is at least this (a projected cluster
     is a looser box than the detector's: feet dropped to the ground, points past the body)."""
@@ -123,18 +127,20 @@ class GuidedConfig:
     profile_min_points: int = 4
     """Fewest points in each of the two bands to read a profile (a sparse cluster's profile
     membership is 1: the other memberships judge it)."""
-    tiles: TileChoice = "proposed"
+    tiles: TileChoice = "auto"
     """Which of the frame's tiles the camera sees beside the whole image and the crops: all;
     seen (a tile with a LiDAR return in it or a proposal; tiles the LiDAR does not cover at
-    all are skipped); proposed (only tiles a proposal overlaps). Measured (BENCHMARKS.md,
-    issue 11): proposed as accurate as all on the paper-table logs and the samples (every
-    tile there holds LiDAR returns, so seen = all), 1.6 views a KITTI raw frame instead of 6."""
+    all are skipped); proposed (only tiles a proposal overlaps); auto (`resolved`): proposed
+    for the bundled SSDLite (measured, BENCHMARKS.md issue 11: as accurate as all on the
+    paper-table logs and the samples, 1.6 views a KITTI raw frame instead of 6), all for a
+    model of your own (the YOLOv8 of issue 10 finds far pedestrians the LiDAR does not
+    propose: proposed tiles cost it 3 LAMR points)."""
 
     def __post_init__(self) -> None:
         for name in ("crop_min_height_px", "crop_context"):
             if not getattr(self, name) > 0:
                 raise UsageError(f"GuidedConfig.{name} must be > 0, got {getattr(self, name)}")
-        if self.max_crops < 0:
+        if self.max_crops is not None and self.max_crops < 0:
             raise UsageError(f"GuidedConfig.max_crops must be >= 0, got {self.max_crops}")
         if not self.min_width_m >= 0:
             raise UsageError(f"GuidedConfig.min_width_m must be >= 0, got {self.min_width_m}")
@@ -143,9 +149,9 @@ class GuidedConfig:
                 raise UsageError(
                     f"GuidedConfig.{name} must be in [0, 1], got {getattr(self, name)}"
                 )
-        if self.tiles not in ("all", "seen", "proposed"):
+        if self.tiles not in ("auto", "all", "seen", "proposed"):
             raise UsageError(
-                f"GuidedConfig.tiles must be all, seen or proposed, got {self.tiles!r}"
+                f"GuidedConfig.tiles must be auto, all, seen or proposed, got {self.tiles!r}"
             )
         if self.contrast not in ("none", "clahe", "stretch"):
             raise UsageError(
@@ -155,6 +161,21 @@ class GuidedConfig:
             raise UsageError(f"GuidedConfig.vertical_ratio must rise, got {self.vertical_ratio}")
         if not self.profile_ratio[0] > self.profile_ratio[1]:
             raise UsageError(f"GuidedConfig.profile_ratio must fall, got {self.profile_ratio}")
+
+    def resolved(self, bundled: bool) -> GuidedConfig:
+        """The config with `tiles` and `max_crops` set where they are auto: for the bundled
+        detector (`bundled`) or a model of your own."""
+        tiles: TileChoice = self.tiles
+        if tiles == "auto":
+            tiles = "proposed" if bundled else "all"
+        crops = self.max_crops
+        if crops is None:
+            crops = BUNDLED_MAX_CROPS if bundled else 0
+        return replace(self, tiles=tiles, max_crops=crops)
+
+
+BUNDLED_MAX_CROPS = 4
+"""`GuidedConfig.max_crops` auto for the bundled detector."""
 
 
 # -- the LiDAR's judgement ----------------------------------------------------------------
@@ -287,6 +308,8 @@ def crops_for(proposals: Boxes, rgb: UInt8Array, config: GuidedConfig) -> list[C
     tall = (proposals.xyxy[:, 3] - proposals.xyxy[:, 1]) >= config.crop_min_height_px
     order = [int(i) for i in np.argsort(-proposals.score, kind="stable") if tall[i]]
     out = []
+    if config.max_crops is None:
+        raise UsageError("crops_for needs GuidedConfig.resolved (max_crops is auto)")
     for i in order[: config.max_crops]:
         window = crop_window(proposals.xyxy[i], w, h, config.crop_context)
         x0, y0, x1, y1 = window
@@ -462,6 +485,8 @@ def tiles_to_see(
     """The tiles the camera is shown (`GuidedConfig.tiles`): all; those overlapping a
     proposal (proposed); those or the ones holding a LiDAR return, x_s > 0 (seen; all of
     them where there is no depth image to say)."""
+    if choice == "auto":
+        raise UsageError("tiles_to_see needs GuidedConfig.resolved (tiles is auto)")
     if choice == "all" or (choice == "seen" and x_s is None):
         return list(tiles)
     b = proposals.xyxy
