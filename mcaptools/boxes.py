@@ -14,14 +14,21 @@ def areas(xyxy: FloatArray) -> FloatArray:
     return wh[:, 0] * wh[:, 1]
 
 
-def iou_matrix(a: FloatArray, b: FloatArray) -> FloatArray:
-    """(N, M) intersection over union of every box of `a` with every box of `b`, in [0, 1]."""
+def intersections(a: FloatArray, b: FloatArray) -> FloatArray:
+    """(N, M) intersection areas of every box of `a` with every box of `b`."""
     a = np.asarray(a, np.float64).reshape(-1, 4)
     b = np.asarray(b, np.float64).reshape(-1, 4)
     top_left = np.maximum(a[:, None, :2], b[None, :, :2])
     bottom_right = np.minimum(a[:, None, 2:], b[None, :, 2:])
     wh = np.clip(bottom_right - top_left, 0.0, None)
-    inter = wh[..., 0] * wh[..., 1]
+    return np.asarray(wh[..., 0] * wh[..., 1], np.float64)
+
+
+def iou_matrix(a: FloatArray, b: FloatArray) -> FloatArray:
+    """(N, M) intersection over union of every box of `a` with every box of `b`, in [0, 1]."""
+    a = np.asarray(a, np.float64).reshape(-1, 4)
+    b = np.asarray(b, np.float64).reshape(-1, 4)
+    inter = intersections(a, b)
     union = areas(a)[:, None] + areas(b)[None, :] - inter
     with np.errstate(invalid="ignore", divide="ignore"):
         iou = np.where(union > 0, inter / union, 0.0)

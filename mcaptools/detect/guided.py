@@ -304,12 +304,12 @@ class Crop:
 def crops_for(proposals: Boxes, rgb: UInt8Array, config: GuidedConfig) -> list[Crop]:
     """The crops of the proposals tall enough for the camera, best-scoring first, at most
     `max_crops`."""
+    if config.max_crops is None:
+        raise UsageError("crops_for needs GuidedConfig.resolved (max_crops is auto)")
     h, w = rgb.shape[:2]
     tall = (proposals.xyxy[:, 3] - proposals.xyxy[:, 1]) >= config.crop_min_height_px
     order = [int(i) for i in np.argsort(-proposals.score, kind="stable") if tall[i]]
     out = []
-    if config.max_crops is None:
-        raise UsageError("crops_for needs GuidedConfig.resolved (max_crops is auto)")
     for i in order[: config.max_crops]:
         window = crop_window(proposals.xyxy[i], w, h, config.crop_context)
         x0, y0, x1, y1 = window

@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment  # type: ignore[import-untyped]
 
-from mcaptools.boxes import either_right, iou_matrix, pair_box
+from mcaptools.boxes import areas, either_right, intersections, iou_matrix, pair_box
 from mcaptools.errors import UsageError
 from mcaptools.track.kalman import BoxFilter, BoxFilterFactory, KalmanConfig
 from mcaptools.types import BoolArray, Boxes, BoxSource, FloatArray, IntArray
@@ -172,22 +172,18 @@ def same_pedestrian(tracks: Boxes, min_overlap: float, max_range_gap_m: float) -
     `min_overlap`) lies in it, and the LiDAR puts both at one range (both ranges known, at
     most `max_range_gap_m` apart). A box without a range is never a repeat."""
     xyxy, rng = tracks.xyxy, tracks.range_m
-    area = np.maximum((xyxy[:, 2] - xyxy[:, 0]) * (xyxy[:, 3] - xyxy[:, 1]), 1e-9)
+    smaller = np.maximum(np.minimum.outer(areas(xyxy), areas(xyxy)), 1e-9)
+    inside = intersections(xyxy, xyxy) >= min_overlap * smaller
+    known = rng > 0
+    near = np.outer(known, known) & (np.abs(np.subtract.outer(rng, rng)) <= max_range_gap_m)
+    same = inside & near
     kept: list[int] = []
     repeat = np.zeros(len(tracks), bool)
     for i in np.argsort(-tracks.score, kind="stable"):
-        if rng[i] > 0 and kept:
-            k = np.asarray(kept)
-            w = np.minimum(xyxy[k, 2], xyxy[i, 2]) - np.maximum(xyxy[k, 0], xyxy[i, 0])
-            h = np.minimum(xyxy[k, 3], xyxy[i, 3]) - np.maximum(xyxy[k, 1], xyxy[i, 1])
-            inside = np.maximum(w, 0.0) * np.maximum(h, 0.0) >= min_overlap * np.minimum(
-                area[k], area[i]
-            )
-            near = (rng[k] > 0) & (np.abs(rng[k] - rng[i]) <= max_range_gap_m)
-            if np.any(inside & near):
-                repeat[i] = True
-                continue
-        kept.append(int(i))
+        if kept and same[i, kept].any():
+            repeat[i] = True
+        else:
+            kept.append(int(i))
     return repeat
 
 
