@@ -153,11 +153,17 @@ def test_mcaptools_calibrate_fits_the_real_detector_on_a_simulated_log(tmp_path:
 
 def test_calibrate_lidar_fits_the_depth_boxes_of_guided_detection(tmp_path: Path) -> None:
     from mcaptools.calibrate import calibrate_lidar
+    from mcaptools.detect.geometric import GeometricConfig
     from mcaptools.detect.guided import GuidedConfig
     from mcaptools.pipeline import PipelineConfig
 
     log = SAMPLES / "night_ros2.mcap"  # the camera is blind: the LiDAR judges, right and wrong
-    cal = calibrate_lidar([log], PipelineConfig(detector_config=DetectorConfig(device="cpu")))
+    # without the headroom check, which leaves the sample no false LiDAR-only box to fit
+    config = PipelineConfig(
+        detector_config=DetectorConfig(device="cpu"),
+        geometric=GeometricConfig(min_headroom_m=0.0),
+    )
+    cal = calibrate_lidar([log], config)
     assert cal.detector.startswith("lidar shape score") and cal.boxes > cal.hits > 0
     assert cal.fitted_on.startswith("1 logs, 16 camera frames; detector ssdlite")
     assert min(cal.raw) >= GuidedConfig().lidar_min_score  # the gate: below it no box is kept

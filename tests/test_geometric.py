@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -314,6 +314,34 @@ def test_something_floating_above_the_ground_is_not_a_person() -> None:
     assert geometric_clusters(scan(Ground(), sign), config=CONFIG) == []
 
 
+def beam_gap(points: np.ndarray, low_m: float, high_m: float) -> np.ndarray:
+    """The points without those `low_m`..`high_m` above the flat ground: what a sparse
+    LiDAR (32 beams over 40 degrees: 0.6 m apart at 26 m) leaves of a tall thing there."""
+    above = points[:, 2] + SENSOR_HEIGHT_M
+    return points[(above < low_m) | (above > high_m)]
+
+
+def test_the_stump_of_something_taller_under_a_beam_gap_is_not_a_person() -> None:
+    pillar = Post(25.0, 2.0, 0.2, -SENSOR_HEIGHT_M, 6.0)  # a wall corner, a trunk
+    walker = person(16.0, -4.0)
+    points = beam_gap(scan(Ground(), pillar, walker), 1.9, 2.6)  # its stump: 1.9 m tall
+    boxes, _ = detect(points)
+    assert len(boxes) == 1 and matches(boxes, walker)
+    off = replace(CONFIG, min_headroom_m=0.0)  # without the check the stump is a person
+    assert len(geometric_clusters(points, config=off)) == 2
+
+
+def test_a_person_under_a_canopy_is_a_person_one_under_a_low_ceiling_is_not() -> None:
+    walker = person(12.0, 1.0, height=1.75)
+    grid = np.stack(np.meshgrid(np.arange(11.0, 13.0, 0.1), np.arange(0.0, 2.0, 0.1)), -1)
+    for canopy_m, found in [(3.2, True), (2.7, False)]:
+        # its returns over him (this LiDAR's top beam, 3 degrees up, passes under it)
+        canopy = np.c_[grid.reshape(-1, 2), np.full(grid.size // 2, canopy_m - SENSOR_HEIGHT_M)]
+        points = np.vstack([scan(Ground(), walker), canopy.astype(np.float32)])
+        clusters = geometric_clusters(points, config=CONFIG)
+        assert (len(clusters) == 1) is found, canopy_m
+
+
 # -- several people -----------------------------------------------------------------------
 
 
@@ -463,6 +491,7 @@ def test_an_empty_or_flat_scan_gives_nothing() -> None:
         {"min_support": 3.0},
         {"points_per_sr": 0.0},
         {"edge_score": 1.5},
+        {"min_headroom_m": -1.0},
     ],
 )
 def test_bad_config_values_are_refused(bad: dict[str, float]) -> None:

@@ -31,8 +31,12 @@ centred on the sensor and `max_range_m` wide each way.
    tops make long components, distant clutter sparse ones, and the cluster stays whole
    (splitting on the dense components alone tripled the false boxes on KITTI raw).
 5. **Person-shaped.** A cluster is kept when its height and bottom pass again, its BEV
-   footprint (`cv2.minAreaRect`) is at most `max_length_m` x `max_width_m`, and it has at
-   least `min_points` points and a support of `min_support`..`max_support`. Support is
+   footprint (`cv2.minAreaRect`) is at most `max_length_m` x `max_width_m`, nothing stands
+   over it closer than `min_headroom_m` (a point dropped in step 2 for its height, in one of
+   its cells: where the beams are sparse a wall's corner, a pole or a trunk cut at
+   `max_point_height_m` leaves a person-sized stump whose top is the last beam under the
+   cut), and it has at least `min_points` points and a support of
+   `min_support`..`max_support`. Support is
    the number of points over the number a whole person would get at that range:
    density * `person_area_m2` / range^2, with the density in points per steradian
    (`points_per_sr`, or measured on the scan by `scan_density`). KITTI's HDL-64E gives
@@ -121,6 +125,13 @@ class GeometricConfig:
     """Points less than this above their cell's ground are ground (curbs, road noise)."""
     max_point_height_m: float = 2.5
     """Points higher than this above the ground are dropped (canopies, bridges)."""
+    min_headroom_m: float = 1.2
+    """Least free height over a person-shaped cluster: a point higher than
+    `max_point_height_m` in one of its `cluster_cell_m` cells, less than this above its top,
+    makes it the lower part of something taller (a wall's corner, a pole, a trunk) whose
+    points above the cut were dropped; a person stands under open sky or a canopy. The next
+    beam up is at most 1 m above a wall's cut at 40 m (32 beams over 40 degrees); 0 turns
+    the check off."""
     # -- clustering ---------------------------------------------------------------------
     cluster_cell_m: float = 0.2
     """Cell size of the occupancy grid; 8-connected cells are one cluster."""
@@ -197,6 +208,10 @@ class GeometricConfig:
             raise UsageError(
                 f"GeometricConfig.points_per_sr must be > 0 or None, got {self.points_per_sr}"
             )
+        if not self.min_headroom_m >= 0:
+            raise UsageError(
+                f"GeometricConfig.min_headroom_m must be >= 0, got {self.min_headroom_m}"
+            )
         if not 0.0 <= self.edge_score <= 1.0:
             raise UsageError(f"GeometricConfig.edge_score must be in [0, 1], got {self.edge_score}")
 
@@ -240,6 +255,9 @@ class _Frame:
     bev: FloatArray
     above: FloatArray
     ground: FloatArray
+    overhead: Float32Array
+    """(side * side,) of the `cluster_cell_m` grid: the lowest height above the ground of
+    the points higher than `max_point_height_m` in each cell; inf where none."""
 
 
 def detect_geometric(
@@ -371,11 +389,19 @@ def _ground_frame(p: FloatArray, up: FloatArray, cfg: GeometricConfig) -> _Frame
     above = h - ground
     with np.errstate(invalid="ignore"):  # NaN (noise) compares False: dropped
         body = np.flatnonzero((above >= cfg.ground_clearance_m) & (above <= cfg.max_point_height_m))
+        high = np.flatnonzero(above > cfg.max_point_height_m)
+    fine_side = math.ceil(2 * cfg.max_range_m / cfg.cluster_cell_m)
+    overhead = _lowest(
+        _cell_index(np.take(bev, high, axis=1), cfg.cluster_cell_m, fine_side),
+        above[high],
+        fine_side,
+    )
     return _Frame(
         index=keep[body],
         bev=np.take(bev, body, axis=1),
         above=above[body].astype(np.float64),
         ground=ground[body].astype(np.float64),
+        overhead=overhead,
     )
 
 
@@ -536,6 +562,10 @@ def _person(
     length, width = _footprint(frame.bev[:, members])
     if length > cfg.max_length_m or width > cfg.max_width_m:
         return None
+    side = math.ceil(2 * cfg.max_range_m / cfg.cluster_cell_m)
+    cells = _cell_index(frame.bev[:, members], cfg.cluster_cell_m, side)
+    if float(frame.overhead[cells].min()) - top < cfg.min_headroom_m:
+        return None  # the lower part of something taller
     index = frame.index[members]
     centroid = p[index].mean(axis=0)
     range_m = float(np.linalg.norm(centroid))

@@ -55,7 +55,11 @@ class LidarOnlyConfig:
     score calibrations measure it. Simulated seeds 300-303 (day and night, 40 frames; the
     calibration logs), default pipeline, bundled detector: 33 of 45 DEPTH track boxes lay on
     a pedestrian, (33 + 1) / (45 + 2) = 0.72. Their boxes' own calibrated scores (0.22-0.6)
-    say how often the LiDAR alone is right in one frame, not after these checks."""
+    said how often the LiDAR alone is right in one frame, not after these checks. Since
+    `GeometricConfig.min_headroom_m` (issue 10) all 55 such boxes lie on a pedestrian and the
+    DEPTH boxes' own scores are 0.93 (the refitted LiDAR calibration), so the floor seldom
+    acts; raising it to what it measures now (0.93 or 56 / 57 = 0.98) ranked the lag-filled
+    boxes worse on the paper-table logs (night Kalman LAMR 58.7% -> 59.2% / 60.6%): kept."""
     max_speed_mps: float = 3.0
     """Fastest speed over the ground of a walking (or jogging) person. In a log without
     odometry speeds are relative to the vehicle, so a moving vehicle sees standing things
