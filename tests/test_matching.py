@@ -54,3 +54,20 @@ def test_ignored_truth_is_neither_missed_nor_a_false_positive() -> None:
     m = match_frame(dets, truth, ignore=np.array([False, True]))
     assert (m.tp, m.fp, m.fn) == (0, 1, 1)
     assert m.truth_of.tolist() == [IGNORED, -1]
+
+
+def test_a_detection_inside_an_ignored_region_is_ignored_whatever_its_iou() -> None:
+    """Caltech's ignore regions: a box of the visible part of an occluded pedestrian (IoU
+    0.4 with his whole box, all of it inside) or two boxes on one ignored pedestrian are
+    neither true nor false; a box mostly outside it is false."""
+    truth = Boxes.create([[0, 0, 20, 50]])
+    dets = Boxes.create([[0, 0, 20, 20], [5, 10, 15, 40], [10, 0, 40, 20]], [0.9, 0.8, 0.7])
+    m = match_frame(dets, truth, ignore=np.array([True]))
+    assert m.truth_of.tolist() == [IGNORED, IGNORED, -1]  # the third: 1/3 of it inside
+    assert (m.tp, m.fp, m.fn) == (0, 1, 0)
+
+
+def test_a_truth_box_not_ignored_is_matched_by_iou_only() -> None:
+    truth = Boxes.create([[0, 0, 20, 50]])
+    m = match_frame(Boxes.create([[0, 0, 20, 20]], [0.9]), truth)  # inside it, IoU 0.4
+    assert (m.tp, m.fp, m.fn) == (0, 1, 1)

@@ -3,6 +3,10 @@
 The PASCAL/Caltech convention: detections are taken in decreasing score, each matched to the
 still unmatched truth box it overlaps most, if that IoU is at least `iou_threshold`; a
 detection with no such truth box is a false positive, a truth box no detection matched a miss.
+A truth box marked ignore is a region, as in the Caltech toolbox's `bbGt evalRes` (Dollar et
+al., 2012): a detection no other truth box took is neither true nor false when at least
+`iou_threshold` of its own area lies in it (any part of an occluded or too small pedestrian,
+and as many detections as fall there), not by IoU.
 """
 
 from __future__ import annotations
@@ -11,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mcaptools.boxes import iou_matrix
+from mcaptools.boxes import areas, intersections, iou_matrix
 from mcaptools.types import BoolArray, Boxes, IntArray
 
 IOU_THRESHOLD = 0.5
@@ -52,13 +56,15 @@ def match_frame(
     """Greedy one-to-one matching in decreasing detection score (ties: lower index first).
 
     Truth boxes marked in `ignore` (too small, too occluded, or not of the evaluated class)
-    are not counted as misses, and a detection that overlaps one of them by `iou_threshold`
-    and matched nothing else is not counted as a false positive.
+    are not counted as misses, and a detection that matched nothing else and lies in one of
+    them by `iou_threshold` of its own area is not counted as a false positive.
     """
     ignored = np.zeros(len(truth), bool) if ignore is None else np.asarray(ignore, bool)
     truth_of = np.full(len(detections), -1, np.int64)
     if len(detections) and len(truth):
         iou = iou_matrix(detections.xyxy, truth.xyxy)
+        inside = intersections(detections.xyxy, truth.xyxy[ignored])
+        inside = inside / np.maximum(areas(detections.xyxy), 1e-9)[:, None]
         taken = ignored.copy()
         for i in np.lexsort((np.arange(len(detections)), -detections.score)):
             candidates = np.where(taken, -1.0, iou[i])
@@ -66,7 +72,7 @@ def match_frame(
             if candidates[j] >= iou_threshold:
                 truth_of[i] = j
                 taken[j] = True
-            elif np.any(iou[i][ignored] >= iou_threshold):
+            elif np.any(inside[i] >= iou_threshold):
                 truth_of[i] = IGNORED
     return FrameMatch(truth_of, int(np.count_nonzero(~ignored)))
 

@@ -3,8 +3,8 @@
 The Caltech pedestrian convention (Dollar et al. 2012, the `bbGt.compRoc` / `dbEval` code):
 
 * The detections of every image are matched to the truth at IoU 0.5 (greedy in decreasing
-  score, `mcaptools.eval.matching.match_frame`); a detection on an ignored truth box is
-  dropped, neither a TP nor a FP. Greedy matching in score order makes the matches at any
+  score, `mcaptools.eval.matching.match_frame`); a detection lying in an ignored truth box
+  (half its area or more, Caltech's ignore regions) is dropped, neither a TP nor a FP. Greedy matching in score order makes the matches at any
   score threshold the prefix of the matches of all detections, so one matching gives the
   whole curve.
 * Sweeping the score threshold down through the detections' distinct scores: FPPI =
