@@ -192,6 +192,26 @@ def test_a_fused_track_reports_the_cameras_box_down_to_the_lidars_feet() -> None
     np.testing.assert_allclose(alone.xyxy[0], legs_cut)
 
 
+def test_the_feet_the_lidar_saw_a_frame_ago_stay_when_the_camera_box_stops_at_the_knees() -> None:
+    whole = box(300, 300, h=100)  # both sensors: 250..350
+    knees = box(300, 285, h=70)  # next frame the camera alone, to the knees: 250..320
+    dt = 100_000_000
+    for feet, bottom in [(True, None), (False, knees[3])]:
+        tracker = Tracker(TrackerConfig(feet_from_lidar=feet))
+        tracker.update(0, rgb(whole), depth(whole))
+        predicted = tracker.predict(dt)
+        out = tracker.update(dt, rgb(knees), NONE)
+        assert list(out.source) == [BoxSource.RGB]
+        expected = [*knees[:3], bottom if bottom is not None else predicted[1][3]]
+        np.testing.assert_allclose(out.xyxy[0], expected)
+        assert out.xyxy[0][3] > knees[3] + 20 or not feet  # down near the feet: 350
+    # a track only the camera ever saw keeps the camera's box
+    tracker = Tracker()
+    tracker.update(0, rgb(whole), NONE)
+    out = tracker.update(dt, rgb(knees), NONE)
+    np.testing.assert_allclose(out.xyxy[0], knees)
+
+
 def test_a_track_box_inside_a_better_one_at_its_range_is_a_repeat() -> None:
     whole = box(300, 300)  # the whole pedestrian, 12 m
     upper = box(302, 280, w=36, h=60)  # a second box on his upper body

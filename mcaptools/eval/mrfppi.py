@@ -4,9 +4,9 @@ The Caltech pedestrian convention (Dollar et al. 2012, the `bbGt.compRoc` / `dbE
 
 * The detections of every image are matched to the truth at IoU 0.5 (greedy in decreasing
   score, `mcaptools.eval.matching.match_frame`); a detection lying in an ignored truth box
-  (half its area or more, Caltech's ignore regions) is dropped, neither a TP nor a FP. Greedy matching in score order makes the matches at any
-  score threshold the prefix of the matches of all detections, so one matching gives the
-  whole curve.
+  (half its area or more, Caltech's ignore regions) is dropped, neither a TP nor a FP.
+  Greedy matching in score order makes the matches at any score threshold the prefix of the
+  matches of all detections, so one matching gives the whole curve.
 * Sweeping the score threshold down through the detections' distinct scores: FPPI =
   cumulative false positives / number of images, miss rate = 1 - cumulative true positives /
   truth boxes. Tied scores give one point (Caltech gives one per detection; the points

@@ -141,6 +141,14 @@ class TrackerConfig:
     """Most range difference (m) of a repeat: the LiDAR tells a pedestrian behind another
     from the same one twice. Boxes without a range (camera-only logs) are never repeats.
     0.5-2.0 measured the same."""
+    feet_from_lidar: bool = True
+    """A track the LiDAR saw in the previous frame that only the camera sees now is reported
+    with the camera's box taken down to the bottom the filter predicts (`pair_box`): where
+    the LiDAR put the feet a frame ago, when the camera's box of this frame stops at the
+    knees (dark legs; the scan made no cluster of him this time). Measured (BENCHMARKS.md
+    "The feet the LiDAR saw a frame ago"): night Kalman LAMR 58.3% -> 57.4% with the bundled
+    SSDLite, 40.7% -> 38.0% with the YOLOv8 of issue 10; by day, the samples and KITTI raw
+    unchanged. Tracks the LiDAR never saw (camera-only logs) are untouched."""
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
 
     def __post_init__(self) -> None:
@@ -258,6 +266,8 @@ class Track:
     """Least score reported (`Tracker.confirm`: what the evidence that confirmed it is worth)."""
     seen_by: frozenset[BoxSource] = frozenset()
     """Sensors whose box updated the track in the current frame."""
+    lidar_before: bool = False
+    """A depth box updated the track in the previous frame (its filter holds the feet)."""
 
     def observe(self, box: FloatArray, source: BoxSource, score: float, range_m: float) -> None:
         """One box of the frame (the RGB one, if any, comes first; a depth box after it takes
@@ -388,7 +398,12 @@ class Tracker:
         cost = gate(iou_cost(predicted, boxes.xyxy), allowed)
         matches, _, unmatched = linear_assignment(cost, 1.0 - min_iou)
         for i, j in matches:
-            tracks[i].observe(boxes.xyxy[j], source, float(boxes.score[j]), float(boxes.range_m[j]))
+            track = tracks[i]
+            feet = self.config.feet_from_lidar and track.lidar_before and not track.seen_by
+            predicted = track.filter.box()
+            track.observe(boxes.xyxy[j], source, float(boxes.score[j]), float(boxes.range_m[j]))
+            if feet and source == BoxSource.RGB and track.observed_box is not None:
+                track.observed_box = pair_box(track.observed_box, predicted)
         return unmatched
 
     def _birth_rgb(self, rgb: Boxes, depth: Boxes) -> IntArray:
@@ -442,6 +457,7 @@ class Tracker:
         cfg = self.config
         for t in self._tracks:
             t.last_box = t.filter.box()
+            t.lidar_before = BoxSource.DEPTH in t.seen_by
             if not t.seen_by:
                 t.misses += 1
                 continue
