@@ -71,7 +71,7 @@ from mcaptools.track.camera import CameraTracking, LidarOnlyConfig, TrackPlace
 from mcaptools.track.flow import FlowConfig
 from mcaptools.track.lag import HeldFrame, LaggedTracks
 from mcaptools.track.position3d import PositionConfig, VelocityConfig
-from mcaptools.track.tracker import TrackerConfig, same_pedestrian
+from mcaptools.track.tracker import TrackerConfig, in_view, same_pedestrian
 from mcaptools.types import (
     Boxes,
     BoxSource,
@@ -479,12 +479,15 @@ class _Run:
         places: list[TrackPlace] = []
         with self.stages("track"):
             tracks = tracking.track(frame, found)
+            where = None
             if scan is not None and view is not None:
                 world = self.rig.world_from(scan.frame_id, scan.stamp_ns)
                 where = (scan.points, view.lidar_to_camera, view.calibration, scan.stamp_ns, world)
                 tracks = tracking.confirm_by_lidar(*where)
-                if len(tracks):
-                    tracks, places = tracking.locate(tracks, *where)
+            height, width = frame.rgb.shape[:2]
+            tracks = in_view(tracks, width, height, self.config.tracker.min_in_view)
+            if where is not None and len(tracks):
+                tracks, places = tracking.locate(tracks, *where)
         lidar_frame = scan.frame_id if scan is not None else ""
         return tracks, tracking.tracker.tentative(), places, lidar_frame
 

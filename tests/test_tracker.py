@@ -24,6 +24,7 @@ from mcaptools.track.tracker import (
     CHI2_4DOF_99,
     Tracker,
     TrackerConfig,
+    in_view,
     linear_assignment,
     same_pedestrian,
 )
@@ -210,6 +211,22 @@ def test_the_feet_the_lidar_saw_a_frame_ago_stay_when_the_camera_box_stops_at_th
     tracker.update(0, rgb(whole), NONE)
     out = tracker.update(dt, rgb(knees), NONE)
     np.testing.assert_allclose(out.xyxy[0], knees)
+
+
+def test_track_boxes_that_left_the_image_are_not_reported_the_rest_are_clipped() -> None:
+    tracks = Boxes.create(
+        np.array([[100, 50, 140, 150], [620, 50, 660, 150], [630, 50, 670, 150]], float),
+        score=[0.9, 0.8, 0.7],
+        track_id=[1, 2, 3],
+    )
+    shown = in_view(tracks, 640, 480, 0.5)  # track 2 half inside, track 3 a quarter
+    assert shown.track_id.tolist() == [1, 2]
+    np.testing.assert_allclose(shown.xyxy[1], [620, 50, 640, 150])
+    assert in_view(tracks, 640, 480, 0.0).track_id.tolist() == [1, 2, 3]  # off: clipped only
+    gone = Boxes.create(np.array([[700, 50, 740, 150]], float), score=[0.9], track_id=[4])
+    assert len(in_view(gone, 640, 480, 0.0)) == 0  # nothing left inside
+    with pytest.raises(UsageError, match="min_in_view"):
+        TrackerConfig(min_in_view=1.5)
 
 
 def test_a_track_box_inside_a_better_one_at_its_range_is_a_repeat() -> None:

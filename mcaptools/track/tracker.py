@@ -42,7 +42,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment  # type: ignore[import-untyped]
 
-from mcaptools.boxes import areas, either_right, intersections, iou_matrix, pair_box
+from mcaptools.boxes import (
+    areas,
+    clip_to_image,
+    either_right,
+    intersections,
+    iou_matrix,
+    pair_box,
+)
 from mcaptools.errors import UsageError
 from mcaptools.track.kalman import BoxFilter, BoxFilterFactory, KalmanConfig
 from mcaptools.types import BoolArray, Boxes, BoxSource, FloatArray, IntArray
@@ -149,6 +156,12 @@ class TrackerConfig:
     "The feet the LiDAR saw a frame ago"): night Kalman LAMR 58.3% -> 57.4% with the bundled
     SSDLite, 40.7% -> 38.0% with the YOLOv8 of issue 10; by day, the samples and KITTI raw
     unchanged. Tracks the LiDAR never saw (camera-only logs) are untouched."""
+    min_in_view: float = 0.5
+    """A track box with less than this share of its area inside the image is not reported
+    (`in_view`: the pedestrian has left the view, and a coasting estimate runs on past the
+    edge); the rest are clipped to the image. Measured (BENCHMARKS.md "Tracks that left the
+    view"): 3 false track boxes fewer by day with either detector, no true one lost. 0: off
+    (boxes still clipped)."""
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
 
     def __post_init__(self) -> None:
@@ -161,6 +174,8 @@ class TrackerConfig:
             raise UsageError(
                 f"TrackerConfig.coast_score_decay must be in [0, 1], got {self.coast_score_decay}"
             )
+        if not 0.0 <= self.min_in_view <= 1.0:
+            raise UsageError(f"TrackerConfig.min_in_view must be in [0, 1], got {self.min_in_view}")
         if not self.repeat_overlap > 0 or not self.repeat_range_gap_m >= 0:
             raise UsageError(
                 "TrackerConfig needs repeat_overlap > 0 and repeat_range_gap_m >= 0, got "
@@ -193,6 +208,17 @@ def same_pedestrian(tracks: Boxes, min_overlap: float, max_range_gap_m: float) -
         else:
             kept.append(int(i))
     return repeat
+
+
+def in_view(tracks: Boxes, width: int, height: int, min_share: float) -> Boxes:
+    """The track boxes with at least `min_share` of their area inside the `width` x
+    `height` image, clipped to it."""
+    if not len(tracks):
+        return tracks
+    clipped = clip_to_image(tracks.xyxy, width, height)
+    keep = areas(clipped) >= min_share * np.maximum(areas(tracks.xyxy), 1e-9)
+    keep &= areas(clipped) > 0
+    return tracks.with_columns(xyxy=clipped).take(keep)
 
 
 def iou_cost(a: FloatArray, b: FloatArray) -> FloatArray:
