@@ -2,9 +2,10 @@
 
 The method's detection stage, by `depth_detector`:
 - guided (the default; `detect_guided`): the LiDAR's person-shaped clusters are proposals;
-  the detector runs once over the RGB image, its tiles and a crop around each proposal tall
-  enough for the camera, and each proposal is confirmed by the camera or, where the camera
-  cannot judge, by its LiDAR shape score (`mcaptools.detect.guided`);
+  the detector runs once over the RGB image and its tiles (and, with
+  `GuidedConfig.max_crops`, a crop around each proposal tall enough for the camera), and each
+  proposal is confirmed by the camera or, where the camera sees no person, by its LiDAR shape
+  score (`mcaptools.detect.guided`);
 - image (`detect_both`, the paper's stacking): the RGB image x_r and the LiDAR depth image
   x_s (camera-sized) are stacked vertically into x = [x_r; x_s] (`stack="vertical"`) or
   passed as a batch of two (`stack="batch"`), the detector runs once over x (and, in the same
@@ -86,7 +87,7 @@ class FrameDetections:
 
 def resolved_depth_detector(choice: DepthDetector) -> DepthDetector:
     """What `--depth-detector auto` means: guided, for the bundled SSDLite and a model of your
-    own alike (`GuidedConfig.resolved` sets the tiles and crops for each). Measured
+    own alike (`GuidedConfig.resolved` sets the tiles for each). Measured
     (BENCHMARKS.md "Guided detection for a model of your own"; paper-table data, LAMR of the
     Kalman tracks): bundled SSDLite image 79.1% -> guided 72.2% (before later gains); the
     YOLOv8 of issue 10 image 45.5% -> guided 42.9% (every tile, no crops, the pairs' boxes
@@ -175,8 +176,8 @@ def detect_guided(
 ) -> Judgement:
     """Guided detection of one frame from ONE detector call over the whole image, its tiles
     (those `GuidedConfig.tiles` keeps; `x_s` the frame's depth image) and a crop around each
-    proposal tall enough for the camera (`proposals`: the LiDAR's boxes in camera pixels,
-    scored by shape)."""
+    proposal tall enough for the camera, up to `GuidedConfig.max_crops` (`proposals`: the
+    LiDAR's boxes in camera pixels, scored by shape)."""
     h, w = rgb.shape[:2]
     tiles = tiles_to_see(config.tile.tiles_for(w, h), proposals, x_s, guided.tiles)
     crops = crops_for(proposals, rgb, guided)

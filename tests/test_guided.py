@@ -130,8 +130,8 @@ def test_a_dark_crop_is_normalised_and_flagged() -> None:
     rng = np.random.default_rng(0)
     rgb = rng.integers(0, 30, (360, 640, 3)).astype(np.uint8)
     proposals = Boxes.create([[300, 40, 360, 220]], score=[0.9])
-    (plain,) = crops_for(proposals, rgb, GuidedConfig(contrast="none").resolved(bundled=True))
-    (clahe,) = crops_for(proposals, rgb, GuidedConfig(contrast="clahe").resolved(bundled=True))
+    (plain,) = crops_for(proposals, rgb, GuidedConfig(contrast="none", max_crops=1))
+    (clahe,) = crops_for(proposals, rgb, GuidedConfig(contrast="clahe", max_crops=1))
     assert plain.dark and clahe.dark
     assert mean_luma(clahe.image) > mean_luma(plain.image) + 20
 
@@ -394,14 +394,12 @@ def test_guided_tiles_must_be_known() -> None:
         GuidedConfig(tiles="some")  # type: ignore[arg-type]
 
 
-def test_auto_tiles_and_crops_are_set_for_the_detector() -> None:
+def test_auto_tiles_are_set_for_the_detector_and_no_crops_by_default() -> None:
     bundled, own = GuidedConfig().resolved(bundled=True), GuidedConfig().resolved(bundled=False)
-    assert (bundled.tiles, bundled.max_crops) == ("proposed", 4)  # zoom for a 300 px input
-    assert (own.tiles, own.max_crops) == ("all", 0)  # a YOLO sees the tiles, not crops
+    assert (bundled.tiles, bundled.max_crops) == ("proposed", 0)
+    assert (own.tiles, own.max_crops) == ("all", 0)  # a YOLO sees every tile
     chosen = GuidedConfig(tiles="seen", max_crops=2)
-    assert chosen.resolved(bundled=False) == chosen  # what the user chose stays
-    # unresolved auto values never reach the views: a run always resolves them first
-    with pytest.raises(UsageError, match="resolved"):
-        crops_for(Boxes.empty(), np.zeros((8, 8, 3), np.uint8), GuidedConfig())
+    assert chosen.resolved(bundled=True) == chosen  # what the user chose stays
+    # an unresolved auto never reaches the views: a run always resolves it first
     with pytest.raises(UsageError, match="resolved"):
         tiles_to_see(TILES, Boxes.empty(), None, "auto")

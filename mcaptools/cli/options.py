@@ -131,11 +131,10 @@ TileOpt = Annotated[
 GuidedTilesOpt = Annotated[
     GuidedTilesChoice,
     typer.Option(
-        help="With guided detection, which tiles the detector sees beside the whole image and "
-        "the proposals' crops: proposed (tiles a LiDAR proposal overlaps; measured as accurate "
-        "as all and ~1.6x faster on KITTI-size frames with the bundled detector: "
-        "BENCHMARKS.md), seen (tiles holding any LiDAR return), all; auto: proposed for the "
-        "bundled detector, all (and no crops) for a model of your own (measured best for each).",
+        help="With guided detection, which tiles the detector sees beside the whole image: "
+        "proposed (tiles a LiDAR proposal overlaps; ~1.6x faster than all on KITTI-size "
+        "frames: BENCHMARKS.md), seen (tiles holding any LiDAR return), all; auto: proposed "
+        "for the bundled detector, all for a model of your own (measured best for each).",
     ),
 ]
 
@@ -254,8 +253,8 @@ DepthDetectorOpt = Annotated[
     DepthDetectorChoice,
     typer.Option(
         help="guided: LiDAR clusters shaped like a person as proposals, each confirmed by "
-        "the detector on a crop around it (when tall enough for the camera) or by its LiDAR "
-        "shape score; geometric: those clusters, all kept; image: the detector also sees the "
+        "a camera box or, where the camera sees no person, by its LiDAR shape score; "
+        "geometric: those clusters, all kept; image: the detector also sees the "
         "LiDAR depth image (the paper's stacking); auto: guided (measured best with the "
         "bundled detector and with a YOLOv8 of your own: BENCHMARKS.md)."
     ),

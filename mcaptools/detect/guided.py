@@ -5,18 +5,18 @@ The geometric branch (`mcaptools.detect.geometric`) gives the proposals: cluster
 person, projected into the camera, each box widened to `min_width_m` at its range (`widened`:
 a sparse cluster's points span less than the person). Each is then
 
-1. **judged by the camera** when its box is at least `crop_min_height_px` tall: a square crop
-   of `crop_context` times the box height around it (`crop_window`) goes into the frame's one
-   detector call with the whole image and its tiles (`mcaptools.fuse.detect_guided`), the
-   detector scaling it to its input. A dark crop (mean luma below `dark_luma`) is
-   contrast-normalised first (`normalise_contrast`). A camera box of the crop, the whole image
-   or a tile overlapping the proposal by `confirm_iou` confirms it. Measured with truth
-   boxes on MOT17-mini (benchmarks/guided.py, BENCHMARKS.md; crops of 1.5x the box height),
-   SSDLite finds 42 of 80 pedestrians 100-200 px tall and 33 of 40 taller ones, but 9 of 40
-   at 50-100 px and none under 50: below the threshold a camera miss is no evidence, so the
-   camera is not asked.
-2. **judged by the LiDAR** when the camera cannot judge it (too small for a crop, beyond
-   `max_crops`, or dark): `shape_score`, the geometric detector's height, footprint and support
+1. **confirmed by the camera** when a camera box of the whole image or of a tile (those
+   `tiles` keeps, in the frame's one detector call: `mcaptools.fuse.detect_guided`) overlaps
+   it by `confirm_iou`. With `max_crops` > 0 (0 by default: measured, BENCHMARKS.md), a
+   proposal at least `crop_min_height_px` tall is also shown to the camera in a square crop
+   of `crop_context` times its box height (`crop_window`), the detector scaling it to its
+   input, a dark crop (mean luma below `dark_luma`) contrast-normalised first
+   (`normalise_contrast`); a bright crop in which the camera sees no person drops the
+   proposal. Measured with truth boxes on MOT17-mini (benchmarks/guided.py, BENCHMARKS.md;
+   crops of 1.5x the box height), SSDLite finds 42 of 80 pedestrians 100-200 px tall and 33
+   of 40 taller ones, but 9 of 40 at 50-100 px and none under 50.
+2. **judged by the LiDAR** otherwise (the camera saw no person there: too small, too dark,
+   or not shown it): `shape_score`, the geometric detector's height, footprint and support
    memberships with two more, verticality and a person-like profile.
 
 The outcome per proposal (`Judgement`):
@@ -25,9 +25,10 @@ The outcome per proposal (`Judgement`):
   proposal's depth box, scored by its shape score; a tracker given both fuses them (FUSED), and
   `fused_boxes` gives the pair as one FUSED box, the camera's geometry, scored
   1 - (1 - s_rgb)(1 - s_depth) (either sensor alone could be wrong; both rarely are);
-- tall and bright but not confirmed (the camera judged it and saw no person): dropped;
-- not judgeable by the camera: a DEPTH box when its shape score is at least
-  `lidar_min_score`, else dropped.
+- shown in a bright crop and not confirmed (the camera saw it well and saw no person):
+  dropped;
+- otherwise: a DEPTH box when its shape score is at least `lidar_min_score` (a weak one,
+  `lidar_track_score`, may only keep a track), else dropped.
 
 Scores (the lead's tracker thresholds read them): RGB boxes keep the detector's score (its
 own calibration); DEPTH boxes carry the shape score, the geometric mean of five memberships in
@@ -78,12 +79,14 @@ class GuidedConfig:
     """Proposals at least this tall (camera pixels) are shown to the camera in a crop."""
     crop_context: float = 1.5
     """A crop's side over its proposal's box height."""
-    max_crops: int | None = None
+    max_crops: int = 0
     """Most crops a frame (the best-scoring proposals first): each costs one detector view.
-    None: auto (`resolved`), 4 for the bundled SSDLite (its 300 px input misses the mid-sized
-    pedestrians a crop zooms in on), 0 for a model of your own (the YOLOv8 of issue 10 sees
-    them in the tiles, and its crop boxes were the night's surest false ones: BENCHMARKS.md
-    "Guided detection for a model of your own")."""
+    0 for every detector: the YOLOv8 of issue 10 sees the mid-sized pedestrians in the tiles
+    and its crop boxes were the night's surest false ones (BENCHMARKS.md "Guided detection
+    for a model of your own"); the bundled SSDLite's 300 px input did need the zoom (4 crops
+    were its default) until the headroom check took the false proposals away, after which
+    its crops cost more true boxes than they found (BENCHMARKS.md "No crops for the bundled
+    detector either": paper-table Kalman LAMR 64.9% -> 62.7%, and one view fewer a frame)."""
     confirm_iou: float = 0.3
     """A camera box confirms a proposal when their IoU is at least this (a projected cluster
     is a looser box than the detector's: feet dropped to the ground, points past the body)."""
@@ -140,7 +143,7 @@ class GuidedConfig:
         for name in ("crop_min_height_px", "crop_context"):
             if not getattr(self, name) > 0:
                 raise UsageError(f"GuidedConfig.{name} must be > 0, got {getattr(self, name)}")
-        if self.max_crops is not None and self.max_crops < 0:
+        if self.max_crops < 0:
             raise UsageError(f"GuidedConfig.max_crops must be >= 0, got {self.max_crops}")
         if not self.min_width_m >= 0:
             raise UsageError(f"GuidedConfig.min_width_m must be >= 0, got {self.min_width_m}")
@@ -163,19 +166,11 @@ class GuidedConfig:
             raise UsageError(f"GuidedConfig.profile_ratio must fall, got {self.profile_ratio}")
 
     def resolved(self, bundled: bool) -> GuidedConfig:
-        """The config with `tiles` and `max_crops` set where they are auto: for the bundled
-        detector (`bundled`) or a model of your own."""
-        tiles: TileChoice = self.tiles
-        if tiles == "auto":
-            tiles = "proposed" if bundled else "all"
-        crops = self.max_crops
-        if crops is None:
-            crops = BUNDLED_MAX_CROPS if bundled else 0
-        return replace(self, tiles=tiles, max_crops=crops)
-
-
-BUNDLED_MAX_CROPS = 4
-"""`GuidedConfig.max_crops` auto for the bundled detector."""
+        """The config with `tiles` set where it is auto: for the bundled detector (`bundled`)
+        or a model of your own."""
+        if self.tiles != "auto":
+            return self
+        return replace(self, tiles="proposed" if bundled else "all")
 
 
 # -- the LiDAR's judgement ----------------------------------------------------------------
@@ -304,8 +299,6 @@ class Crop:
 def crops_for(proposals: Boxes, rgb: UInt8Array, config: GuidedConfig) -> list[Crop]:
     """The crops of the proposals tall enough for the camera, best-scoring first, at most
     `max_crops`."""
-    if config.max_crops is None:
-        raise UsageError("crops_for needs GuidedConfig.resolved (max_crops is auto)")
     h, w = rgb.shape[:2]
     tall = (proposals.xyxy[:, 3] - proposals.xyxy[:, 1]) >= config.crop_min_height_px
     order = [int(i) for i in np.argsort(-proposals.score, kind="stable") if tall[i]]
