@@ -52,7 +52,7 @@ class FusionConfig:
     overlaps above `naive_iou` suppressed, no filter) or kalman (both sets go to the tracker,
     whose filters fuse them with optical flow; the detections channel holds both sets).
     `stack`: vertical or batch (see the module docstring). `depth_detector`: guided (LiDAR
-    clusters judged by a camera crop or by their shape, `mcaptools.detect.guided`), image
+    clusters judged by a camera box or by their shape, `mcaptools.detect.guided`), image
     (the detector sees x_s), geometric (LiDAR clusters), or auto (`resolved_depth_detector`:
     guided). `depth_view`: how x_s is
     drawn for the detector (grey or jet over 0..`depth_view_range_m`, points thickened by

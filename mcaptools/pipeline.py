@@ -247,7 +247,7 @@ class _Run:
         )
         """The fusion config with `depth_detector` auto resolved for the run's detector."""
         self.guided = config.guided.resolved(bundled=config.detector == loader.BUNDLED)
-        """The guided config with its tiles and crops auto resolved for the run's detector."""
+        """The guided config with its tiles auto resolved for the run's detector."""
         guided = self.fusion.depth_detector == "guided"
         self.lidar_calibration = (
             lidar_calibration(config.guided.lidar_calibration) if guided else None

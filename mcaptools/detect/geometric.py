@@ -390,7 +390,7 @@ def _ground_frame(p: FloatArray, up: FloatArray, cfg: GeometricConfig) -> _Frame
     with np.errstate(invalid="ignore"):  # NaN (noise) compares False: dropped
         body = np.flatnonzero((above >= cfg.ground_clearance_m) & (above <= cfg.max_point_height_m))
         high = np.flatnonzero(above > cfg.max_point_height_m)
-    fine_side = math.ceil(2 * cfg.max_range_m / cfg.cluster_cell_m)
+    fine_side = _cluster_side(cfg)
     overhead = _lowest(
         _cell_index(np.take(bev, high, axis=1), cfg.cluster_cell_m, fine_side),
         above[high],
@@ -403,6 +403,11 @@ def _ground_frame(p: FloatArray, up: FloatArray, cfg: GeometricConfig) -> _Frame
         ground=ground[body].astype(np.float64),
         overhead=overhead,
     )
+
+
+def _cluster_side(cfg: GeometricConfig) -> int:
+    """Cells a side of the clusters' occupancy grid (`cluster_cell_m`)."""
+    return math.ceil(2 * cfg.max_range_m / cfg.cluster_cell_m)
 
 
 def _cell_index(bev: FloatArray, cell_m: float, side: int) -> IntArray:
@@ -459,7 +464,7 @@ def _components(frame: _Frame, cfg: GeometricConfig) -> list[IntArray]:
     may hold a person or a few (step 3)."""
     if frame.bev.shape[1] == 0:
         return []
-    side = math.ceil(2 * cfg.max_range_m / cfg.cluster_cell_m)
+    side = _cluster_side(cfg)
     cells = _cell_index(frame.bev, cfg.cluster_cell_m, side)
     occupancy = np.zeros(side * side, np.uint8)
     occupancy[cells] = 1
@@ -562,8 +567,7 @@ def _person(
     length, width = _footprint(frame.bev[:, members])
     if length > cfg.max_length_m or width > cfg.max_width_m:
         return None
-    side = math.ceil(2 * cfg.max_range_m / cfg.cluster_cell_m)
-    cells = _cell_index(frame.bev[:, members], cfg.cluster_cell_m, side)
+    cells = _cell_index(frame.bev[:, members], cfg.cluster_cell_m, _cluster_side(cfg))
     if float(frame.overhead[cells].min()) - top < cfg.min_headroom_m:
         return None  # the lower part of something taller
     index = frame.index[members]

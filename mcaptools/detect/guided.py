@@ -86,7 +86,7 @@ class GuidedConfig:
     for a model of your own"); the bundled SSDLite's 300 px input did need the zoom (4 crops
     were its default) until the headroom check took the false proposals away, after which
     its crops cost more true boxes than they found (BENCHMARKS.md "No crops for the bundled
-    detector either": paper-table Kalman LAMR 64.9% -> 62.7%, and one view fewer a frame)."""
+    detector either": paper-table Kalman LAMR 64.9% -> 62.8%, and fewer views a frame)."""
     confirm_iou: float = 0.3
     """A camera box confirms a proposal when their IoU is at least this (a projected cluster
     is a looser box than the detector's: feet dropped to the ground, points past the body)."""

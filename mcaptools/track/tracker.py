@@ -216,8 +216,8 @@ def in_view(tracks: Boxes, width: int, height: int, min_share: float) -> Boxes:
     if not len(tracks):
         return tracks
     clipped = clip_to_image(tracks.xyxy, width, height)
-    keep = areas(clipped) >= min_share * np.maximum(areas(tracks.xyxy), 1e-9)
-    keep &= areas(clipped) > 0
+    inside = areas(clipped)
+    keep = (inside >= min_share * np.maximum(areas(tracks.xyxy), 1e-9)) & (inside > 0)
     return tracks.with_columns(xyxy=clipped).take(keep)
 
 
@@ -426,10 +426,10 @@ class Tracker:
         for i, j in matches:
             track = tracks[i]
             feet = self.config.feet_from_lidar and track.lidar_before and not track.seen_by
-            predicted = track.filter.box()
             track.observe(boxes.xyxy[j], source, float(boxes.score[j]), float(boxes.range_m[j]))
             if feet and source == BoxSource.RGB and track.observed_box is not None:
-                track.observed_box = pair_box(track.observed_box, predicted)
+                # predicted[i]: the filter's prior, the track not yet updated in this frame
+                track.observed_box = pair_box(track.observed_box, predicted[i])
         return unmatched
 
     def _birth_rgb(self, rgb: Boxes, depth: Boxes) -> IntArray:
