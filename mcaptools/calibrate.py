@@ -2,8 +2,9 @@
 
 Each log goes through the pipeline's detection stage with the detector's raw scores (camera
 boxes only: `--fusion rgb`, the run's tiling), its detections are matched to the truth as
-`mcaptools eval` matches them (IoU 0.5, the reasonable subset; boxes on ignored truth left
-out), and `detect.calibration.fit_calibration` maps raw score -> the precision measured there.
+`mcaptools eval` matches them (IoU 0.5 of the boxes at Caltech's aspect ratio, the
+reasonable subset; boxes on ignored truth and boxes under 20 px left out), and
+`detect.calibration.fit_calibration` maps raw score -> the precision measured there.
 
 `calibrate_lidar` does the same for the LiDAR shape score of guided detection's DEPTH boxes
 (the proposals kept on the LiDAR's word, `--depth-detector guided`), so that they rank among

@@ -3,6 +3,7 @@ after ped-annotate (figures against the counts computed directly from the log's 
 
 from __future__ import annotations
 
+import inspect
 import itertools
 import json
 import math
@@ -265,3 +266,27 @@ def test_chosen_frames_have_the_most_truth_and_are_apart(
     for i, n in enumerate(counts):
         if i not in index and n > 0 and len(picks) < per_camera:
             assert any(abs(i - j) < min_gap and counts[j] >= n for j in index)
+
+
+def test_boxes_are_standardised_to_caltechs_aspect_ratio_unless_told_not() -> None:
+    """A wide truth box (a pram, 40 x 100) and a detection on the body (16 x 100): one
+    pedestrian once both are 0.41 of their height wide, a miss and a false box as given;
+    `mcaptools eval`'s default is the same ratio."""
+    from mcaptools.cli.tools import eval_
+    from mcaptools.eval.matching import ASPECT_RATIO
+    from mcaptools.eval.report import EvalConfig, _camera
+
+    frames = [
+        (
+            Boxes.create([[12, 0, 28, 100]], [0.9]),
+            Boxes.create([[0, 0, 40, 100]]),
+            np.zeros(1, bool),
+        )
+    ]
+    standard, as_given = (
+        _camera(frames, EvalConfig()),
+        _camera(frames, EvalConfig(aspect_ratio=None)),
+    )
+    assert (standard.counts.tp, standard.counts.fp) == (1, 0)
+    assert (as_given.counts.tp, as_given.counts.fp) == (0, 1)
+    assert inspect.signature(eval_).parameters["aspect_ratio"].default == ASPECT_RATIO

@@ -314,6 +314,16 @@ def eval_(
             "(DIR/mr_fppi.png, needs the eval extra) and example frames (DIR/frames/*.png).",
         ),
     ] = None,
+    aspect_ratio: Annotated[
+        float,
+        typer.Option(
+            metavar="RATIO",
+            min=0.0,
+            help="Width over height every box (truth not ignored, and detections) is "
+            "standardised to before matching, its height and centre kept, as Caltech's "
+            "evaluation does; 0: the boxes as given.",
+        ),
+    ] = 0.41,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print the metrics as JSON instead of a table.")
     ] = False,
@@ -328,7 +338,9 @@ def eval_(
         write_report,
     )
 
-    config = EvalConfig(truth_suffix=truth_topic, channel=channel.value)
+    config = EvalConfig(
+        truth_suffix=truth_topic, channel=channel.value, aspect_ratio=aspect_ratio or None
+    )
     result = guarded(lambda: evaluate_log(input_path, config))
     if report is not None:
         from mcaptools.eval.plots import plot_unavailable

@@ -7,7 +7,8 @@ annotated, so it is not counted); boxes of the evaluated channel are taken at th
 Truth outside the reasonable subset (`mcaptools.eval.truth.ignored`) and the distractors of
 `C/pedestrians/truth_ignore` are ignored. Per camera and overall:
 
-* TP, FP, FN, accuracy, precision, recall at IoU 0.5 (`mcaptools.eval.matching`);
+* TP, FP, FN, accuracy, precision, recall at IoU 0.5 of the boxes standardised to Caltech's
+  aspect ratio 0.41 (`mcaptools.eval.matching`);
 * the MR-FPPI curve and LAMR from the boxes' scores (`mcaptools.eval.mrfppi`);
 * for tracks, MOTA, IDF1 and HOTA (`mcaptools.eval.mot`; cameras are separate sequences,
   combined as TrackEval combines sequences).
@@ -30,7 +31,14 @@ import numpy as np
 
 from mcaptools.errors import InputError, OutputError, UsageError
 from mcaptools.eval.frames import FrameConfig, choose_frames, render_frames
-from mcaptools.eval.matching import IGNORED, IOU_THRESHOLD, Counts, FrameMatch, match_frame
+from mcaptools.eval.matching import (
+    ASPECT_RATIO,
+    IGNORED,
+    IOU_THRESHOLD,
+    Counts,
+    FrameMatch,
+    match_frame,
+)
 from mcaptools.eval.mot import MotMetrics, TrackFrame, combine, evaluate, metrics_dict
 from mcaptools.eval.mrfppi import MrFppiCurve, curve_from_scores, reference_fppi
 from mcaptools.eval.plots import plot_mr_fppi, plot_unavailable
@@ -46,6 +54,9 @@ class EvalConfig:
     truth_suffix: str = TRUTH_SUFFIX
     channel: Channel = "detections"
     iou_threshold: float = IOU_THRESHOLD
+    aspect_ratio: float | None = ASPECT_RATIO
+    """Width over height the boxes are standardised to before matching (Caltech's; None: as
+    given, `mcaptools.eval.matching`)."""
 
 
 @dataclass(frozen=True)
@@ -94,7 +105,7 @@ def _frames(
 def _camera(frames: list[tuple[Boxes, Boxes, BoolArray]], config: EvalConfig) -> Result:
     matches: list[FrameMatch] = []
     for boxes, truth, mask in frames:
-        matches.append(match_frame(boxes, truth, config.iou_threshold, mask))
+        matches.append(match_frame(boxes, truth, config.iou_threshold, mask, config.aspect_ratio))
     kept = [m.truth_of != IGNORED for m in matches]
     scores = [f[0].score[k] for f, k in zip(frames, kept, strict=True)]
     flags = [m.truth_of[k] >= 0 for m, k in zip(matches, kept, strict=True)]
