@@ -61,6 +61,62 @@ def test_frames_beyond_the_lag_are_gone_and_reported_tracks_are_not_filled_twice
     assert again[0].filled == 0
 
 
+def one(track_id: int, xyxy: list[float], source: BoxSource) -> Boxes:
+    return Boxes.create([xyxy], score=[0.9], track_id=[track_id], source=[source])
+
+
+def test_a_camera_box_reaches_the_feet_the_lidar_saw_in_the_next_frame() -> None:
+    """The camera's box of a track's first frame stops at the knees (bottom 60); the next
+    frame's FUSED box has the LiDAR's feet (bottom 90): the held box is taken down to them,
+    its top and sides kept. Not for a box the LiDAR gave (DEPTH), not for another track's,
+    not upwards, and not with the option off."""
+    for feet in (True, False):
+        lagged: LaggedTracks[None] = LaggedTracks(2, feet_from_lidar=feet)
+        first = HeldFrame(
+            0,
+            Boxes.concat(
+                [
+                    one(1, [10, 0, 30, 60], BoxSource.RGB),
+                    one(2, [50, 0, 70, 60], BoxSource.RGB),
+                    one(3, [90, 0, 110, 60], BoxSource.DEPTH),
+                    one(4, [130, 0, 150, 95], BoxSource.RGB),
+                ]
+            ),
+            Boxes.empty(),
+            None,
+        )
+        second = HeldFrame(
+            1,
+            Boxes.concat(
+                [
+                    one(1, [11, 0, 31, 90], BoxSource.FUSED),
+                    one(2, [51, 0, 71, 90], BoxSource.RGB),
+                    one(3, [91, 0, 111, 90], BoxSource.DEPTH),
+                    one(4, [131, 0, 151, 90], BoxSource.FUSED),
+                ]
+            ),
+            Boxes.empty(),
+            None,
+        )
+        before = first.tracks.xyxy.copy()
+        lagged.push(first)
+        lagged.push(second)
+        out = lagged.flush()[0].tracks
+        bottoms = out.xyxy[:, 3].tolist()
+        assert bottoms == ([90.0, 60.0, 60.0, 95.0] if feet else [60.0, 60.0, 60.0, 95.0])
+        np.testing.assert_array_equal(out.xyxy[:, :3], before[:, :3])
+
+
+def test_a_tentative_box_reaches_the_next_feet_before_it_is_filled_in() -> None:
+    """A weak camera box (tentative) in frame 0, the LiDAR's feet in frame 1 (still tentative),
+    the track confirmed in frame 2: frame 0 reports it down to frame 1's feet."""
+    lagged: LaggedTracks[None] = LaggedTracks(2, feet_from_lidar=True)
+    lagged.push(HeldFrame(0, Boxes.empty(), one(1, [10, 0, 30, 60], BoxSource.RGB), None))
+    lagged.push(HeldFrame(1, Boxes.empty(), one(1, [11, 0, 31, 90], BoxSource.FUSED), None))
+    out = lagged.push(HeldFrame(2, one(1, [12, 0, 32, 91], BoxSource.FUSED), Boxes.empty(), None))
+    assert out[0].tracks.xyxy.tolist() == [[10.0, 0.0, 30.0, 90.0]]
+
+
 def test_lag_zero_holds_nothing() -> None:
     lagged: LaggedTracks[None] = LaggedTracks(0)
     out = lagged.push(frame(0, [], [1]))

@@ -10,6 +10,13 @@ frame, and the score its confirmation gave it: the frame's box was right as ofte
 confirmed track is). A frame is released, to be written, once `lag` newer frames came, or
 at the end of the log. Only confirmed tracks are filled in, so what is reported stays what
 the tracker confirms; 0 writes each frame as it is tracked (nothing held).
+
+With `feet_from_lidar` (`TrackerConfig.feet_from_lidar`, as the tracker takes a camera box
+down to the feet the LiDAR saw a frame before), a track's camera-only (RGB) box of the newest
+held frame is taken down to the bottom of its box in the frame that comes next when the LiDAR
+put that one's feet (FUSED or DEPTH, `pair_box`): the frame before the LiDAR first sees a
+pedestrian (a track's first frames, or a scan that made no cluster of him), the camera's box
+stopping at the knees.
 """
 
 from __future__ import annotations
@@ -20,8 +27,9 @@ from typing import Generic, TypeVar
 
 import numpy as np
 
+from mcaptools.boxes import pair_box
 from mcaptools.errors import UsageError
-from mcaptools.types import Boxes
+from mcaptools.types import Boxes, BoxSource
 
 P = TypeVar("P")
 
@@ -45,6 +53,9 @@ class LaggedTracks(Generic[P]):
     """The held frames of one camera."""
 
     lag: int
+    feet_from_lidar: bool = False
+    """A held camera-only box taken down to the LiDAR's feet of the next frame (module
+    docstring)."""
     held: deque[HeldFrame[P]] = field(default_factory=deque)
     reported: set[int] = field(default_factory=set)
     """Track ids reported in some frame so far."""
@@ -62,6 +73,8 @@ class LaggedTracks(Generic[P]):
             for earlier in self.held:
                 _fill(earlier, track_id, score)
         self.reported.update(new)
+        if self.feet_from_lidar and self.held:
+            _feet_from_next(self.held[-1], frame)
         self.held.append(frame)
         out = []
         while len(self.held) > self.lag:
@@ -96,3 +109,31 @@ def _fill(frame: HeldFrame[P], track_id: int, score: float | None) -> None:
         box = box.with_columns(score=np.array([score]))
     frame.tracks = Boxes.concat([frame.tracks, box])
     frame.filled += 1
+
+
+LIDAR_FEET = (int(BoxSource.FUSED), int(BoxSource.DEPTH))
+"""Sources of a track box whose bottom the LiDAR gave (`pair_box`)."""
+
+
+def _feet_from_next(frame: HeldFrame[P], after: HeldFrame[P]) -> None:
+    """`frame`'s camera-only track boxes (reported and tentative) taken down to the bottom of
+    the same track's box in `after`, the next frame, where the LiDAR gave that one."""
+    nxt = Boxes.concat([after.tracks, after.tentative])
+    bottoms = {
+        int(t): float(box[3])
+        for t, box, source in zip(nxt.track_id, nxt.xyxy, nxt.source, strict=True)
+        if int(source) in LIDAR_FEET
+    }
+    if not bottoms:
+        return
+    frame.tracks = _down_to(frame.tracks, bottoms)
+    frame.tentative = _down_to(frame.tentative, bottoms)
+
+
+def _down_to(boxes: Boxes, bottoms: dict[int, float]) -> Boxes:
+    xyxy = boxes.xyxy.copy()
+    for row, (track_id, source) in enumerate(zip(boxes.track_id, boxes.source, strict=True)):
+        bottom = bottoms.get(int(track_id))
+        if bottom is not None and int(source) == BoxSource.RGB:
+            xyxy[row] = pair_box(xyxy[row], [0.0, 0.0, 0.0, bottom])
+    return boxes.with_columns(xyxy=xyxy)

@@ -155,7 +155,10 @@ class TrackerConfig:
     knees (dark legs; the scan made no cluster of him this time). Measured (BENCHMARKS.md
     "The feet the LiDAR saw a frame ago"): night Kalman LAMR 58.3% -> 57.4% with the bundled
     SSDLite, 40.7% -> 38.0% with the YOLOv8 of issue 10; by day, the samples and KITTI raw
-    unchanged. Tracks the LiDAR never saw (camera-only logs) are untouched."""
+    unchanged. Tracks the LiDAR never saw (camera-only logs) are untouched. The pipeline's
+    lag (`track.lag.LaggedTracks`) does the same a frame the other way: a held camera box
+    is taken down to the feet the LiDAR gave the track in the next frame (BENCHMARKS.md
+    "The feet the LiDAR sees a frame later")."""
     min_in_view: float = 0.5
     """A track box with less than this share of its area inside the image is not reported
     (`in_view`: the pedestrian has left the view, and a coasting estimate runs on past the
