@@ -4,6 +4,7 @@ assignment and of the filter."""
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Iterator
 
 import numpy as np
@@ -541,6 +542,25 @@ def test_flow_updates_the_velocity_not_the_size() -> None:
     vx, vy = f.velocity_px_s()
     assert vx > 100 and abs(vy) < 1e-9
     np.testing.assert_allclose(f.kf.x[2:4, 0], [40, 100])
+
+
+def test_a_flow_velocity_against_the_tracks_walk_is_not_used() -> None:
+    """A track that walked right at ~300 px/s for ten frames: a flow of -370 px/s (features
+    on what passes the box) is refused, and the filter keeps walking right; a flow near the
+    walk is used; with the gate off the outlier turns the track around."""
+    for gate, outlier_used in ((KalmanConfig().flow_gate, False), (math.inf, True)):
+        f = BoxFilterFactory(KalmanConfig(flow_gate=gate)).new(np.array(box(100, 100)))
+        for k in range(1, 11):
+            f.predict(1 / FPS)
+            f.update_box(np.array(box(100 + 10 * k, 100)), BoxSource.RGB)
+        f.predict(1 / FPS)
+        assert f.update_flow((-370.0, 0.0)) is outlier_used
+        assert (f.velocity_px_s()[0] > 200) is not outlier_used
+    f = BoxFilterFactory().new(np.array(box(100, 100)))
+    for k in range(1, 11):
+        f.predict(1 / FPS)
+        f.update_box(np.array(box(100 + 10 * k, 100)), BoxSource.RGB)
+    assert f.update_flow((330.0, 0.0))
 
 
 # --- the assignment ---

@@ -30,6 +30,7 @@ posterior).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -48,6 +49,8 @@ H_BOX: FloatArray = np.hstack([np.eye(BOX_DIM), np.zeros((BOX_DIM, BOX_DIM))])
 H_FLOW: FloatArray = np.zeros((FLOW_DIM, STATE_DIM))
 H_FLOW[0, 4] = H_FLOW[1, 5] = 1.0
 """Optical-flow observation: (vcx, vcy) of the state."""
+CHI2_2DOF_999 = 13.8155
+"""The chi-square quantile 0.999 of 2 degrees of freedom (a flow velocity's gate)."""
 
 
 @dataclass(frozen=True)
@@ -65,6 +68,13 @@ class KalmanConfig:
     background features inside the box, spread the median motion)."""
     flow_std_min_px_s: float = 5.0
     """Floor of that std in px/s (a sub-pixel tracking error per frame at 10-30 Hz)."""
+    flow_gate: float = CHI2_2DOF_999
+    """Squared Mahalanobis distance of a flow velocity to the predicted one above which it is
+    not used: a gross outlier (a box at the image's edge, features on what passes in front),
+    which would turn the track around so that its next box no longer meets it, and a second
+    track is born beside it. On the paper-table logs 1 of 76 flows by day and 4 of 66 at
+    night lie past it (d2 up to 611: -373 px/s against +354 predicted); BENCHMARKS.md "The
+    feet the LiDAR sees a frame later; optical flow gated". inf: every flow is used."""
     centre_walk_h: float = 1.0
     """Process noise of the centre: std of the velocity change over 1 s, in heights per second
     (sqrt of the white-acceleration spectral density over h). A pedestrian starts, stops or
@@ -172,11 +182,19 @@ class BoxFilter:
         z = np.array([[(x0 + x1) / 2], [(y0 + y1) / 2], [x1 - x0], [y1 - y0]])
         self.kf.update(z, R=self.box_noise(source), H=H_BOX)
 
-    def update_flow(self, velocity_px_s: tuple[float, float]) -> None:
-        """Correct the state with an optical-flow velocity (vx, vy) of the box centre, px/s."""
+    def update_flow(self, velocity_px_s: tuple[float, float]) -> bool:
+        """Correct the state with an optical-flow velocity (vx, vy) of the box centre, px/s,
+        unless it lies beyond `flow_gate` of the predicted velocity; whether it was used."""
         std = max(self.config.flow_std_h_per_s * self.height_px, self.config.flow_std_min_px_s)
         z = np.asarray(velocity_px_s, np.float64).reshape(FLOW_DIM, 1)
-        self.kf.update(z, R=np.eye(FLOW_DIM) * std**2, H=H_FLOW)
+        r = np.eye(FLOW_DIM) * std**2
+        if math.isfinite(self.config.flow_gate):
+            residual = z - H_FLOW @ self.kf.x
+            s = H_FLOW @ self.kf.P @ H_FLOW.T + r
+            if (residual.T @ np.linalg.solve(s, residual)).item() > self.config.flow_gate:
+                return False
+        self.kf.update(z, R=r, H=H_FLOW)
+        return True
 
     def box_distances(self, xyxy: FloatArray, source: BoxSource) -> FloatArray:
         """(M,) squared Mahalanobis distances of M boxes (M, 4) xyxy to the predicted box,
