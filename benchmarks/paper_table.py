@@ -20,9 +20,13 @@ the detector loaded once:
   the same run's detections channel (RGB and depth boxes, before the tracker), to show what
   the tracker keeps of what the detector found.
 
-Matching, counts and LAMR are `mcaptools.eval` (IoU 0.5, the reasonable subset, Caltech
-LAMR over nine FPPI points in [1e-2, 1e0]). FPS = frames / wall seconds of `annotate_log`.
-Progress goes to stderr, the tables (Markdown) to stdout.
+Matching, counts and LAMR are `mcaptools.eval` (IoU 0.5 of the boxes at Caltech's aspect
+ratio 0.41, the reasonable subset, Caltech LAMR over nine FPPI points in [1e-2, 1e0]). FPS =
+frames / wall seconds of `annotate_log`. The real frames are also scored where the LiDAR sees
+the pedestrian (issue 10's target for them): a truth box with fewer than `SEEN_RETURNS`
+LiDAR returns in it (pixels of the run's own `C/depth` image) within `SEEN_DEPTH_M` of its
+range is then ignored, as a too small one is. Progress goes to stderr, the tables (Markdown)
+to stdout.
 """
 
 from __future__ import annotations
@@ -39,6 +43,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import numpy as np
+
 from mcaptools.detect import Detector, DetectorConfig
 from mcaptools.detect.guided import GuidedConfig
 from mcaptools.detect.loader import load_detector
@@ -50,7 +56,7 @@ from mcaptools.eval.report import (
     _overall,
     evaluate_log,
 )
-from mcaptools.eval.truth import IGNORE_SUFFIX, TRUTH_SUFFIX, read_boxes
+from mcaptools.eval.truth import IGNORE_SUFFIX, TRUTH_SUFFIX, ByStamp, read_boxes
 from mcaptools.fuse import DepthDetector, FusionConfig
 from mcaptools.pipeline import PipelineConfig, annotate_log
 
@@ -69,6 +75,14 @@ class Variant:
 
 DETECTIONS, TRACKS = "/pedestrians/detections", "/pedestrians/tracks"
 KALMAN_DETECTIONS = "Kalman fusion: its detections channel"
+REAL = "real (KITTI object + nuScenes)"
+REAL_SEEN = "real, where the LiDAR sees them"
+SEEN_RETURNS = 5
+"""Least LiDAR returns in a truth box for the LiDAR to see the pedestrian: the geometric
+branch's least cluster (`GeometricConfig.min_points`)."""
+SEEN_DEPTH_M = 2.0
+"""How far from the truth's range a return may lie (the labels' 3D centre; the body's front,
+and nuScenes' camera-LiDAR time offset)."""
 
 
 def variants(depth_detector: DepthDetector) -> tuple[Variant, ...]:
@@ -141,17 +155,50 @@ class Cell:
         )
 
 
-def score_channel(path: Path, suffix: str) -> Result:
+def score_channel(path: Path, suffix: str, seen_only: bool = False) -> Result:
     """`suffix`'s boxes (detections or tracks) scored as detections against the truth, all
-    cameras of the log together (`mcaptools.eval.report`'s matching and ignore rules)."""
+    cameras of the log together (`mcaptools.eval.report`'s matching and ignore rules); with
+    `seen_only`, the truth the LiDAR does not see ignored too (`lidar_seen`)."""
     boxes = read_boxes(path, (TRUTH_SUFFIX, IGNORE_SUFFIX, suffix))
     found, distractors = boxes.channels[suffix], boxes.channels[IGNORE_SUFFIX]
+    truths = boxes.channels[TRUTH_SUFFIX]
+    seen = lidar_seen(path, truths) if seen_only else None
     detections = EvalConfig(channel="detections")
-    parts = [
-        _camera(_frames(t, found.get(cam, {}), distractors.get(cam, {})), detections)
-        for cam, t in sorted(boxes.channels[TRUTH_SUFFIX].items())
-    ]
+    parts = []
+    for cam, t in sorted(truths.items()):
+        frames = _frames(t, found.get(cam, {}), distractors.get(cam, {}))
+        if seen is not None:
+            for k, stamp in enumerate(sorted(t)):
+                boxes_k, truth_k, mask = frames[k]
+                mask = mask.copy()
+                mask[: len(t[stamp])] |= ~seen[cam][stamp]
+                frames[k] = (boxes_k, truth_k, mask)
+        parts.append(_camera(frames, detections))
     return _overall(parts)
+
+
+def lidar_seen(path: Path, truth: dict[str, ByStamp]) -> dict[str, dict[int, np.ndarray]]:
+    """Per camera and stamp, which truth boxes hold `SEEN_RETURNS` returns of the log's
+    `C/depth` image within `SEEN_DEPTH_M` of their range."""
+    from mcaptools.eval.frames import _read
+
+    frames = _read(path, {cam: sorted(by) for cam, by in truth.items()})
+    out: dict[str, dict[int, np.ndarray]] = {}
+    for cam, by in truth.items():
+        out[cam] = {}
+        for stamp, boxes in by.items():
+            depth = frames[cam][stamp].depth
+            seen = np.zeros(len(boxes), bool)
+            for i, (box, range_m) in enumerate(zip(boxes.xyxy, boxes.range_m, strict=True)):
+                if depth is None or range_m <= 0:
+                    continue
+                x0, y0 = (max(int(v), 0) for v in np.floor(box[:2]))
+                x1, y1 = (int(v) for v in np.ceil(box[2:]))
+                patch = depth[y0:y1, x0:x1]
+                near = (patch > 0) & (np.abs(patch - range_m) <= SEEN_DEPTH_M)
+                seen[i] = np.count_nonzero(near) >= SEEN_RETURNS
+            out[cam][stamp] = seen
+    return out
 
 
 def simulated_logs(work: Path, seeds: int, frames: int) -> dict[str, list[Path]]:
@@ -197,21 +244,29 @@ def mot_logs(work: Path) -> list[Path]:
 
 
 def run_variant(
-    logs: list[Path], variant: Variant, detector: Detector, work: Path, base: PipelineConfig
-) -> tuple[Cell, Cell]:
-    """The variant's cell (its channel), and the same runs' detections channel."""
-    cell, detections = Cell([]), Cell([])
+    logs: list[Path],
+    variant: Variant,
+    detector: Detector,
+    work: Path,
+    base: PipelineConfig,
+    seen_only: bool = False,
+) -> tuple[Cell, Cell, Cell]:
+    """The variant's cell (its channel), the same runs' detections channel, and (with
+    `seen_only`, else empty) its channel where the LiDAR sees the pedestrians."""
+    cell, detections, seen = Cell([]), Cell([]), Cell([])
     for path in logs:
         out = work / f"{path.stem}.annotated.mcap"
         report = annotate_log(path, out, replace(base, fusion=variant.fusion), detector=detector)
-        for c in (cell, detections):
+        for c in (cell, detections, seen):
             c.frames += report.frames
             c.seconds += report.wall_s
         cell.results.append(score_channel(out, variant.channel))
         detections.results.append(score_channel(out, DETECTIONS))
+        if seen_only:
+            seen.results.append(score_channel(out, variant.channel, seen_only=True))
         out.unlink()
     log(f"{variant.name}: {len(logs)} logs, {cell.frames} frames, {cell.seconds:.1f} s")
-    return cell, detections
+    return cell, detections, seen
 
 
 def tracking_rows(
@@ -292,13 +347,17 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         datasets = simulated_logs(work, args.seeds, args.frames)
-        datasets["real (KITTI object + nuScenes)"] = real_logs(work)
+        datasets[REAL] = real_logs(work)
         cells: dict[tuple[str, str], Cell] = {}
+        seen_cells: dict[str, Cell] = {}
         for data, logs in datasets.items():
             for v in chosen:
-                cells[(data, v.name)], seen = run_variant(logs, v, detector, work, base)
+                cell, found, seen = run_variant(logs, v, detector, work, base, data == REAL)
+                cells[(data, v.name)] = cell
                 if v.channel == TRACKS:
-                    cells[(data, KALMAN_DETECTIONS)] = seen
+                    cells[(data, KALMAN_DETECTIONS)] = found
+                if data == REAL:
+                    seen_cells[v.name] = seen
         track = [] if args.skip_mot else tracking_rows(mot_logs(work), detector, work, base)
     names = [v.name for v in chosen] + [KALMAN_DETECTIONS]
     print(
@@ -312,6 +371,9 @@ def main() -> None:
     for data in datasets:
         for name in names:
             print(cells[(data, name)].row(data, name))
+        if data == REAL:
+            for name, cell in seen_cells.items():
+                print(cell.row(REAL_SEEN, name))
     overall = {name: Cell([]) for name in names}
     for (_, name), cell in cells.items():
         overall[name].results.extend(cell.results)
