@@ -158,7 +158,7 @@ class TrackerConfig:
     unchanged. Tracks the LiDAR never saw (camera-only logs) are untouched. The pipeline's
     lag (`track.lag.LaggedTracks`) does the same a frame the other way: a held camera box
     is taken down to the feet the LiDAR gave the track in the next frame (BENCHMARKS.md
-    "The feet the LiDAR sees a frame later")."""
+    "The feet the LiDAR sees a frame later; optical flow gated")."""
     min_in_view: float = 0.5
     """A track box with less than this share of its area inside the image is not reported
     (`in_view`: the pedestrian has left the view, and a coasting estimate runs on past the
