@@ -3,6 +3,7 @@ reported from that first frame; frames leave in order, `lag` behind, and all at 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -61,7 +62,7 @@ def test_frames_beyond_the_lag_are_gone_and_reported_tracks_are_not_filled_twice
     assert again[0].filled == 0
 
 
-def one(track_id: int, xyxy: list[float], source: BoxSource) -> Boxes:
+def one(track_id: int, xyxy: Sequence[float], source: BoxSource) -> Boxes:
     return Boxes.create([xyxy], score=[0.9], track_id=[track_id], source=[source])
 
 
@@ -70,33 +71,24 @@ def test_a_camera_box_reaches_the_feet_the_lidar_saw_in_the_next_frame() -> None
     frame's FUSED box has the LiDAR's feet (bottom 90): the held box is taken down to them,
     its top and sides kept. Not for a box the LiDAR gave (DEPTH), not for another track's,
     not upwards, and not with the option off."""
+    rgb, depth, fused = BoxSource.RGB, BoxSource.DEPTH, BoxSource.FUSED
+    # track id: (its box in frame 0, its box in frame 1)
+    tracks = {
+        1: (([10, 0, 30, 60], rgb), ([11, 0, 31, 90], fused)),
+        2: (([50, 0, 70, 60], rgb), ([51, 0, 71, 90], rgb)),
+        3: (([90, 0, 110, 60], depth), ([91, 0, 111, 90], depth)),
+        4: (([130, 0, 150, 95], rgb), ([131, 0, 151, 90], fused)),
+    }
     for feet in (True, False):
         lagged: LaggedTracks[None] = LaggedTracks(2, feet_from_lidar=feet)
-        first = HeldFrame(
-            0,
-            Boxes.concat(
-                [
-                    one(1, [10, 0, 30, 60], BoxSource.RGB),
-                    one(2, [50, 0, 70, 60], BoxSource.RGB),
-                    one(3, [90, 0, 110, 60], BoxSource.DEPTH),
-                    one(4, [130, 0, 150, 95], BoxSource.RGB),
-                ]
-            ),
-            Boxes.empty(),
-            None,
-        )
-        second = HeldFrame(
-            1,
-            Boxes.concat(
-                [
-                    one(1, [11, 0, 31, 90], BoxSource.FUSED),
-                    one(2, [51, 0, 71, 90], BoxSource.RGB),
-                    one(3, [91, 0, 111, 90], BoxSource.DEPTH),
-                    one(4, [131, 0, 151, 90], BoxSource.FUSED),
-                ]
-            ),
-            Boxes.empty(),
-            None,
+        first, second = (
+            HeldFrame(
+                k,
+                Boxes.concat([one(t, *boxes[k]) for t, boxes in tracks.items()]),
+                Boxes.empty(),
+                None,
+            )
+            for k in (0, 1)
         )
         before = first.tracks.xyxy.copy()
         lagged.push(first)
