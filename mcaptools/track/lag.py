@@ -16,7 +16,7 @@ down to the feet the LiDAR saw a frame before), a track's camera-only (RGB) box 
 held frame is taken down to the bottom of its box in the frame that comes next when the LiDAR
 put that one's feet (FUSED or DEPTH, `pair_box`): the frame before the LiDAR first sees a
 pedestrian (a track's first frames, or a scan that made no cluster of him), the camera's box
-stopping at the knees.
+stopping at the knees. A lag of 0 holds no frame to take down.
 """
 
 from __future__ import annotations
