@@ -109,6 +109,17 @@ def test_a_tentative_box_reaches_the_next_feet_before_it_is_filled_in() -> None:
     assert out[0].tracks.xyxy.tolist() == [[10.0, 0.0, 30.0, 90.0]]
 
 
+def test_the_feet_go_back_through_every_held_frame() -> None:
+    """Two knee-cut camera boxes, then the LiDAR's feet: both held frames reach them, the
+    older one through the newer (a camera box itself)."""
+    lagged: LaggedTracks[None] = LaggedTracks(2, feet_from_lidar=True)
+    lagged.push(HeldFrame(0, one(1, [10, 0, 30, 60], BoxSource.RGB), Boxes.empty(), None))
+    lagged.push(HeldFrame(1, one(1, [11, 0, 31, 61], BoxSource.RGB), Boxes.empty(), None))
+    out = lagged.push(HeldFrame(2, one(1, [12, 0, 32, 90], BoxSource.FUSED), Boxes.empty(), None))
+    assert out[0].tracks.xyxy[:, 3].tolist() == [90.0]
+    assert lagged.flush()[0].tracks.xyxy[:, 3].tolist() == [90.0]
+
+
 def test_lag_zero_holds_nothing() -> None:
     lagged: LaggedTracks[None] = LaggedTracks(0)
     out = lagged.push(frame(0, [], [1]))

@@ -12,10 +12,11 @@ at the end of the log. Only confirmed tracks are filled in, so what is reported 
 the tracker confirms; 0 writes each frame as it is tracked (nothing held).
 
 With `feet_from_lidar` (`TrackerConfig.feet_from_lidar`, as the tracker takes a camera box
-down to the feet the LiDAR saw a frame before), a track's camera-only (RGB) box of the newest
-held frame is taken down to the bottom of its box in the frame that comes next when the LiDAR
-put that one's feet (FUSED or DEPTH, `pair_box`): the frame before the LiDAR first sees a
-pedestrian (a track's first frames, or a scan that made no cluster of him), the camera's box
+down to the feet the LiDAR saw a frame before), a track's camera-only (RGB) box of a held
+frame is taken down to the bottom of its box in the frame that comes next when that one
+reaches the LiDAR's feet (a FUSED or DEPTH box, `pair_box`, or a camera box so taken down
+itself: the feet go back through every held frame): the frames before the LiDAR sees a
+pedestrian (a track's first frames, or scans that made no cluster of him), the camera's box
 stopping at the knees. A lag of 0 holds no frame to take down.
 """
 
@@ -46,6 +47,14 @@ class HeldFrame(Generic[P]):
     payload: P
     filled: int = 0
     """Boxes added to `tracks` by later confirmations."""
+    feet: set[int] = field(default_factory=set)
+    """Tracks whose box of this frame reaches the feet the LiDAR saw: a FUSED or DEPTH box,
+    or a camera box taken down to the next frame's (`LaggedTracks.feet_from_lidar`)."""
+
+    def __post_init__(self) -> None:
+        for boxes in (self.tracks, self.tentative):
+            lidar = np.isin(boxes.source, LIDAR_FEET)
+            self.feet.update(int(t) for t in boxes.track_id[lidar])
 
 
 @dataclass
@@ -73,9 +82,10 @@ class LaggedTracks(Generic[P]):
             for earlier in self.held:
                 _fill(earlier, track_id, score)
         self.reported.update(new)
-        if self.feet_from_lidar and self.held:
-            _feet_from_next(self.held[-1], frame)
         self.held.append(frame)
+        if self.feet_from_lidar:
+            for k in range(len(self.held) - 2, -1, -1):
+                _feet_from_next(self.held[k], self.held[k + 1])
         out = []
         while len(self.held) > self.lag:
             out.append(self.held.popleft())
@@ -117,23 +127,27 @@ LIDAR_FEET = (int(BoxSource.FUSED), int(BoxSource.DEPTH))
 
 def _feet_from_next(frame: HeldFrame[P], after: HeldFrame[P]) -> None:
     """`frame`'s camera-only track boxes (reported and tentative) taken down to the bottom of
-    the same track's box in `after`, the next frame, where the LiDAR gave that one."""
+    the same track's box in `after`, the next frame, where that one reaches the LiDAR's feet
+    (its own, or taken from the frame after it: the feet go back through the held frames)."""
     nxt = Boxes.concat([after.tracks, after.tentative])
     bottoms = {
         int(t): float(box[3])
-        for t, box, source in zip(nxt.track_id, nxt.xyxy, nxt.source, strict=True)
-        if int(source) in LIDAR_FEET
+        for t, box in zip(nxt.track_id, nxt.xyxy, strict=True)
+        if int(t) in after.feet
     }
     if not bottoms:
         return
-    frame.tracks = _down_to(frame.tracks, bottoms)
-    frame.tentative = _down_to(frame.tentative, bottoms)
+    frame.tracks = _down_to(frame.tracks, bottoms, frame.feet)
+    frame.tentative = _down_to(frame.tentative, bottoms, frame.feet)
 
 
-def _down_to(boxes: Boxes, bottoms: dict[int, float]) -> Boxes:
+def _down_to(boxes: Boxes, bottoms: dict[int, float], feet: set[int]) -> Boxes:
+    """`boxes` with their camera-only boxes taken down to `bottoms` (by track id), the
+    tracks so taken added to `feet`."""
     xyxy = boxes.xyxy.copy()
     for row, (track_id, source) in enumerate(zip(boxes.track_id, boxes.source, strict=True)):
         bottom = bottoms.get(int(track_id))
         if bottom is not None and int(source) == BoxSource.RGB:
             xyxy[row] = pair_box(xyxy[row], [0.0, 0.0, 0.0, bottom])
+            feet.add(int(track_id))
     return boxes.with_columns(xyxy=xyxy)
