@@ -23,7 +23,14 @@ from mcaptools.eval.matching import count, match_frame
 from mcaptools.eval.mot import TrackFrame, evaluate
 from mcaptools.eval.mrfppi import curve_from_scores
 from mcaptools.eval.plots import PlotConfig, plot_mr_fppi
-from mcaptools.eval.report import FRAMES_DIR, PLOT_NAME, evaluate_log, write_report
+from mcaptools.eval.report import (
+    FRAMES_DIR,
+    PLOT_NAME,
+    EvalConfig,
+    evaluate_log,
+    table_rows,
+    write_report,
+)
 from mcaptools.eval.truth import ignored
 from mcaptools.io.sensorlog import SensorLogWriter
 from mcaptools.pipeline import PipelineConfig, annotate_log
@@ -167,6 +174,10 @@ def test_day_sample_log_figures_match_direct_counts(tmp_path: Path) -> None:
         curve = o["MR_FPPI"]["miss_rate"]
         assert (1 - curve[-1] if curve else 0.0) == pytest.approx(direct.recall)
         assert m["lighting"] == "day"
+        header, rows = table_rows(evaluate_log(out, EvalConfig(channel=channel)))
+        printed = dict(zip(header, rows[-1], strict=True))
+        assert rows[-1][0] == "overall"
+        assert [printed[c] for c in ("TP", "FP", "FN")] == [str(o[c]) for c in ("TP", "FP", "FN")]
     tracks = {m.stamp_ns: m.boxes for m in boxes_messages(out, "/pedestrians/tracks")}
     mot = evaluate(
         [

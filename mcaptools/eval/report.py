@@ -231,8 +231,10 @@ def table_rows(report: EvalReport) -> tuple[list[str], list[list[str]]]:
     named = [*report.cameras.items(), ("overall", report.overall)]
     for name, r in named:
         d = result_dict(r)
-        flat = {**d, **d.get("tracking", {})}
-        rows.append([name, *(_cell(flat.get(col)) for col in columns)])
+        # the tracking metrics have TP, FP and FN of their own (CLEAR MOT's matching); the
+        # table's are those its precision and recall come from
+        tracking = d.get("tracking", {})
+        rows.append([name, *(_cell(d[c] if c in COLUMNS else tracking.get(c)) for c in columns)])
     return ["camera", *columns], rows
 
 
