@@ -353,13 +353,33 @@ def test_the_weak_round_keeps_a_track_only_within_its_stricter_iou() -> None:
 
 def test_the_iou_floor_refuses_a_box_too_far_from_the_prediction() -> None:
     """A strong box at IoU 0.14 with the track's prediction (< min_iou 0.2) does not update
-    it: the track coasts and the box starts a new id; at IoU 0.33 it updates the track."""
-    cfg = TrackerConfig(max_reported_misses=None, min_hits=1)
+    it: the track coasts and the box starts a new id; at IoU 0.33 it updates the track (the
+    buffered round off: the next test)."""
+    cfg = TrackerConfig(max_reported_misses=None, min_hits=1, buffer=0.0)
     for shift_px, expected in ((30.0, {1, 2}), (20.0, {1})):
         frames = [(rgb(box(300, 300)), NONE) for _ in range(5)]
         frames.append((rgb(box(300 + shift_px, 300)), NONE))
         outs = run(Tracker(cfg), iter(frames))
         assert ids(outs[-1]) == expected, shift_px
+
+
+def test_the_buffered_round_keeps_a_young_track_on_its_pedestrian() -> None:
+    """A pedestrian seen in one frame is 30 px on in the next (IoU 0.14 with his track's
+    prediction, which has no velocity yet: under min_iou 0.2). The last round, both boxes
+    grown by 0.3 of their size on each side (IoU 0.36), keeps his id, whether the camera or
+    the LiDAR sees him now; without it the camera's box starts a second track and the
+    LiDAR's is left to a tentative one. A box 60 px on (IoU 0.03 grown) is someone else."""
+    born = (rgb(box(300, 300)), depth(box(300, 300)))
+    for shift_px, buffer, by_camera, by_lidar in (
+        (30.0, 0.3, {1: BoxSource.RGB}, {1: BoxSource.DEPTH}),
+        (30.0, 0.0, {1: BoxSource.PREDICTED, 2: BoxSource.RGB}, {1: BoxSource.PREDICTED}),
+        (60.0, 0.3, {1: BoxSource.PREDICTED, 2: BoxSource.RGB}, {1: BoxSource.PREDICTED}),
+    ):
+        moved = box(300 + shift_px, 300)
+        for now, expected in (((rgb(moved), NONE), by_camera), ((NONE, depth(moved)), by_lidar)):
+            out = run(Tracker(TrackerConfig(buffer=buffer)), iter([born, now]))[-1]
+            got = dict(zip(out.track_id.tolist(), out.source.tolist(), strict=True))
+            assert got == expected, (shift_px, buffer, now)
 
 
 def test_the_mahalanobis_gate_refuses_a_box_of_the_wrong_size() -> None:
@@ -377,12 +397,13 @@ def test_the_mahalanobis_gate_refuses_a_box_of_the_wrong_size() -> None:
 def test_flow_keeps_the_id_of_a_pedestrian_who_walks_on_unseen() -> None:
     """Optical flow decides the id: a walker who stood still, then walks on unseen for 6
     frames (flow measures 150 px/s) and reappears 35 px right (IoU 0.07 with where the
-    filter alone predicts him) keeps his id with flow, and gets a new one without."""
+    filter alone predicts him) keeps his id with flow, and gets a new one without (the
+    buffered round, which would keep it too, off)."""
     speed_px_s = 150.0
     standing = [(rgb(box(300, 300)), NONE) for _ in range(10)]
     seen_again = rgb(box(300 + speed_px_s * 6 / FPS + speed_px_s / FPS, 300))
     for with_flow, expected in ((True, {1}), (False, {2})):
-        tracker = Tracker(TrackerConfig(max_reported_misses=None, min_hits=1))
+        tracker = Tracker(TrackerConfig(max_reported_misses=None, min_hits=1, buffer=0.0))
         run(tracker, iter(standing))
         for k in range(10, 16):
             flow = {1: (speed_px_s, 0.0)} if with_flow else None

@@ -165,6 +165,18 @@ class TrackerConfig:
     edge); the rest are clipped to the image. Measured (BENCHMARKS.md "Tracks that left the
     view"): 3 false track boxes fewer by day with either detector, no true one lost. 0: off
     (boxes still clipped)."""
+    buffer: float = 0.3
+    """A last association round, buffered IoU (Yang et al., "Hard to track objects with
+    irregular motions...", C-BIoU, 2023): the tracks no box updated in this frame and the
+    boxes left (strong camera boxes, then depth boxes) are paired on the IoU of both boxes
+    grown by this share of their width and height on each side, at the same IoU floors. A
+    track one frame old has no velocity yet and the flow often gives none (a dark or fast
+    pedestrian: LK's points fail the forward-backward check), so its predicted box stays
+    where it was born while the pedestrian walks on. Measured (BENCHMARKS.md "A last,
+    buffered association round"): the night sample's tracks 8 -> 9 of 29 true boxes with the
+    bundled SSDLite (a pedestrian leaving the image at 29 px a frame), 6 -> 3 false ones with
+    the YOLOv8 of issue 10; the bundled SSDLite's paper table unchanged, MOT17-mini MOTA
+    0.195 -> 0.198. 0: off."""
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
 
     def __post_init__(self) -> None:
@@ -184,6 +196,8 @@ class TrackerConfig:
                 "TrackerConfig needs repeat_overlap > 0 and repeat_range_gap_m >= 0, got "
                 f"{self.repeat_overlap}, {self.repeat_range_gap_m}"
             )
+        if not self.buffer >= 0:
+            raise UsageError(f"TrackerConfig.buffer must be >= 0, got {self.buffer}")
         for name in ("min_hits", "min_rgb_hits", "max_age", "tentative_max_age"):
             if getattr(self, name) < 0:
                 raise UsageError(f"TrackerConfig.{name} must be >= 0, got {getattr(self, name)}")
@@ -227,6 +241,15 @@ def in_view(tracks: Boxes, width: int, height: int, min_share: float) -> Boxes:
 def iou_cost(a: FloatArray, b: FloatArray) -> FloatArray:
     """(N, M) 1 - IoU of boxes a (N, 4) and b (M, 4), xyxy."""
     return 1.0 - iou_matrix(a, b)
+
+
+def buffered(xyxy: FloatArray, buffer: float) -> FloatArray:
+    """(N, 4) boxes grown by `buffer` times their width and height on each side."""
+    b = np.asarray(xyxy, np.float64).reshape(-1, 4)
+    if buffer == 0:
+        return b
+    grow = (b[:, 2:] - b[:, :2]) * buffer
+    return np.hstack([b[:, :2] - grow, b[:, 2:] + grow])
 
 
 def gate(cost: FloatArray, allowed: np.ndarray) -> FloatArray:
@@ -380,6 +403,17 @@ class Tracker:
             rest = [t for t in self._tracks if not t.seen_by]
             free_weak = self._associate(rest, weak, BoxSource.RGB, cfg.low_score_min_iou)
         free_depth = self._associate(self._tracks, depth, BoxSource.DEPTH, cfg.depth_min_iou)
+        if cfg.buffer > 0:  # the last round: what is left, on buffered IoU
+            rest = [t for t in self._tracks if not t.seen_by]
+            left = self._associate(
+                rest, strong.take(free_strong), BoxSource.RGB, cfg.min_iou, cfg.buffer
+            )
+            free_strong = free_strong[left]
+            rest = [t for t in rest if not t.seen_by]
+            left = self._associate(
+                rest, depth.take(free_depth), BoxSource.DEPTH, cfg.depth_min_iou, cfg.buffer
+            )
+            free_depth = free_depth[left]
         if weak_depth is not None and len(weak_depth):
             rest = [t for t in self._tracks if not t.seen_by]
             self._associate(rest, weak_depth, BoxSource.DEPTH, cfg.low_score_min_iou)
@@ -415,7 +449,12 @@ class Tracker:
             by_id[track_id].filter.update_flow(velocity)
 
     def _associate(
-        self, tracks: list[Track], boxes: Boxes, source: BoxSource, min_iou: float
+        self,
+        tracks: list[Track],
+        boxes: Boxes,
+        source: BoxSource,
+        min_iou: float,
+        buffer: float = 0.0,
     ) -> IntArray:
         """Assign `boxes` to `tracks` and update the matched ones; the unmatched box indices."""
         if not tracks or not len(boxes):
@@ -424,7 +463,7 @@ class Tracker:
         allowed = mahalanobis_allowed(
             [t.filter for t in tracks], boxes.xyxy, source, self.config.mahalanobis_gate
         )
-        cost = gate(iou_cost(predicted, boxes.xyxy), allowed)
+        cost = gate(iou_cost(buffered(predicted, buffer), buffered(boxes.xyxy, buffer)), allowed)
         matches, _, unmatched = linear_assignment(cost, 1.0 - min_iou)
         for i, j in matches:
             track = tracks[i]
