@@ -34,6 +34,9 @@ from mcaptools.types import Boxes, BoxSource
 
 P = TypeVar("P")
 
+LIDAR_FEET = (int(BoxSource.FUSED), int(BoxSource.DEPTH))
+"""Sources of a track box whose bottom the LiDAR gave (`pair_box`)."""
+
 
 @dataclass
 class HeldFrame(Generic[P]):
@@ -119,10 +122,6 @@ def _fill(frame: HeldFrame[P], track_id: int, score: float | None) -> None:
         box = box.with_columns(score=np.array([score]))
     frame.tracks = Boxes.concat([frame.tracks, box])
     frame.filled += 1
-
-
-LIDAR_FEET = (int(BoxSource.FUSED), int(BoxSource.DEPTH))
-"""Sources of a track box whose bottom the LiDAR gave (`pair_box`)."""
 
 
 def _feet_from_next(frame: HeldFrame[P], after: HeldFrame[P]) -> None:
