@@ -71,6 +71,22 @@ class FusionConfig:
     """Also run the detector on tiles of x_s (not only on x in one piece). Off: measured on
     KITTI, nuScenes and simulated logs (benchmarks/detect.py), depth tiles found no
     pedestrian the camera missed and doubled the cost."""
+    max_width_m: float = 1.5
+    """A camera box wider than this at the LiDAR's range is not a pedestrian and is dropped
+    (every fusion but rgb; `lidar_sized`): the YOLOv8 of issue 10 boxed the side of the car
+    beside the vehicle in KITTI raw, 1.75-2.95 m wide at 4 m, while every camera box on a
+    pedestrian of the paper-table logs, the samples and the real sets measured at most 1.23 m
+    (BENCHMARKS.md "The LiDAR measures the camera's boxes"). 0: off."""
+    max_height_m: float = 2.4
+    """A camera box taller than this at the LiDAR's range has its top taken down to this
+    height above its bottom (`lidar_sized`): the YOLOv8's surest false box at night was a
+    pedestrian's box 265 px tall, its top 70 px over his head, 2.7 m at his range; the camera
+    boxes on pedestrians of the paper-table logs, the samples and the real sets measured at
+    most 2.1 m (BENCHMARKS.md "The LiDAR measures the camera's boxes"). 0: off."""
+    width_min_returns: int = 10
+    """Fewest LiDAR returns in a box's central part (`depth.depth_in_box`) to measure it: a
+    box with fewer is kept as it is (a far or dark pedestrian with 2 returns, both on the
+    wall behind, measured 2.1 m wide)."""
 
 
 @dataclass(frozen=True)
@@ -173,11 +189,13 @@ def detect_guided(
     config: FusionConfig,
     guided: GuidedConfig,
     x_s: Float32Array | None = None,
+    focal_px: float | None = None,
 ) -> Judgement:
     """Guided detection of one frame from ONE detector call over the whole image, its tiles
     (those `GuidedConfig.tiles` keeps; `x_s` the frame's depth image) and a crop around each
     proposal tall enough for the camera, up to `GuidedConfig.max_crops` (`proposals`: the
-    LiDAR's boxes in camera pixels, scored by shape)."""
+    LiDAR's boxes in camera pixels, scored by shape). Camera boxes too wide for a pedestrian
+    at their range (`lidar_sized`; `focal_px` the camera's) neither count nor confirm."""
     h, w = rgb.shape[:2]
     tiles = tiles_to_see(config.tile.tiles_for(w, h), proposals, x_s, guided.tiles)
     crops = crops_for(proposals, rgb, guided)
@@ -187,9 +205,42 @@ def detect_guided(
     parts = [whole] + [
         from_tile(b, t, w, h, config.tile.edge_px) for t, b in zip(tiles, in_tiles, strict=True)
     ]
-    camera = merge(parts, config.tile.merge_iou)
-    crop_boxes = [from_crop(b, c.window) for c, b in zip(crops, in_crops, strict=True)]
+    camera = lidar_sized(merge(parts, config.tile.merge_iou), x_s, focal_px, config)
+    crop_boxes = [
+        lidar_sized(from_crop(b, c.window), x_s, focal_px, config)
+        for c, b in zip(crops, in_crops, strict=True)
+    ]
     return judge(proposals, crops, crop_boxes, camera, guided, config.tile.merge_iou)
+
+
+WIDTH_RANGE_PERCENTILE = 10.0
+"""A box's range for `lidar_sized`: this percentile of the returns in its central part, the
+nearest surface in it (the background seen between a pedestrian's legs is farther, and a
+nearer occluder only makes the box narrower, so a pedestrian is never measured too wide)."""
+
+
+def lidar_sized(
+    boxes: Boxes, x_s: Float32Array | None, focal_px: float | None, config: FusionConfig
+) -> Boxes:
+    """The camera boxes no wider than `FusionConfig.max_width_m` at their range, as the depth
+    image x_s measures it, and none taller than `max_height_m` (the top taken down; boxes
+    with fewer than `width_min_returns` returns are kept as they are)."""
+    if x_s is None or focal_px is None or len(boxes) == 0:
+        return boxes
+    if config.max_width_m <= 0 and config.max_height_m <= 0:
+        return boxes
+    keep = np.ones(len(boxes), bool)
+    xyxy = boxes.xyxy.copy()
+    for i, (x0, y0, x1, y1) in enumerate(boxes.xyxy):
+        returns = depth.depth_in_box(x_s, [x0, y0, x1, y1])
+        if returns.size < config.width_min_returns:
+            continue
+        px_per_m = focal_px / float(np.percentile(returns, WIDTH_RANGE_PERCENTILE))
+        if config.max_width_m > 0:
+            keep[i] = x1 - x0 <= config.max_width_m * px_per_m
+        if config.max_height_m > 0:
+            xyxy[i, 1] = max(y0, y1 - config.max_height_m * px_per_m)
+    return boxes.with_columns(xyxy=xyxy).take(keep)
 
 
 def naive_fusion(rgb: Boxes, depth_boxes: Boxes, iou: float) -> Boxes:

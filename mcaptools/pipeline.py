@@ -46,6 +46,7 @@ from mcaptools.fuse import (
     detect_guided,
     frame_detections,
     guided_detections,
+    lidar_sized,
     resolved_depth_detector,
 )
 from mcaptools.io.atomic import atomic_output
@@ -409,6 +410,7 @@ class _Run:
         assert self.detector is not None
         fusion = self.fusion
         camera_only = fusion.fusion == "rgb" or x_s is None
+        focal_px = float(view.calibration.P[0, 0]) if view is not None else None
         if not camera_only and fusion.depth_detector == "image" and x_s is not None:
             rgb, depth_boxes = detect_both(self.detector, frame.rgb, x_s, fusion)
         elif (
@@ -418,7 +420,9 @@ class _Run:
             and view is not None
         ):
             proposals = self.proposals(scan, view)
-            judged = detect_guided(self.detector, frame.rgb, proposals, fusion, self.guided, x_s)
+            judged = detect_guided(
+                self.detector, frame.rgb, proposals, fusion, self.guided, x_s, focal_px
+            )
             return guided_detections(calibrated(judged, self.lidar_calibration), x_s, fusion)
         else:
             (rgb,) = detect_tiled(self.detector, [frame.rgb], fusion.tile)
@@ -426,6 +430,8 @@ class _Run:
             depth_boxes = Boxes.empty()
             if not camera_only and scan is not None and view is not None:
                 depth_boxes = self.detect_geometric(scan, view)
+        if not camera_only:
+            rgb = lidar_sized(rgb, x_s, focal_px, fusion)
         return frame_detections(rgb, depth_boxes, x_s, fusion)
 
     def detect_geometric(self, scan: LidarScan, view: CameraView) -> Boxes:

@@ -32,6 +32,7 @@ from mcaptools.eval.report import (
     write_report,
 )
 from mcaptools.eval.truth import ignored
+from mcaptools.fuse import FusionConfig
 from mcaptools.io.sensorlog import SensorLogWriter
 from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.track.tracker import TrackerConfig
@@ -81,8 +82,12 @@ def blob_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     work = tmp_path_factory.mktemp("eval")
     out = work / "out.mcap"
     # every track waits for a second hit (no immediate reports of confident boxes), so that the
-    # first frame shows a detection without its track
-    config = PipelineConfig(tracker=TrackerConfig(confirm_score=1.01))
+    # first frame shows a detection without its track; the blobs are 3.5 m tall on the wall,
+    # so the LiDAR's measure of camera boxes (not what this tests) is off
+    config = PipelineConfig(
+        tracker=TrackerConfig(confirm_score=1.01),
+        fusion=FusionConfig(max_width_m=0, max_height_m=0),
+    )
     annotate_log(write_input(work / "in.mcap"), out, config, detector=BlobDetector())
     return out
 

@@ -1,4 +1,5 @@
-"""The one-call stacking of RGB and depth (split at the offset), and naive fusion.
+"""The one-call stacking of RGB and depth (split at the offset), naive fusion, and the
+LiDAR's measure of the camera's boxes.
 
 The detector here is a test double (tests/support/doubles.py) that "sees" bright blobs.
 """
@@ -8,8 +9,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from mcaptools.detect.guided import GuidedConfig
 from mcaptools.detect.tiling import TileConfig
-from mcaptools.fuse import FusionConfig, detect_both, naive_fusion, split_at_offset
+from mcaptools.fuse import (
+    FusionConfig,
+    detect_both,
+    detect_guided,
+    lidar_sized,
+    naive_fusion,
+    split_at_offset,
+)
 from mcaptools.types import Boxes, BoxSource
 from tests.support.doubles import BlobDetector
 
@@ -54,3 +63,63 @@ def test_naive_fusion_unites_and_marks_agreement() -> None:
     fused = naive_fusion(rgb, dep, 0.5)
     assert fused.xyxy.tolist() == [[0, 0, 10, 20], [50, 0, 60, 20], [100, 0, 110, 20]]
     assert fused.source.tolist() == [BoxSource.FUSED, BoxSource.RGB, BoxSource.DEPTH]
+
+
+FOCAL_PX = 700.0
+
+
+def car_and_pedestrian() -> tuple[np.ndarray, np.ndarray]:
+    """A 375 x 1242 frame: a car's side 400 px wide at 4 m (2.3 m), and a pedestrian 40 px
+    wide at 10 m (0.57 m) with the wall behind him, at 30 m, seen between his legs."""
+    rgb = np.zeros((375, 1242, 3), np.uint8)
+    x_s = np.zeros((375, 1242), np.float32)
+    rgb[170:375, 0:400] = 200
+    x_s[180:370:4, 0:400:4] = 4.0
+    rgb[100:200, 600:640] = 200
+    x_s[100:200:4, 600:640:4] = 10.0
+    x_s[148:200:4, 612:628:4] = 30.0  # between the legs
+    return rgb, x_s
+
+
+def test_a_camera_box_too_wide_for_a_person_at_its_range_is_dropped() -> None:
+    _, x_s = car_and_pedestrian()
+    boxes = Boxes.create([[0, 170, 400, 375], [600, 100, 640, 200]], [0.9, 0.9])
+    kept = lidar_sized(boxes, x_s, FOCAL_PX, FusionConfig())
+    assert kept.xyxy.tolist() == [[600, 100, 640, 200]]
+    # measured at the wall behind him, he would be 1.7 m wide
+    assert FusionConfig().max_width_m < 40 * 30.0 / FOCAL_PX
+    for off in (FusionConfig(max_width_m=0), FusionConfig(max_width_m=3.0)):
+        assert len(lidar_sized(boxes, x_s, FOCAL_PX, off)) == 2
+    assert len(lidar_sized(boxes, None, FOCAL_PX, FusionConfig())) == 2, "no LiDAR: kept"
+
+
+def test_a_camera_box_too_tall_for_a_person_at_its_range_has_its_top_taken_down() -> None:
+    _, x_s = car_and_pedestrian()
+    # 100 px at 10 m is 1.43 m; 200 px (the box's top far over his head), 2.86 m
+    boxes = Boxes.create([[600, 100, 640, 200], [600, 0, 640, 200]], [0.9, 0.8])
+    got = lidar_sized(boxes, x_s, FOCAL_PX, FusionConfig())
+    assert got.xyxy[0].tolist() == [600, 100, 640, 200]
+    top = 200 - FusionConfig().max_height_m * FOCAL_PX / 10.0
+    np.testing.assert_allclose(got.xyxy[1], [600, top, 640, 200])
+    assert got.score.tolist() == [0.9, 0.8]
+    off = lidar_sized(boxes, x_s, FOCAL_PX, FusionConfig(max_height_m=0))
+    assert off.xyxy.tolist() == boxes.xyxy.tolist()
+
+
+def test_a_camera_box_with_too_few_returns_is_not_measured() -> None:
+    boxes = Boxes.create([[0, 170, 400, 375]], [0.9])
+    sparse = np.zeros((375, 1242), np.float32)
+    sparse[272, 100:300:25] = 4.0  # 8 returns in its central half
+    assert len(lidar_sized(boxes, sparse, FOCAL_PX, FusionConfig())) == 1
+    assert len(lidar_sized(boxes, sparse, FOCAL_PX, FusionConfig(width_min_returns=8))) == 0
+
+
+def test_guided_detection_neither_keeps_nor_is_confirmed_by_a_box_too_wide() -> None:
+    rgb, x_s = car_and_pedestrian()
+    car_proposal = Boxes.create([[100, 175, 340, 375]], [0.95], range_m=[4.0])
+    config, guided = FusionConfig(tile=TileConfig(tile_px=0)), GuidedConfig(tiles="all")
+    judged = detect_guided(BlobDetector(), rgb, car_proposal, config, guided, x_s, FOCAL_PX)
+    assert judged.rgb.xyxy.tolist() == [[600, 100, 640, 200]]
+    assert len(judged.pairs) == 0
+    unmeasured = detect_guided(BlobDetector(), rgb, car_proposal, config, guided, x_s)
+    assert len(unmeasured.rgb) == 2 and len(unmeasured.pairs) == 1

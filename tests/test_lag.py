@@ -133,7 +133,7 @@ def test_lag_zero_holds_nothing() -> None:
 def test_the_pipeline_reports_a_weak_track_from_its_first_frame(tmp_path: Path) -> None:
     """Boxes too weak to be reported at once (0.9 under a confirm score of 0.95) wait for a
     second hit: with a lag the first frame gets its track too, and every frame is written."""
-    src = write_log(tmp_path / "in.mcap", blob=(20, 10, 36, 40))
+    src = write_log(tmp_path / "in.mcap", blob=(22, 10, 34, 40))
     got = {}
     for lag in (0, 2):
         out = tmp_path / f"lag{lag}.mcap"
@@ -159,7 +159,7 @@ def test_the_end_of_the_log_reports_the_tracks_it_left_waiting_at_their_own_scor
 def test_a_single_frame_log_gets_its_weak_tracks_too(tmp_path: Path) -> None:
     """One frame: no second hit can come, so a track too weak to be reported at once is
     reported at the end of the log, at its own score (with a lag; without, never)."""
-    src = write_log(tmp_path / "in.mcap", frames=1, blob=(20, 10, 36, 40))
+    src = write_log(tmp_path / "in.mcap", frames=1, blob=(22, 10, 34, 40))
     got = {}
     for lag in (0, 2):
         out = tmp_path / f"lag{lag}.mcap"

@@ -54,10 +54,12 @@ def test_depth_channels_are_written(tmp_path: Path, encoding: str) -> None:
     assert (msg.width, msg.height, msg.encoding) == (W, H, "32FC1")
     d = msg.depth()
     assert d is not None
-    # The wall (8 m x 3 m, 10 m ahead, f = 50 px) covers columns 12..52 and rows 16.5..31.5.
+    # The wall (8 m x 3 m, 10 m ahead, f = 100 px) covers every column and rows 9..39; 1600
+    # of its 2000 points are in view, so (nearest wins) about 1 - exp(-1600 / (64 x 30)) =
+    # 57% of those pixels hold a return.
     rows, cols = np.nonzero(d)
-    assert (cols.min(), cols.max(), rows.min(), rows.max()) == (12, 52, 17, 31)
-    assert np.count_nonzero(d) > 0.8 * 40 * 15
+    assert (cols.min(), cols.max(), rows.min(), rows.max()) == (0, W - 1, 9, 39)
+    assert np.count_nonzero(d) > 0.5 * W * 30
     np.testing.assert_allclose(d[d > 0], WALL_M, atol=1e-3)
     color = plain_image(new, messages(out, "/camera/front/image/depth_color")[0][1])
     assert color.encoding == "rgb8" and color.rgb() is not None

@@ -15,12 +15,15 @@ from mcaptools.types import CameraCalibration, CameraFrame, LidarScan, Transform
 MS = 1_000_000
 W, H = 64, 48
 WALL_M = 10.0
+FOCAL_PX = 100.0
+"""The camera's focal length: a blob 10 px wide on the wall is 1 m wide there (one person, as
+the LiDAR's measure of camera boxes, `FusionConfig.max_width_m`, allows)."""
 # camera optical frame (x right, y down, z forward) from base_link (x forward, y left, z up)
 OPTICAL = np.array([-0.5, 0.5, -0.5, 0.5])
 
 
 def calibration(frame_id: str = "camera_front") -> CameraCalibration:
-    K = np.array([[50.0, 0, W / 2], [0, 50.0, H / 2], [0, 0, 1]])
+    K = np.array([[FOCAL_PX, 0, W / 2], [0, FOCAL_PX, H / 2], [0, 0, 1]])
     P = np.hstack([K, np.zeros((3, 1))])
     return CameraCalibration(frame_id, W, H, K, P)
 
