@@ -6,10 +6,10 @@
 Every log goes through `annotate_log` with ped-annotate's defaults but the LiDAR's measure of
 the camera's boxes off (`FusionConfig.max_width_m` and `max_height_m` 0: this measures what
 they would judge). Each camera (RGB) box of `C/pedestrians/detections` is measured as
-`mcaptools.fuse.lidar_sized` measures it: its range the `WIDTH_RANGE_PERCENTILE` of the
+`mcaptools.fuse.lidar_sized` measures it: its range the `SIZE_RANGE_PERCENTILE` of the
 returns of `C/depth` in its central part (`depth.depth_in_box`), its width and height in
 metres that range over the camera's focal length; boxes with fewer than
-`width_min_returns` returns are not measured. A box is on a pedestrian when its IoU with a
+`size_min_returns` returns are not measured. A box is on a pedestrian when its IoU with a
 truth box (ignored ones included: a region a pedestrian is in) is at least 0.3, a looser
 match than the evaluation's, so that a badly drawn box on a person counts as one.
 
@@ -38,7 +38,7 @@ from mcaptools.detect import DetectorConfig
 from mcaptools.detect.loader import load_detector
 from mcaptools.eval.frames import _read
 from mcaptools.eval.truth import IGNORE_SUFFIX, TRUTH_SUFFIX, read_boxes
-from mcaptools.fuse import WIDTH_RANGE_PERCENTILE, FusionConfig
+from mcaptools.fuse import SIZE_RANGE_PERCENTILE, FusionConfig
 from mcaptools.io.read import LogReader
 from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.sensors import select_sensors
@@ -93,7 +93,7 @@ def measure(name: str, path: Path, min_returns: int) -> list[Measured]:
                 returns = depth.depth_in_box(x_s, [x0, y0, x1, y1])
                 if returns.size < min_returns:
                     continue
-                per_m = focal[cam] / float(np.percentile(returns, WIDTH_RANGE_PERCENTILE))
+                per_m = focal[cam] / float(np.percentile(returns, SIZE_RANGE_PERCENTILE))
                 iou = iou_matrix(b.xyxy[i : i + 1], people).max() if len(people) else 0.0
                 out.append(
                     Measured(
@@ -134,7 +134,7 @@ def main() -> None:
         person_class=args.person_class,
         fusion=unmeasured,
     )
-    min_returns = unmeasured.width_min_returns
+    min_returns = unmeasured.size_min_returns
     rows: list[Measured] = []
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)

@@ -83,7 +83,7 @@ class FusionConfig:
     pedestrian's box 265 px tall, its top 70 px over his head, 2.7 m at his range; the camera
     boxes on pedestrians of the paper-table logs, the samples and the real sets measured at
     most 2.1 m (BENCHMARKS.md "The LiDAR measures the camera's boxes"). 0: off."""
-    width_min_returns: int = 10
+    size_min_returns: int = 10
     """Fewest LiDAR returns in a box's central part (`depth.depth_in_box`) to measure it: a
     box with fewer is kept as it is (a far or dark pedestrian with 2 returns, both on the
     wall behind, measured 2.1 m wide)."""
@@ -195,7 +195,8 @@ def detect_guided(
     (those `GuidedConfig.tiles` keeps; `x_s` the frame's depth image) and a crop around each
     proposal tall enough for the camera, up to `GuidedConfig.max_crops` (`proposals`: the
     LiDAR's boxes in camera pixels, scored by shape). Camera boxes too wide for a pedestrian
-    at their range (`lidar_sized`; `focal_px` the camera's) neither count nor confirm."""
+    at their range (`lidar_sized`; `focal_px` the camera's) neither count nor confirm; too tall
+    ones have their tops taken down."""
     h, w = rgb.shape[:2]
     tiles = tiles_to_see(config.tile.tiles_for(w, h), proposals, x_s, guided.tiles)
     crops = crops_for(proposals, rgb, guided)
@@ -213,7 +214,7 @@ def detect_guided(
     return judge(proposals, crops, crop_boxes, camera, guided, config.tile.merge_iou)
 
 
-WIDTH_RANGE_PERCENTILE = 10.0
+SIZE_RANGE_PERCENTILE = 10.0
 """A box's range for `lidar_sized`: this percentile of the returns in its central part, the
 nearest surface in it (the background seen between a pedestrian's legs is farther, and a
 nearer occluder only makes the box narrower, so a pedestrian is never measured too wide)."""
@@ -224,7 +225,7 @@ def lidar_sized(
 ) -> Boxes:
     """The camera boxes no wider than `FusionConfig.max_width_m` at their range, as the depth
     image x_s measures it, and none taller than `max_height_m` (the top taken down; boxes
-    with fewer than `width_min_returns` returns are kept as they are)."""
+    with fewer than `size_min_returns` returns are kept as they are)."""
     if x_s is None or focal_px is None or len(boxes) == 0:
         return boxes
     if config.max_width_m <= 0 and config.max_height_m <= 0:
@@ -233,9 +234,9 @@ def lidar_sized(
     xyxy = boxes.xyxy.copy()
     for i, (x0, y0, x1, y1) in enumerate(boxes.xyxy):
         returns = depth.depth_in_box(x_s, [x0, y0, x1, y1])
-        if returns.size < config.width_min_returns:
+        if returns.size < config.size_min_returns:
             continue
-        px_per_m = focal_px / float(np.percentile(returns, WIDTH_RANGE_PERCENTILE))
+        px_per_m = focal_px / float(np.percentile(returns, SIZE_RANGE_PERCENTILE))
         if config.max_width_m > 0:
             keep[i] = x1 - x0 <= config.max_width_m * px_per_m
         if config.max_height_m > 0:

@@ -111,7 +111,7 @@ def test_a_camera_box_with_too_few_returns_is_not_measured() -> None:
     sparse = np.zeros((375, 1242), np.float32)
     sparse[272, 100:300:25] = 4.0  # 8 returns in its central half
     assert len(lidar_sized(boxes, sparse, FOCAL_PX, FusionConfig())) == 1
-    assert len(lidar_sized(boxes, sparse, FOCAL_PX, FusionConfig(width_min_returns=8))) == 0
+    assert len(lidar_sized(boxes, sparse, FOCAL_PX, FusionConfig(size_min_returns=8))) == 0
 
 
 def test_guided_detection_neither_keeps_nor_is_confirmed_by_a_box_too_wide() -> None:
