@@ -242,6 +242,8 @@ class _Run:
             c: LaggedTracks(config.track_lag, config.tracker.feet_from_lidar) for c in self.trackers
         }
         """Each camera's tracked frames waiting `track_lag` frames to be written."""
+        self.written: dict[str, set[int]] = {c: set() for c in self.trackers}
+        """Each camera's track ids written in its last written frame (`without_repeats`)."""
         self.fusion = replace(
             config.fusion,
             depth_detector=resolved_depth_detector(config.fusion.depth_detector),
@@ -348,9 +350,17 @@ class _Run:
 
     def without_repeats(self, tracks: Boxes, w: _Written) -> tuple[Boxes, _Written]:
         """The frame's tracks less those repeating a better one (`same_pedestrian`), and
-        its places less theirs."""
+        its places less theirs. Of two without a range, the one written in the camera's last
+        frame goes first: else the written one flips with their scores, an identity switch
+        each time (MOT17-04: 4); where the LiDAR gives ranges the better-scored goes first
+        (the one written before first: the paper table's night one true track box fewer)."""
         cfg = self.trackers[w.frame.topic].tracker.config
-        repeat = same_pedestrian(tracks, cfg.repeat_overlap, cfg.repeat_range_gap_m)
+        before = self.written[w.frame.topic]
+        first = np.array([int(t) in before for t in tracks.track_id], bool) & (tracks.range_m <= 0)
+        repeat = same_pedestrian(
+            tracks, cfg.repeat_overlap, cfg.repeat_range_gap_m, cfg.repeat_without_range, first
+        )
+        self.written[w.frame.topic] = {int(t) for t in tracks.track_id[~repeat]}
         if not repeat.any():
             return tracks, w
         gone = set(tracks.track_id[repeat].tolist())

@@ -414,6 +414,27 @@ def test_a_track_inside_a_better_one_at_its_range_is_not_written(
         assert all(t[0].y_max == pytest.approx(40, abs=0.5) for t in tracks)  # the whole blob
 
 
+@pytest.mark.parametrize("without_range", [True, False])
+def test_on_a_camera_only_log_a_track_inside_a_better_one_is_not_written(
+    tmp_path: Path, without_range: bool
+) -> None:
+    """No LiDAR, so no range tells a pedestrian behind another from the upper-body box of
+    the same one: the weaker box, inside the other, is taken for a repeat
+    (`TrackerConfig.repeat_without_range`; off: both are written)."""
+    src = write_log(tmp_path / "in.mcap", frames=4, lidars=(), blob=(20, 18, 30, 40))
+    out = tmp_path / "out.mcap"
+    config = PipelineConfig(tracker=TrackerConfig(repeat_without_range=without_range))
+    annotate_log(src, out, config, detector=_UpperBodyToo())
+    tracks = [
+        PedestrianBoxes.FromString(d).boxes
+        for _, d in messages(out, "/camera/front/image/pedestrians/tracks")
+    ]
+    assert [len(t) for t in tracks] == [1 if without_range else 2] * 4
+    assert all(t[0].range_m == 0 for t in tracks)  # camera only
+    if without_range:
+        assert all(t[0].y_max == pytest.approx(40, abs=0.5) for t in tracks)  # the whole blob
+
+
 @pytest.mark.parametrize("stack", ["vertical", "batch"])
 def test_depth_boxes_come_back_in_camera_pixels_where_the_lidar_points_are(
     tmp_path: Path, stack: str

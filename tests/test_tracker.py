@@ -240,10 +240,23 @@ def test_a_track_box_inside_a_better_one_at_its_range_is_a_repeat() -> None:
     assert same_pedestrian(tracks, 0.75, 1.0).tolist() == [True, False, False]
     behind = tracks.with_columns(range_m=[20.0, 12.0, 12.1])  # a pedestrian behind him
     assert not same_pedestrian(behind, 0.75, 1.0).any()
-    unknown = tracks.with_columns(range_m=[0.0, 12.0, 12.1])  # no LiDAR range: kept
-    assert not same_pedestrian(unknown, 0.75, 1.0).any()
+    unknown = tracks.with_columns(range_m=[0.0, 12.0, 12.1])  # one range: the LiDAR saw him
+    assert not same_pedestrian(unknown, 0.75, 1.0, without_range=True).any()
+    camera_only = tracks.with_columns(range_m=[0.0, 0.0, 0.0])  # nothing tells them apart
+    assert same_pedestrian(camera_only, 0.75, 1.0, without_range=True).tolist() == [
+        True,
+        False,
+        False,
+    ]
+    assert not same_pedestrian(camera_only, 0.75, 1.0, without_range=False).any()
     better_upper = tracks.with_columns(score=[0.95, 0.9, 0.7])  # the better one stays
     assert same_pedestrian(better_upper, 0.75, 1.0).tolist() == [False, True, False]
+    written_before = np.array([True, False, False])  # the upper body's track was written
+    assert same_pedestrian(tracks, 0.75, 1.0, first=written_before).tolist() == [
+        False,
+        True,
+        False,
+    ]
     assert not same_pedestrian(tracks, 1.01, 1.0).any()  # off
     for bad in ({"repeat_overlap": 0.0}, {"repeat_range_gap_m": -1.0}):
         with pytest.raises(UsageError, match="repeat_"):

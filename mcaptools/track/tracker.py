@@ -146,8 +146,15 @@ class TrackerConfig:
     one on the day sample, 0.9 removes two of the four. 1.01: off."""
     repeat_range_gap_m: float = 1.0
     """Most range difference (m) of a repeat: the LiDAR tells a pedestrian behind another
-    from the same one twice. Boxes without a range (camera-only logs) are never repeats.
-    0.5-2.0 measured the same."""
+    from the same one twice. 0.5-2.0 measured the same."""
+    repeat_without_range: bool = True
+    """Two boxes neither of which has a LiDAR range (camera-only logs; no return in either)
+    are taken for one pedestrian when one lies in the other by `repeat_overlap`: nothing
+    tells a pedestrian behind another from an upper-body box, and upper-body boxes are the
+    more common. Measured on MOT17-mini (BENCHMARKS.md "Repeats where no LiDAR tells"):
+    the bundled SSDLite's tracks MOTA 0.198 -> 0.267, false boxes 95 -> 68, true ones 238 ->
+    227 of 440 (pedestrians behind others), LAMR 80.5% -> 79.3%; the YOLOv8 of issue 10 MOTA
+    0.560 -> 0.577, LAMR 68.0% -> 59.6%. False: a box without a range is never a repeat."""
     feet_from_lidar: bool = True
     """A track the LiDAR saw in the previous frame that only the camera sees now is reported
     with the camera's box taken down to the bottom the filter predicts (`pair_box`): where
@@ -206,20 +213,32 @@ class TrackerConfig:
 # --- cost functions (small and composable, as ByteTrack's matching module) ---
 
 
-def same_pedestrian(tracks: Boxes, min_overlap: float, max_range_gap_m: float) -> BoolArray:
-    """Which of a frame's track boxes repeat a better-scored one (ties: the earlier row
-    wins): most of the box (the intersection over the smaller box's area at least
+def same_pedestrian(
+    tracks: Boxes,
+    min_overlap: float,
+    max_range_gap_m: float,
+    without_range: bool = False,
+    first: BoolArray | None = None,
+) -> BoolArray:
+    """Which of a frame's track boxes repeat a better one: one of the rows in `first` (the
+    tracks written in the previous frame, so that the written one of two does not flip
+    from frame to frame with their scores), else a better-scored one (ties: the earlier row
+    wins). Most of the box (the intersection over the smaller box's area at least
     `min_overlap`) lies in it, and the LiDAR puts both at one range (both ranges known, at
-    most `max_range_gap_m` apart). A box without a range is never a repeat."""
+    most `max_range_gap_m` apart) or, with `without_range`, neither has a range. A box
+    with a range and one without are never repeats of each other."""
     xyxy, rng = tracks.xyxy, tracks.range_m
     smaller = np.maximum(np.minimum.outer(areas(xyxy), areas(xyxy)), 1e-9)
     inside = intersections(xyxy, xyxy) >= min_overlap * smaller
     known = rng > 0
     near = np.outer(known, known) & (np.abs(np.subtract.outer(rng, rng)) <= max_range_gap_m)
+    if without_range:
+        near |= np.outer(~known, ~known)
     same = inside & near
     kept: list[int] = []
     repeat = np.zeros(len(tracks), bool)
-    for i in np.argsort(-tracks.score, kind="stable"):
+    preferred = np.zeros(len(tracks), bool) if first is None else np.asarray(first, bool)
+    for i in np.lexsort((np.arange(len(tracks)), -tracks.score, ~preferred)):
         if kept and same[i, kept].any():
             repeat[i] = True
         else:
