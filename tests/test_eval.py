@@ -53,7 +53,7 @@ DISTRACTOR = np.array([[45.0, 5, 60, 40]])
 LIFT = np.array([0.0, 0, 1.8])
 
 
-def write_input(path: Path) -> Path:
+def write_input(path: Path, lidar: bool = True) -> Path:
     static = [
         Transform("base_link", "lidar_top", 0, LIFT, np.array([0.0, 0, 0, 1]), True),
         Transform("base_link", "camera_front", 0, LIFT, OPTICAL, True),
@@ -64,7 +64,9 @@ def write_input(path: Path) -> Path:
         w.write_calibration("/camera/front/camera_info", calibration(), 0, 0)
         for i in range(FRAMES):
             t = 1_000 * MS + i * 100 * MS
-            w.write_scan(LidarScan("/lidar/top/points", "lidar_top", t, t, wall_points(seed=i)))
+            if lidar:
+                scan = LidarScan("/lidar/top/points", "lidar_top", t, t, wall_points(seed=i))
+                w.write_scan(scan)
             rgb = np.full((H, W, 3), 10, np.uint8)
             for x0, y0, x1, y1 in BLOBS:
                 rgb[y0:y1, x0:x1] = 255
@@ -229,6 +231,20 @@ def test_report_frames_show_boxes_above_depth(blob_log: Path, tmp_path: Path) ->
     # its first: track_lag), drawn over its detection
     assert tuple(first[25, 30]) == CYAN
     assert tuple(last[25, 30]) == CYAN
+
+
+def test_report_frames_of_a_camera_only_log_have_no_depth_panel(tmp_path: Path) -> None:
+    out = tmp_path / "out.mcap"
+    log = write_input(tmp_path / "in.mcap", lidar=False)
+    annotate_log(log, out, PipelineConfig(), detector=BlobDetector())
+    result = runner.invoke(app, ["eval", str(out), "--report", str(tmp_path / "r")])
+    assert result.exit_code == 0, result.output
+    frames = sorted((tmp_path / "r" / FRAMES_DIR).glob("*.png"))
+    assert frames
+    for path in frames:
+        image = rgb_at(path)
+        assert image.shape == (H, W, 3)  # the camera image alone, no black half under it
+        assert tuple(image[25, 22]) == YELLOW  # the missed person's truth box
 
 
 def test_report_plot_and_its_curve(blob_log: Path, tmp_path: Path) -> None:

@@ -79,20 +79,24 @@ def render_frames(
     path: Path, picks: Mapping[str, Sequence[int]], out: Path, config: FrameConfig | None = None
 ) -> list[Path]:
     """One PNG per picked (camera, stamp) under `out`; frames whose image is missing from
-    the log are skipped. Returns the paths written, cameras sorted, stamps in order."""
+    the log are skipped. A camera none of whose picked frames has a depth image (a
+    camera-only log) gets its images alone, without the depth panel. Returns the paths
+    written, cameras sorted, stamps in order."""
     config = config or FrameConfig()
     frames = _read(path, picks)
     written = []
     try:
         out.mkdir(parents=True, exist_ok=True)
         for camera in sorted(picks):
+            panel = any(f.depth is not None for f in frames[camera].values())
             for stamp in picks[camera]:
                 frame = frames[camera].get(stamp)
                 if frame is None or frame.rgb is None:
                     continue
                 target = out / f"{_slug(camera)}_{stamp}.png"
                 bgr = cv2.cvtColor(
-                    compose(frame.rgb, frame.depth, frame.boxes, config), cv2.COLOR_RGB2BGR
+                    compose(frame.rgb, frame.depth, frame.boxes, config, panel),
+                    cv2.COLOR_RGB2BGR,
                 )
                 if not cv2.imwrite(str(target), bgr):
                     raise OSError("cv2.imwrite failed")
@@ -105,10 +109,14 @@ def render_frames(
 
 
 def compose(
-    rgb: UInt8Array, depth: Float32Array | None, boxes: Mapping[str, Boxes], config: FrameConfig
+    rgb: UInt8Array,
+    depth: Float32Array | None,
+    boxes: Mapping[str, Boxes],
+    config: FrameConfig,
+    panel: bool = True,
 ) -> UInt8Array:
     """(2H, W, 3) RGB: the annotated camera image above the jet depth image (black where
-    the log has no depth image for the frame)."""
+    the log has no depth image for the frame); without `panel`, the (H, W, 3) image alone."""
     top = np.ascontiguousarray(rgb, dtype=np.uint8).copy()
     truth = boxes.get(TRUTH, Boxes.empty())
     mask = ignored(truth)
@@ -127,6 +135,8 @@ def compose(
             f"{track_id} {range_m:.1f} m" if np.isfinite(range_m) and range_m > 0 else f"{track_id}"
         )
         _label(top, label, box, config)
+    if not panel:
+        return top
     h, w = top.shape[:2]
     if depth is not None and depth.shape == (h, w):
         bottom = depth_to_jet(depth, config.depth_max_range_m, dilate_px=config.dilate_px)
