@@ -391,47 +391,36 @@ class _UpperBodyToo(BlobDetector):
         return out
 
 
-@pytest.mark.parametrize("repeat_overlap", [0.75, 1.01])
-def test_a_track_inside_a_better_one_at_its_range_is_not_written(
-    tmp_path: Path, repeat_overlap: float
+@pytest.mark.parametrize(
+    ("lidars", "tracker", "written"),
+    [
+        (("top",), TrackerConfig(), 1),
+        (("top",), TrackerConfig(repeat_overlap=1.01), 2),
+        ((), TrackerConfig(), 1),
+        ((), TrackerConfig(repeat_without_range=False), 2),
+    ],
+)
+def test_a_track_inside_a_better_one_is_not_written(
+    tmp_path: Path, lidars: tuple[str, ...], tracker: TrackerConfig, written: int
 ) -> None:
-    """Two camera boxes on one blob start two tracks; both at the wall's range: the weaker,
+    """Two camera boxes on one blob start two tracks. Both at the wall's range: the weaker,
     inside the other, is the same pedestrian and is written neither as a box nor as a cube
-    (1.01 turns that off: both are written)."""
-    src = write_log(tmp_path / "in.mcap", frames=4, blob=(20, 18, 30, 40))
+    (`repeat_overlap` 1.01 turns that off: both are written). Without a LiDAR no range tells
+    a pedestrian behind another from the upper-body box of the same one, and the weaker is
+    taken for a repeat too (`repeat_without_range`; off: both are written)."""
+    src = write_log(tmp_path / "in.mcap", frames=4, lidars=lidars, blob=(20, 18, 30, 40))
     out = tmp_path / "out.mcap"
-    config = PipelineConfig(tracker=TrackerConfig(repeat_overlap=repeat_overlap))
-    annotate_log(src, out, config, detector=_UpperBodyToo())
+    annotate_log(src, out, PipelineConfig(tracker=tracker), detector=_UpperBodyToo())
     tracks = [
         PedestrianBoxes.FromString(d).boxes
         for _, d in messages(out, "/camera/front/image/pedestrians/tracks")
     ]
-    scenes = [SceneUpdate.FromString(d) for _, d in messages(out, "/pedestrians/scene")]
-    written = 1 if repeat_overlap <= 1 else 2
     assert [len(t) for t in tracks] == [written] * 4
-    assert [len(s.entities) for s in scenes] == [written] * 4
+    assert all((t[0].range_m > 0) == bool(lidars) for t in tracks)
+    if lidars:
+        scenes = [SceneUpdate.FromString(d) for _, d in messages(out, "/pedestrians/scene")]
+        assert [len(s.entities) for s in scenes] == [written] * 4
     if written == 1:
-        assert all(t[0].y_max == pytest.approx(40, abs=0.5) for t in tracks)  # the whole blob
-
-
-@pytest.mark.parametrize("without_range", [True, False])
-def test_on_a_camera_only_log_a_track_inside_a_better_one_is_not_written(
-    tmp_path: Path, without_range: bool
-) -> None:
-    """No LiDAR, so no range tells a pedestrian behind another from the upper-body box of
-    the same one: the weaker box, inside the other, is taken for a repeat
-    (`TrackerConfig.repeat_without_range`; off: both are written)."""
-    src = write_log(tmp_path / "in.mcap", frames=4, lidars=(), blob=(20, 18, 30, 40))
-    out = tmp_path / "out.mcap"
-    config = PipelineConfig(tracker=TrackerConfig(repeat_without_range=without_range))
-    annotate_log(src, out, config, detector=_UpperBodyToo())
-    tracks = [
-        PedestrianBoxes.FromString(d).boxes
-        for _, d in messages(out, "/camera/front/image/pedestrians/tracks")
-    ]
-    assert [len(t) for t in tracks] == [1 if without_range else 2] * 4
-    assert all(t[0].range_m == 0 for t in tracks)  # camera only
-    if without_range:
         assert all(t[0].y_max == pytest.approx(40, abs=0.5) for t in tracks)  # the whole blob
 
 
