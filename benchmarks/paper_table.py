@@ -23,16 +23,21 @@ the detector loaded once:
 Matching, counts and LAMR are `mcaptools.eval` (IoU 0.5 of the boxes at Caltech's aspect
 ratio 0.41, the reasonable subset, Caltech LAMR over nine FPPI points in [1e-2, 1e0]). FPS =
 frames / wall seconds of `annotate_log`. The real frames are also scored where the LiDAR sees
-the pedestrian (issue 10's target for them): a truth box with fewer than `SEEN_RETURNS`
-LiDAR returns in it (pixels of the run's own `C/depth` image) within `SEEN_DEPTH_M` of its
-range is then ignored, as a too small one is. Progress goes to stderr, the tables (Markdown)
-to stdout.
+the pedestrian (issue 10's target for them): a truth box whose pedestrian has fewer than
+`SEEN_RETURNS` LiDAR points is then ignored, as a too small one is. The points are the labels'
+own count where they give one (nuScenes' `num_lidar_pts`, the points in the pedestrian's 3D
+box: `labelled_points`), else (KITTI) the returns in the truth box (pixels of the run's own
+`C/depth` image) within `SEEN_DEPTH_M` of its range; the rows "near its range" apply that
+second rule everywhere (it counts an occluder standing at the pedestrian's range: the
+nuScenes pedestrian behind a truck's tailgate, 0 points in his box). Progress goes to
+stderr, the tables (Markdown) to stdout.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import json
 import platform
 import subprocess
 import sys
@@ -77,6 +82,7 @@ DETECTIONS, TRACKS = "/pedestrians/detections", "/pedestrians/tracks"
 KALMAN_DETECTIONS = "Kalman fusion: its detections channel"
 REAL = "real (KITTI object + nuScenes)"
 REAL_SEEN = "real, where the LiDAR sees them"
+REAL_NEAR = "real, LiDAR returns near their range"
 SEEN_RETURNS = 5
 """Least LiDAR returns in a truth box for the LiDAR to see the pedestrian: the geometric
 branch's least cluster (`GeometricConfig.min_points`)."""
@@ -155,14 +161,21 @@ class Cell:
         )
 
 
-def score_channel(path: Path, suffix: str, seen_only: bool = False) -> Result:
+Labelled = dict[tuple[str, int], np.ndarray]
+"""The labels' LiDAR point count of each truth box, by (camera topic, stamp)."""
+
+
+def score_channel(
+    path: Path, suffix: str, seen_only: bool = False, labelled: Labelled | None = None
+) -> Result:
     """`suffix`'s boxes (detections or tracks) scored as detections against the truth, all
     cameras of the log together (`mcaptools.eval.report`'s matching and ignore rules); with
-    `seen_only`, the truth the LiDAR does not see ignored too (`lidar_seen`)."""
+    `seen_only`, the truth the LiDAR does not see ignored too (`lidar_seen`; the counts of
+    `labelled` where it has the frame)."""
     boxes = read_boxes(path, (TRUTH_SUFFIX, IGNORE_SUFFIX, suffix))
     found, distractors = boxes.channels[suffix], boxes.channels[IGNORE_SUFFIX]
     truths = boxes.channels[TRUTH_SUFFIX]
-    seen = lidar_seen(path, truths) if seen_only else None
+    seen = lidar_seen(path, truths, labelled or {}) if seen_only else None
     detections = EvalConfig(channel="detections")
     parts = []
     for cam, t in sorted(truths.items()):
@@ -177,9 +190,12 @@ def score_channel(path: Path, suffix: str, seen_only: bool = False) -> Result:
     return _overall(parts)
 
 
-def lidar_seen(path: Path, truth: dict[str, ByStamp]) -> dict[str, dict[int, np.ndarray]]:
-    """Per camera and stamp, which truth boxes hold `SEEN_RETURNS` returns of the log's
-    `C/depth` image within `SEEN_DEPTH_M` of their range."""
+def lidar_seen(
+    path: Path, truth: dict[str, ByStamp], labelled: Labelled
+) -> dict[str, dict[int, np.ndarray]]:
+    """Per camera and stamp, which truth boxes the LiDAR sees: `labelled`'s count of
+    their points is at least `SEEN_RETURNS` where it has the frame, else they hold that many
+    returns of the log's `C/depth` image within `SEEN_DEPTH_M` of their range."""
     from mcaptools.eval.frames import _read
 
     frames = _read(path, {cam: sorted(by) for cam, by in truth.items()})
@@ -187,6 +203,10 @@ def lidar_seen(path: Path, truth: dict[str, ByStamp]) -> dict[str, dict[int, np.
     for cam, by in truth.items():
         out[cam] = {}
         for stamp, boxes in by.items():
+            counts = labelled.get((cam, stamp))
+            if counts is not None and len(counts) == len(boxes):
+                out[cam][stamp] = counts >= SEEN_RETURNS
+                continue
             depth = frames[cam][stamp].depth
             seen = np.zeros(len(boxes), bool)
             for i, (box, range_m) in enumerate(zip(boxes.xyxy, boxes.range_m, strict=True)):
@@ -214,6 +234,39 @@ def simulated_logs(work: Path, seeds: int, frames: int) -> dict[str, list[Path]]
             write_simulated_log(path, config)
             log(f"simulated {path.name} ({time.perf_counter() - start:.1f} s)")
             out[lighting].append(path)
+    return out
+
+
+def labelled_points(src: Path) -> Labelled:
+    """nuScenes' `num_lidar_pts` of each pedestrian truth box `convert_nuscenes` writes from
+    the info file in `src`, in its order: each camera instance's 3D centre (camera frame)
+    taken into the LiDAR frame, the nearest labelled pedestrian's count."""
+    from mcaptools.convert.nuscenes import (
+        PEDESTRIAN_LABEL,
+        camera_topic,
+        find_info_file,
+        stamp_ns,
+    )
+
+    out: Labelled = {}
+    for sample in json.loads(find_info_file(src).read_text())["data_list"]:
+        people = [i for i in sample.get("instances", []) if i["bbox_label_3d"] == PEDESTRIAN_LABEL]
+        if not people:
+            continue
+        centres = np.array([i["bbox_3d"][:2] for i in people], np.float64)
+        for channel, image in sample["images"].items():
+            chosen = [
+                c
+                for c in sample.get("cam_instances", {}).get(channel, [])
+                if c.get("bbox_label") == PEDESTRIAN_LABEL
+            ]
+            cam_to_lidar = np.linalg.inv(np.asarray(image["lidar2cam"], np.float64))
+            counts = []
+            for c in chosen:
+                xy = (cam_to_lidar @ np.array([*c["bbox_3d"][:3], 1.0]))[:2]
+                nearest = int(np.argmin(np.linalg.norm(centres - xy, axis=1)))
+                counts.append(int(people[nearest]["num_lidar_pts"]))
+            out[(camera_topic(channel), stamp_ns(image["timestamp"]))] = np.asarray(counts)
     return out
 
 
@@ -249,24 +302,26 @@ def run_variant(
     detector: Detector,
     work: Path,
     base: PipelineConfig,
-    seen_only: bool = False,
-) -> tuple[Cell, Cell, Cell]:
-    """The variant's cell (its channel), the same runs' detections channel, and (with
-    `seen_only`, else empty) its channel where the LiDAR sees the pedestrians."""
-    cell, detections, seen = Cell([]), Cell([]), Cell([])
+    labelled: Labelled | None = None,
+) -> tuple[Cell, Cell, Cell, Cell]:
+    """The variant's cell (its channel), the same runs' detections channel and (with
+    `labelled`, else empty) its channel where the LiDAR sees the pedestrians, by the labels'
+    counts where they have them and by the returns near their range."""
+    cell, detections, seen, near = Cell([]), Cell([]), Cell([]), Cell([])
     for path in logs:
         out = work / f"{path.stem}.annotated.mcap"
         report = annotate_log(path, out, replace(base, fusion=variant.fusion), detector=detector)
-        for c in (cell, detections, seen):
+        for c in (cell, detections, seen, near):
             c.frames += report.frames
             c.seconds += report.wall_s
         cell.results.append(score_channel(out, variant.channel))
         detections.results.append(score_channel(out, DETECTIONS))
-        if seen_only:
-            seen.results.append(score_channel(out, variant.channel, seen_only=True))
+        if labelled is not None:
+            seen.results.append(score_channel(out, variant.channel, True, labelled))
+            near.results.append(score_channel(out, variant.channel, True))
         out.unlink()
     log(f"{variant.name}: {len(logs)} logs, {cell.frames} frames, {cell.seconds:.1f} s")
-    return cell, detections, seen
+    return cell, detections, seen, near
 
 
 def tracking_rows(
@@ -349,15 +404,18 @@ def main() -> None:
         datasets = simulated_logs(work, args.seeds, args.frames)
         datasets[REAL] = real_logs(work)
         cells: dict[tuple[str, str], Cell] = {}
-        seen_cells: dict[str, Cell] = {}
+        seen_cells: dict[str, tuple[Cell, Cell]] = {}
+        nuscenes = DATA / "nuscenes-demo"
+        labelled = labelled_points(nuscenes) if nuscenes.exists() else {}
         for data, logs in datasets.items():
             for v in chosen:
-                cell, found, seen = run_variant(logs, v, detector, work, base, data == REAL)
+                real = labelled if data == REAL else None
+                cell, found, seen, near = run_variant(logs, v, detector, work, base, real)
                 cells[(data, v.name)] = cell
                 if v.channel == TRACKS:
                     cells[(data, KALMAN_DETECTIONS)] = found
                 if data == REAL:
-                    seen_cells[v.name] = seen
+                    seen_cells[v.name] = (seen, near)
         track = [] if args.skip_mot else tracking_rows(mot_logs(work), detector, work, base)
     names = [v.name for v in chosen] + [KALMAN_DETECTIONS]
     print(
@@ -372,8 +430,10 @@ def main() -> None:
         for name in names:
             print(cells[(data, name)].row(data, name))
         if data == REAL:
-            for name, cell in seen_cells.items():
-                print(cell.row(REAL_SEEN, name))
+            for name, (seen, _) in seen_cells.items():
+                print(seen.row(REAL_SEEN, name))
+            for name, (_, near) in seen_cells.items():
+                print(near.row(REAL_NEAR, name))
     overall = {name: Cell([]) for name in names}
     for (_, name), cell in cells.items():
         overall[name].results.extend(cell.results)
