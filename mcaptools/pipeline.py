@@ -349,14 +349,11 @@ class _Run:
             self.channels.detections(w.frame, w.found, tracks)
 
     def without_repeats(self, tracks: Boxes, w: _Written) -> tuple[Boxes, _Written]:
-        """The frame's tracks less those repeating a better one (`same_pedestrian`), and
-        its places less theirs. Of two without a range, the one written in the camera's last
-        frame goes first: else the written one flips with their scores, an identity switch
-        each time (MOT17-04: 4); where the LiDAR gives ranges the better-scored goes first
-        (the one written before first: the paper table's night one true track box fewer)."""
+        """The frame's tracks less those repeating a better one (`same_pedestrian`, the
+        tracks written in the camera's last frame its `first`), and its places less theirs."""
         cfg = self.trackers[w.frame.topic].tracker.config
         before = self.written[w.frame.topic]
-        first = np.array([int(t) in before for t in tracks.track_id], bool) & (tracks.range_m <= 0)
+        first = np.array([int(t) in before for t in tracks.track_id], bool)
         repeat = same_pedestrian(
             tracks, cfg.repeat_overlap, cfg.repeat_range_gap_m, cfg.repeat_without_range, first
         )

@@ -252,11 +252,16 @@ def test_a_track_box_inside_a_better_one_at_its_range_is_a_repeat() -> None:
     better_upper = tracks.with_columns(score=[0.95, 0.9, 0.7])  # the better one stays
     assert same_pedestrian(better_upper, 0.75, 1.0).tolist() == [False, True, False]
     written_before = np.array([True, False, False])  # the upper body's track was written
-    assert same_pedestrian(tracks, 0.75, 1.0, first=written_before).tolist() == [
+    assert same_pedestrian(camera_only, 0.75, 1.0, True, written_before).tolist() == [
         False,
         True,
         False,
-    ]
+    ]  # without a range the one written before stays
+    assert same_pedestrian(tracks, 0.75, 1.0, True, written_before).tolist() == [
+        True,
+        False,
+        False,
+    ]  # with ranges the better-scored does
     assert not same_pedestrian(tracks, 1.01, 1.0).any()  # off
     for bad in ({"repeat_overlap": 0.0}, {"repeat_range_gap_m": -1.0}):
         with pytest.raises(UsageError, match="repeat_"):

@@ -151,10 +151,12 @@ class TrackerConfig:
     """Two boxes neither of which has a LiDAR range (camera-only logs; no return in either)
     are taken for one pedestrian when one lies in the other by `repeat_overlap`: nothing
     tells a pedestrian behind another from an upper-body box, and upper-body boxes are the
-    more common. Measured on MOT17-mini (BENCHMARKS.md "Repeats where no LiDAR tells"):
-    the bundled SSDLite's tracks MOTA 0.198 -> 0.267, false boxes 95 -> 68, true ones 238 ->
-    227 of 440 (pedestrians behind others), LAMR 80.5% -> 79.3%; the YOLOv8 of issue 10 MOTA
-    0.560 -> 0.577, LAMR 68.0% -> 59.6%. False: a box without a range is never a repeat."""
+    more common. Of two such, the one written in the frame before stays written
+    (`same_pedestrian`'s `first`). Measured on MOT17-mini (BENCHMARKS.md "Repeats where no
+    LiDAR tells"): the bundled SSDLite's tracks MOTA 0.198 -> 0.281, false boxes 95 -> 66,
+    true ones 238 -> 230 of 440 (pedestrians behind others), LAMR 80.5% -> 79.1%; the YOLOv8
+    of issue 10 MOTA 0.560 -> 0.584, LAMR 68.0% -> 59.4%. False: a box without a range is
+    never a repeat."""
     feet_from_lidar: bool = True
     """A track the LiDAR saw in the previous frame that only the camera sees now is reported
     with the camera's box taken down to the bottom the filter predicts (`pair_box`): where
@@ -220,13 +222,15 @@ def same_pedestrian(
     without_range: bool = False,
     first: BoolArray | None = None,
 ) -> BoolArray:
-    """Which of a frame's track boxes repeat a better one: one of the rows in `first` (the
-    tracks written in the previous frame, so that the written one of two does not flip
-    from frame to frame with their scores), else a better-scored one (ties: the earlier row
-    wins). Most of the box (the intersection over the smaller box's area at least
-    `min_overlap`) lies in it, and the LiDAR puts both at one range (both ranges known, at
-    most `max_range_gap_m` apart) or, with `without_range`, neither has a range. A box
-    with a range and one without are never repeats of each other."""
+    """Which of a frame's track boxes repeat a better one: most of the box (the
+    intersection over the smaller box's area at least `min_overlap`) lies in it, and the
+    LiDAR puts both at one range (both ranges known, at most `max_range_gap_m` apart) or,
+    with `without_range`, neither has a range (a box with a range and one without are never
+    repeats of each other). The better one is the better-scored (ties: the earlier row),
+    but among boxes without a range a row of `first` (the tracks written in the previous
+    frame) goes before the others: else the written one of two flips with their scores, an
+    identity switch each time (MOT17-04: 4). Ranged boxes keep the score order (the
+    previous frame's first cost the paper table's night one true track box)."""
     xyxy, rng = tracks.xyxy, tracks.range_m
     smaller = np.maximum(np.minimum.outer(areas(xyxy), areas(xyxy)), 1e-9)
     inside = intersections(xyxy, xyxy) >= min_overlap * smaller
@@ -237,7 +241,7 @@ def same_pedestrian(
     same = inside & near
     kept: list[int] = []
     repeat = np.zeros(len(tracks), bool)
-    preferred = np.zeros(len(tracks), bool) if first is None else np.asarray(first, bool)
+    preferred = ~known & (np.zeros(len(tracks), bool) if first is None else np.asarray(first))
     for i in np.lexsort((np.arange(len(tracks)), -tracks.score, ~preferred)):
         if kept and same[i, kept].any():
             repeat[i] = True
