@@ -5,6 +5,13 @@ columns = azimuth bins, value = range r) and, for fusion, a camera-sized depth i
 (z-depth in metres, nearest point wins, 0 where no point falls). Both stay float32 metres;
 `depth_to_grey` and `depth_to_jet` render them for viewing.
 
+Every cell, pixel and grey level is computed in float64 and rounded once (to an index, a
+float32 range or a uint8 level), so CPUs agree on them: their vector kernels (numpy's
+AVX-512 or AVX2 arctan2, OpenBLAS's, OpenCV's) differ by ~1e-16 in float64, which moves a
+point to the next cell only when it lies that close to a cell edge, and a value by at most
+one float32 step. In float32 they did not: on the day sample log an AVX-512 CPU put one
+point of 300k in the next column of the range image (float32 arctan2 differs by an ulp).
+
 Conventions
 -----------
 * Range images are in the LiDAR's own frame, z up. Azimuth theta = atan2(y, x); the
@@ -227,8 +234,9 @@ def range_image_cells(
     points: Float32Array, cfg: RangeImageConfig
 ) -> tuple[IntArray, IntArray, Float32Array]:
     """Row, column and range of each point kept by `cfg` (points dropped are left out)."""
-    p = np.asarray(points, dtype=np.float32).reshape(-1, 3)
-    # r = 0, and r = inf (a coordinate beyond 1.8e19 m squared in float32), are dropped below
+    # float64 throughout (the module docstring says why); r = 0 and r = inf (an infinite
+    # coordinate) are dropped below
+    p = np.asarray(points, dtype=np.float32).reshape(-1, 3).astype(np.float64)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         r = np.sqrt(np.einsum("ij,ij->i", p, p))
         phi = np.arcsin(np.clip(p[:, 2] / r, -1.0, 1.0))
@@ -240,7 +248,7 @@ def range_image_cells(
     theta = np.arctan2(p[keep, 1], p[keep, 0])
     start = math.pi + math.radians(cfg.center_azimuth_deg)  # azimuth of column 0's left edge
     col = ((start - theta) * (cfg.cols / _TWO_PI)).astype(np.int64) % cfg.cols
-    return row_f[keep].astype(np.int64), col, r[keep]
+    return row_f[keep].astype(np.int64), col, r[keep].astype(np.float32)
 
 
 def _nearest_wins(
@@ -369,11 +377,11 @@ def depth_to_grey(depth: Float32Array, max_range_m: float, *, dilate_px: int = 0
     if max_range_m <= 0:
         raise ValueError(f"depth_to_grey needs max_range_m > 0, got {max_range_m}")
     d = dilate_nearest(np.asarray(depth, dtype=np.float32), dilate_px)
-    valid = d > 0  # False for 0 and NaN
-    clamped = np.minimum(d, np.float32(max_range_m))  # also turns inf into max range
-    grey = np.asarray(cv2.convertScaleAbs(clamped, alpha=255.0 / max_range_m), dtype=np.uint8)
-    np.maximum(grey, valid.view(np.uint8), out=grey)
-    grey *= valid
+    grey = np.zeros(d.shape, dtype=np.uint8)
+    at = np.flatnonzero(d > 0)  # not 0 nor NaN
+    # float64, on the pixels with a point only (the module docstring says why)
+    clamped = np.minimum(d.ravel()[at].astype(np.float64), max_range_m)  # inf -> max range
+    grey.ravel()[at] = np.clip(np.rint(clamped * (255.0 / max_range_m)), 1, 255)
     return grey
 
 

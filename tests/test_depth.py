@@ -267,12 +267,17 @@ def test_range_image_drops_points_outside_its_span_and_keeps_the_rest(
 
 @PROPERTY
 @given(
-    depths=st.lists(st.floats(1.0, 100.0), min_size=2, max_size=8),
+    # from just beyond min_range_m (1 m): a point at 1 m is kept or not as its float32
+    # coordinates round
+    depths=st.lists(st.floats(1.001, 100.0), min_size=2, max_size=8),
     data=st.data(),
 )
 def test_range_image_nearest_point_wins_a_cell(depths: list[float], data: st.DataObject) -> None:
     cfg = RangeImageConfig.hdl32e()
-    azimuth, elevation = 0.7, math.radians(2.0)
+    # the middle of row 7 (2 deg was its top edge, where the float32 coordinates of points at
+    # other ranges round to either side of it)
+    span = cfg.elevation_max_deg - cfg.elevation_min_deg
+    azimuth, elevation = 0.7, math.radians(cfg.elevation_max_deg - 7.5 * span / cfg.rows)
     order = data.draw(st.permutations(depths))
     cloud = np.array([spherical(azimuth, elevation, r) for r in order], np.float32)
     image = range_image(cloud, cfg)

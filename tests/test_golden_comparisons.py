@@ -12,8 +12,11 @@ from typing import Any
 import numpy as np
 import pytest
 
+from mcaptools.depth import depth_to_jet
+from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.sim import SimConfig, SimFrame, simulate_frames, write_simulated_log
-from tests.support import golden
+from tests.conftest import SAMPLE_LOGS
+from tests.support import digest, golden
 from tests.support.digest import BoxTolerance, compare_box_rows
 from tests.support.logcontent import content_differences
 
@@ -138,3 +141,94 @@ def test_regenerating_writes_the_file_and_fails(
     golden.check_golden("x.json", {"a": [1, 2]}, golden.equal)
     with pytest.raises(pytest.fail.Exception, match=r"/a\[1\]: 3, golden 2"):
         golden.check_golden("x.json", {"a": [1, 3]}, golden.equal)
+
+
+# -- image moments (tests/support/digest.py) on the real day sample's depth-only output ---------
+
+DEPTH_TOPICS = ("/camera/front/image/depth", "/lidar/top/points/range_image")
+COLOUR_TOPIC = "/camera/front/image/depth_color"
+
+
+@pytest.fixture(scope="module")
+def day_images(tmp_path_factory: pytest.TempPathFactory) -> digest.LogImages:
+    out = tmp_path_factory.mktemp("day") / "out.mcap"
+    annotate_log(SAMPLE_LOGS / "day_foxglove.mcap", out, PipelineConfig(detector="none"))
+    return digest.read_images(out)
+
+
+def _altered(log: digest.LogImages, topic: str, alter: Callable[[np.ndarray], np.ndarray]) -> Any:
+    """The digest of `log` with every image of `topic` altered, the colour images made again
+    from the camera's altered depth as ped-annotate makes them."""
+    images = dict(log.images)
+    images[topic] = [(t, alter(a.copy())) for t, a in log.images[topic]]
+    if topic == DEPTH_TOPICS[0]:
+        images[COLOUR_TOPIC] = [(t, depth_to_jet(a, log.max_range_m)) for t, a in images[topic]]
+    return digest.moments_of(replace(log, images=images))
+
+
+def _steps(direction: float) -> Callable[[np.ndarray], np.ndarray]:
+    """Every depth one float32 step further (or nearer): the most another CPU's rounding does,
+    to every pixel at once and in the same direction."""
+    return lambda d: np.where(d > 0, np.nextafter(d, np.float32(direction)), d)
+
+
+def _worst_pixel(d: np.ndarray) -> tuple[int, int]:
+    """The farthest point of the image: it has the largest float32 step, and its block the
+    largest bound (the hardest place to see a real change)."""
+    flat = int(np.argmax(np.where(d > 0, d, 0)))
+    return divmod(flat, d.shape[1])
+
+
+def _lose_one_point(d: np.ndarray) -> np.ndarray:
+    d[_worst_pixel(d)] = 0
+    return d
+
+
+def _one_cm_farther(d: np.ndarray) -> np.ndarray:
+    d[_worst_pixel(d)] += np.float32(0.01)
+    return d
+
+
+IMAGE_ALTERATIONS: dict[str, tuple[Callable[[np.ndarray], np.ndarray], bool]] = {
+    "every depth one float32 step farther": (_steps(np.inf), True),
+    "every depth one float32 step nearer": (_steps(0.0), True),
+    "one point lost": (_lose_one_point, False),
+    "shifted by one pixel": (lambda d: np.roll(d, 1, axis=1), False),
+    "the farthest depth 1 cm farther": (_one_cm_farther, False),
+}
+
+
+@pytest.mark.parametrize("topic", DEPTH_TOPICS)
+@pytest.mark.parametrize("name", list(IMAGE_ALTERATIONS))
+def test_image_moments_pass_rounding_and_fail_real_changes(
+    day_images: digest.LogImages, topic: str, name: str
+) -> None:
+    alter, same = IMAGE_ALTERATIONS[name]
+    want = json.loads((golden.GOLDEN_DIR / "day_foxglove.json").read_text())
+    differences = digest.compare_image_moments(_altered(day_images, topic, alter), want)
+    assert (differences == []) == same, differences[:5]
+
+
+def test_a_colour_one_level_off_fails(day_images: digest.LogImages) -> None:
+    def one_level(rgb: np.ndarray) -> np.ndarray:
+        row, col = np.argwhere(rgb.any(axis=2))[0]
+        rgb[row, col, 2] = rgb[row, col, 2] + 1 if rgb[row, col, 2] < 255 else 254
+        return rgb
+
+    want = json.loads((golden.GOLDEN_DIR / "day_foxglove.json").read_text())
+    assert digest.compare_image_moments(_altered(day_images, COLOUR_TOPIC, one_level), want)
+
+
+def test_every_depth_bound_of_the_goldens_is_far_below_a_centimetre() -> None:
+    """What lets a 1 cm change show anywhere: each block's bound (its pixels' float32 steps)
+    is under a fifth of it in both sample goldens."""
+    for name in ("day_foxglove.json", "night_ros2.json"):
+        moments = json.loads((golden.GOLDEN_DIR / name).read_text())["images"]
+        bounds = [b[2] for t in DEPTH_TOPICS for row in moments[t] for b in row[3]]
+        assert max(bounds) < 2.0, (name, max(bounds))
+
+
+def test_a_depth_bound_is_one_float32_step_a_pixel() -> None:
+    d = np.array([1.0, 20.0, 70.0], dtype=np.float32)
+    steps_mm = [2**-23 * 1000, 2**-19 * 1000, 2**-17 * 1000]  # ulps of [1, 2), [16, 32), [64, 128)
+    assert digest.depth_bound_mm(d) == pytest.approx(sum(steps_mm), rel=1e-12)

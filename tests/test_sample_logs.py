@@ -18,7 +18,7 @@ from mcap.reader import make_reader
 from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.sim import SimConfig, write_simulated_log
 from tests.conftest import SAMPLE_LOGS
-from tests.support.digest import image_moments
+from tests.support.digest import compare_image_moments, image_moments
 from tests.support.golden import check_golden, equal
 from tests.support.logcontent import content_differences
 
@@ -77,9 +77,15 @@ def digest(path: Path) -> dict[str, Any]:
     return out
 
 
+def compare_digests(got: dict[str, Any], want: dict[str, Any]) -> list[str]:
+    """Image moments within their rounding bounds, the run record exactly."""
+    run = equal(got.get("ped-annotate"), want.get("ped-annotate"), "/ped-annotate")
+    return compare_image_moments(got, want) + run
+
+
 @pytest.mark.parametrize("name", sorted(SAMPLES))
 def test_annotated_sample_log_matches_golden(tmp_path: Path, name: str) -> None:
     out = tmp_path / "out.mcap"
     report = annotate_log(SAMPLE_LOGS / name, out, PipelineConfig(detector="none"))
     assert report.frames == SAMPLE_FRAMES and not report.partial
-    check_golden(f"{Path(name).stem}.json", digest(out), equal)
+    check_golden(f"{Path(name).stem}.json", digest(out), compare_digests)
