@@ -4,6 +4,7 @@ does and fails on a real change (tests/support/logcontent.py, digest.py, golden.
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -232,3 +233,30 @@ def test_a_depth_bound_is_one_float32_step_a_pixel() -> None:
     d = np.array([1.0, 20.0, 70.0], dtype=np.float32)
     steps_mm = [2**-23 * 1000, 2**-19 * 1000, 2**-17 * 1000]  # ulps of [1, 2), [16, 32), [64, 128)
     assert digest.depth_bound_mm(d) == pytest.approx(sum(steps_mm), rel=1e-12)
+
+
+def test_the_code_path_of_this_run_is_in_effect(request: pytest.FixtureRequest) -> None:
+    """`pytest --code-path` (tests/conftest.py) really changes the kernels: else a green pass
+    on another code path would prove nothing."""
+    import cv2
+    import onnxruntime as ort
+
+    from mcaptools.detect import runtime
+    from mcaptools.detect.ssdlite import ONNX_PATH
+
+    path = request.config.getoption("--code-path")
+    assert cv2.useOptimized() == (path != "cv2-plain")
+    session, _ = runtime.onnx_session(ONNX_PATH, "cpu", "the bundled detector")
+    level = session.get_session_options().graph_optimization_level
+    assert (level == ort.GraphOptimizationLevel.ORT_DISABLE_ALL) == (path == "ort-plain"), level
+
+
+def test_numpy_runs_without_the_dispatch_targets_this_pass_disabled() -> None:
+    """In `.ci/run`'s limited-dispatch passes NPY_DISABLE_CPU_FEATURES names what
+    tests.support.cpu_features chose; numpy must then run none of it (unset: no target off)."""
+    from tests.support.cpu_features import active_targets, disabled_targets
+
+    off = set(os.environ.get("NPY_DISABLE_CPU_FEATURES", "").split())
+    assert not off & set(active_targets())
+    assert set(disabled_targets("no-avx512")) <= set(disabled_targets("no-avx2"))
+    assert set(disabled_targets("no-avx2")) <= set(active_targets())

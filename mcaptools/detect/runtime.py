@@ -34,6 +34,11 @@ ENGINES = ("auto", "torch", "onnxruntime")
 boxes), torch on CUDA (onnxruntime has no measured CUDA path here)."""
 Engine = Literal["torch", "onnxruntime"]
 
+GRAPH_OPTIMIZATION_LEVEL = "ORT_ENABLE_ALL"
+"""The onnxruntime graph optimisations a session gets (a `GraphOptimizationLevel` name): all
+of them. The tests' `--code-path ort-basic` lowers it, to show the goldens hold on the
+unfused kernels another machine's onnxruntime may pick."""
+
 ONNX_ERRORS = (
     "Fail",
     "InvalidArgument",
@@ -175,7 +180,7 @@ def onnx_session(
     path: Path, device: str, what: str, hint: str = ""
 ) -> tuple[Any, tuple[type[Exception], ...]]:
     """An onnxruntime session on `path` with this project's options (threads as
-    `thread_count()`, no spinning, one inter-op thread, all graph optimisations), and the
+    `thread_count()`, no spinning, one inter-op thread, `GRAPH_OPTIMIZATION_LEVEL`), and the
     exception types it raises. A model it cannot load is a UsageError naming `what`, then
     `hint` (what to do)."""
     ort = import_onnxruntime(what)
@@ -184,7 +189,7 @@ def onnx_session(
     options.intra_op_num_threads = thread_count()
     options.inter_op_num_threads = 1
     options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    options.graph_optimization_level = getattr(ort.GraphOptimizationLevel, GRAPH_OPTIMIZATION_LEVEL)
     options.add_session_config_entry("session.intra_op.allow_spinning", "0")
     options.add_session_config_entry("session.inter_op.allow_spinning", "0")
     providers = onnx_providers(device, ort.get_available_providers(), what)
