@@ -60,13 +60,13 @@ class Measured:
     height_m: float
 
 
-def focal_lengths(path: Path) -> dict[str, float]:
-    """Per camera image topic, its focal length (px)."""
+def focal_lengths(path: Path) -> dict[str, tuple[float, float]]:
+    """Per camera image topic, its focal lengths (fx, fy) in pixels."""
     reader = LogReader(path)
     survey = reader.survey()
     sensors = select_sensors(survey, (), None, True)
     return {
-        camera: float(survey.calibrations[topic].P[0, 0])
+        camera: depth.focal_lengths(survey.calibrations[topic])
         for camera, topic in sensors.cameras.items()
         if topic is not None and topic in survey.calibrations
     }
@@ -93,7 +93,8 @@ def measure(name: str, path: Path, min_returns: int) -> list[Measured]:
                 returns = depth.depth_in_box(x_s, [x0, y0, x1, y1])
                 if returns.size < min_returns:
                     continue
-                per_m = focal[cam] / float(np.percentile(returns, SIZE_RANGE_PERCENTILE))
+                range_m = float(np.percentile(returns, SIZE_RANGE_PERCENTILE))
+                fx, fy = focal[cam]
                 iou = iou_matrix(b.xyxy[i : i + 1], people).max() if len(people) else 0.0
                 out.append(
                     Measured(
@@ -102,8 +103,8 @@ def measure(name: str, path: Path, min_returns: int) -> list[Measured]:
                         float(b.score[i]),
                         float(y1 - y0),
                         int(returns.size),
-                        float((x1 - x0) / per_m),
-                        float((y1 - y0) / per_m),
+                        float((x1 - x0) * range_m / fx),
+                        float((y1 - y0) * range_m / fy),
                     )
                 )
     return out

@@ -273,11 +273,25 @@ class ProjectedPoints:
         return len(self.index)
 
 
-def projection_matrix(lidar_to_camera: FloatArray, calib: CameraCalibration) -> FloatArray:
-    """(3, 4) P @ [R 0; 0 1] @ lidar_to_camera: homogeneous LiDAR points -> (u, v, w)."""
+def camera_projection(calib: CameraCalibration) -> FloatArray:
+    """(3, 4) P of `calib`, or [K | 0] where P is all zero (foxglove.CameraCalibration may
+    leave it empty)."""
     P = np.asarray(calib.P, dtype=np.float64).reshape(3, 4)
     if not P.any():
         P = np.hstack([np.asarray(calib.K, dtype=np.float64).reshape(3, 3), np.zeros((3, 1))])
+    return P
+
+
+def focal_lengths(calib: CameraCalibration) -> tuple[float, float]:
+    """(fx, fy) in pixels of the projection into the camera's image (`camera_projection`):
+    a length of L metres at z-depth d is L fx / d pixels across the image, L fy / d down it."""
+    P = camera_projection(calib)
+    return float(P[0, 0]), float(P[1, 1])
+
+
+def projection_matrix(lidar_to_camera: FloatArray, calib: CameraCalibration) -> FloatArray:
+    """(3, 4) P @ [R 0; 0 1] @ lidar_to_camera: homogeneous LiDAR points -> (u, v, w)."""
+    P = camera_projection(calib)
     rect = np.eye(4)
     rect[:3, :3] = np.asarray(calib.R, dtype=np.float64).reshape(3, 3)
     return P @ rect @ np.asarray(lidar_to_camera, dtype=np.float64).reshape(4, 4)

@@ -189,14 +189,14 @@ def detect_guided(
     config: FusionConfig,
     guided: GuidedConfig,
     x_s: Float32Array | None = None,
-    focal_px: float | None = None,
+    focal_px: tuple[float, float] | None = None,
 ) -> Judgement:
     """Guided detection of one frame from ONE detector call over the whole image, its tiles
     (those `GuidedConfig.tiles` keeps; `x_s` the frame's depth image) and a crop around each
     proposal tall enough for the camera, up to `GuidedConfig.max_crops` (`proposals`: the
     LiDAR's boxes in camera pixels, scored by shape). Camera boxes too wide for a pedestrian
-    at their range (`lidar_sized`; `focal_px` the camera's) neither count nor confirm; too tall
-    ones have their tops taken down."""
+    at their range (`lidar_sized`; `focal_px` the camera's (fx, fy)) neither count nor
+    confirm; too tall ones have their tops taken down."""
     h, w = rgb.shape[:2]
     tiles = tiles_to_see(config.tile.tiles_for(w, h), proposals, x_s, guided.tiles)
     crops = crops_for(proposals, rgb, guided)
@@ -221,26 +221,31 @@ nearer occluder only makes the box narrower, so a pedestrian is never measured t
 
 
 def lidar_sized(
-    boxes: Boxes, x_s: Float32Array | None, focal_px: float | None, config: FusionConfig
+    boxes: Boxes,
+    x_s: Float32Array | None,
+    focal_px: tuple[float, float] | None,
+    config: FusionConfig,
 ) -> Boxes:
     """The camera boxes no wider than `FusionConfig.max_width_m` at their range, as the depth
     image x_s measures it, and none taller than `max_height_m` (the top taken down; boxes
-    with fewer than `size_min_returns` returns are kept as they are)."""
+    with fewer than `size_min_returns` returns are kept as they are). `focal_px`: the
+    camera's (fx, fy) (`depth.focal_lengths`): widths are measured with fx, heights with fy."""
     if x_s is None or focal_px is None or len(boxes) == 0:
         return boxes
     if config.max_width_m <= 0 and config.max_height_m <= 0:
         return boxes
+    fx, fy = focal_px
     keep = np.ones(len(boxes), bool)
     xyxy = boxes.xyxy.copy()
     for i, (x0, y0, x1, y1) in enumerate(boxes.xyxy):
         returns = depth.depth_in_box(x_s, [x0, y0, x1, y1])
         if returns.size < config.size_min_returns:
             continue
-        px_per_m = focal_px / float(np.percentile(returns, SIZE_RANGE_PERCENTILE))
+        range_m = float(np.percentile(returns, SIZE_RANGE_PERCENTILE))
         if config.max_width_m > 0:
-            keep[i] = x1 - x0 <= config.max_width_m * px_per_m
+            keep[i] = x1 - x0 <= config.max_width_m * fx / range_m
         if config.max_height_m > 0:
-            xyxy[i, 1] = max(y0, y1 - config.max_height_m * px_per_m)
+            xyxy[i, 1] = max(y0, y1 - config.max_height_m * fy / range_m)
     return boxes.with_columns(xyxy=xyxy).take(keep)
 
 

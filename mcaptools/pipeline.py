@@ -417,7 +417,7 @@ class _Run:
         assert self.detector is not None
         fusion = self.fusion
         camera_only = fusion.fusion == "rgb" or x_s is None
-        focal_px = float(view.calibration.P[0, 0]) if view is not None else None
+        focal_px = depth.focal_lengths(view.calibration) if view is not None else None
         if not camera_only and fusion.depth_detector == "image" and x_s is not None:
             rgb, depth_boxes = detect_both(self.detector, frame.rgb, x_s, fusion)
         elif (
@@ -460,7 +460,8 @@ class _Run:
         score_of = {id(c): s for c, s in zip(clusters, scores, strict=True)}
         boxes = boxes.with_columns(score=[score_of[id(c)] for c in seen])
         calib = view.calibration
-        return widened(boxes, float(calib.P[0, 0]), calib.width, self.guided.min_width_m)
+        fx, _ = depth.focal_lengths(calib)
+        return widened(boxes, fx, calib.width, self.guided.min_width_m)
 
     def scored_clusters(self, scan: LidarScan, up: FloatArray) -> tuple[list[Cluster], list[float]]:
         """The scan's clusters and their shape scores, computed once per scan (every camera

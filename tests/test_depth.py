@@ -22,6 +22,7 @@ from mcaptools.depth import (
     depth_to_jet,
     detect_beams,
     dilate_nearest,
+    focal_lengths,
     median_depth_in_box,
     project_points,
     project_to_camera,
@@ -366,6 +367,26 @@ def test_dilation_spreads_points_nearest_first_and_only_within_the_radius() -> N
     assert not out[-1, -1] and not out[0, 0]  # no border artefacts
     assert dilate_nearest(d, 0) is d
     assert np.count_nonzero(depth_to_grey(d, 80.0, dilate_px=1)) == np.count_nonzero(out)
+
+
+K_700_500 = np.array([[700.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+
+
+@pytest.mark.parametrize(
+    ("P", "want"),
+    [
+        (np.hstack([K_700_500, np.zeros((3, 1))]), (700.0, 500.0)),
+        # a rectified P's own focal lengths, not K's (KITTI's P differs from its K)
+        (np.array([[720.0, 0, 320, -380], [0, 710.0, 240, 0], [0, 0, 1, 0]]), (720.0, 710.0)),
+        # P left empty (foxglove.CameraCalibration may): the projection is [K | 0], so K's
+        (np.zeros((3, 4)), (700.0, 500.0)),
+    ],
+    ids=["K|0", "P", "empty P"],
+)
+def test_focal_lengths_are_those_of_the_projection_fx_across_fy_down(
+    P: np.ndarray, want: tuple[float, float]
+) -> None:
+    assert focal_lengths(CameraCalibration("cam", 640, 480, K_700_500, P)) == want
 
 
 def test_depth_in_box_reads_the_pixels_whose_centres_lie_in_the_central_part() -> None:

@@ -66,6 +66,7 @@ def test_naive_fusion_unites_and_marks_agreement() -> None:
 
 
 FOCAL_PX = 700.0
+SQUARE = (FOCAL_PX, FOCAL_PX)
 
 
 def car_and_pedestrian() -> tuple[np.ndarray, np.ndarray]:
@@ -84,41 +85,68 @@ def car_and_pedestrian() -> tuple[np.ndarray, np.ndarray]:
 def test_a_camera_box_too_wide_for_a_person_at_its_range_is_dropped() -> None:
     _, x_s = car_and_pedestrian()
     boxes = Boxes.create([[0, 170, 400, 375], [600, 100, 640, 200]], [0.9, 0.9])
-    kept = lidar_sized(boxes, x_s, FOCAL_PX, FusionConfig())
+    kept = lidar_sized(boxes, x_s, SQUARE, FusionConfig())
     assert kept.xyxy.tolist() == [[600, 100, 640, 200]]
     # measured at the wall behind him, he would be 1.7 m wide
     assert FusionConfig().max_width_m < 40 * 30.0 / FOCAL_PX
     for off in (FusionConfig(max_width_m=0), FusionConfig(max_width_m=3.0)):
-        assert len(lidar_sized(boxes, x_s, FOCAL_PX, off)) == 2
-    assert len(lidar_sized(boxes, None, FOCAL_PX, FusionConfig())) == 2, "no LiDAR: kept"
+        assert len(lidar_sized(boxes, x_s, SQUARE, off)) == 2
+    assert len(lidar_sized(boxes, None, SQUARE, FusionConfig())) == 2, "no LiDAR: kept"
 
 
 def test_a_camera_box_too_tall_for_a_person_at_its_range_has_its_top_taken_down() -> None:
     _, x_s = car_and_pedestrian()
     # 100 px at 10 m is 1.43 m; 200 px (the box's top far over his head), 2.86 m
     boxes = Boxes.create([[600, 100, 640, 200], [600, 0, 640, 200]], [0.9, 0.8])
-    got = lidar_sized(boxes, x_s, FOCAL_PX, FusionConfig())
+    got = lidar_sized(boxes, x_s, SQUARE, FusionConfig())
     assert got.xyxy[0].tolist() == [600, 100, 640, 200]
     top = 200 - FusionConfig().max_height_m * FOCAL_PX / 10.0
     np.testing.assert_allclose(got.xyxy[1], [600, top, 640, 200])
     assert got.score.tolist() == [0.9, 0.8]
-    off = lidar_sized(boxes, x_s, FOCAL_PX, FusionConfig(max_height_m=0))
+    off = lidar_sized(boxes, x_s, SQUARE, FusionConfig(max_height_m=0))
     assert off.xyxy.tolist() == boxes.xyxy.tolist()
+
+
+FX, FY = 700.0, 500.0
+"""A camera whose pixels are not square: at 10 m a metre is 70 px across the image, 50 down."""
+
+
+@pytest.mark.parametrize(
+    ("box", "kept"),
+    [
+        # 90 px wide at 10 m: 1.29 m by fx, kept (by fy it would be 1.8 m)
+        ([600, 100, 690, 200], [600, 100, 690, 200]),
+        # 110 px wide: 1.57 m by fx, wider than max_width_m 1.5: dropped
+        ([600, 100, 710, 200], None),
+        # 150 px tall: 3 m by fy, its top taken down to max_height_m 2.4 m = 120 px above
+        # its bottom (by fx 2.4 m would be 168 px, and the box kept as it is)
+        ([600, 50, 640, 200], [600, 80, 640, 200]),
+        # 110 px tall: 2.2 m by fy, kept
+        ([600, 90, 640, 200], [600, 90, 640, 200]),
+    ],
+)
+def test_widths_are_measured_with_fx_and_heights_with_fy(
+    box: list[float], kept: list[float] | None
+) -> None:
+    x_s = np.zeros((375, 1242), np.float32)
+    x_s[0:375:4, 500:800:4] = 10.0  # a wall 10 m away behind every box
+    got = lidar_sized(Boxes.create([box], [0.9]), x_s, (FX, FY), FusionConfig())
+    assert got.xyxy.tolist() == ([] if kept is None else [kept])
 
 
 def test_a_camera_box_with_too_few_returns_is_not_measured() -> None:
     boxes = Boxes.create([[0, 170, 400, 375]], [0.9])
     sparse = np.zeros((375, 1242), np.float32)
     sparse[272, 100:300:25] = 4.0  # 8 returns in its central half
-    assert len(lidar_sized(boxes, sparse, FOCAL_PX, FusionConfig())) == 1
-    assert len(lidar_sized(boxes, sparse, FOCAL_PX, FusionConfig(size_min_returns=8))) == 0
+    assert len(lidar_sized(boxes, sparse, SQUARE, FusionConfig())) == 1
+    assert len(lidar_sized(boxes, sparse, SQUARE, FusionConfig(size_min_returns=8))) == 0
 
 
 def test_guided_detection_neither_keeps_nor_is_confirmed_by_a_box_too_wide() -> None:
     rgb, x_s = car_and_pedestrian()
     car_proposal = Boxes.create([[100, 175, 340, 375]], [0.95], range_m=[4.0])
     config, guided = FusionConfig(tile=TileConfig(tile_px=0)), GuidedConfig(tiles="all")
-    judged = detect_guided(BlobDetector(), rgb, car_proposal, config, guided, x_s, FOCAL_PX)
+    judged = detect_guided(BlobDetector(), rgb, car_proposal, config, guided, x_s, SQUARE)
     assert judged.rgb.xyxy.tolist() == [[600, 100, 640, 200]]
     assert len(judged.pairs) == 0
     unmeasured = detect_guided(BlobDetector(), rgb, car_proposal, config, guided, x_s)

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from mcaptools.errors import UsageError
-from mcaptools.track.camera import LidarEvidence, LidarOnlyConfig
+from mcaptools.track.camera import LidarEvidence, LidarOnlyConfig, box_height_m
 from mcaptools.track.position3d import VelocityConfig
+from mcaptools.types import CameraCalibration
 
 FRAME_NS = 100_000_000  # 10 Hz
 
@@ -50,6 +51,28 @@ def test_what_is_not_a_person_never_passes(heights: list[float], speed: float, w
 def test_a_height_out_of_range_resets_only_while_it_is_in_the_window() -> None:
     # one bad frame, then min_frames good ones: passes again
     assert feed([2.8, 1.7, 1.7, 1.7], 1.0) == [False, False, False, True]
+
+
+@pytest.mark.parametrize(
+    ("fx", "fy", "P_empty", "height_m"),
+    [
+        (500.0, 500.0, False, 1.7),
+        # non-square pixels: 85 rows at 10 m are 1.7 m by fy (0.85 m by fx)
+        (1000.0, 500.0, False, 1.7),
+        (500.0, 1000.0, False, 0.85),
+        # P left empty: the projection is [K | 0], and so is its fy
+        (1000.0, 500.0, True, 1.7),
+    ],
+)
+def test_a_box_is_as_tall_as_its_rows_times_its_range_over_fy(
+    fx: float, fy: float, P_empty: bool, height_m: float
+) -> None:
+    K = np.array([[fx, 0, 320], [0, fy, 240], [0, 0, 1]])
+    P = np.zeros((3, 4)) if P_empty else np.hstack([K, np.zeros((3, 1))])
+    box = np.array([300.0, 100.0, 340.0, 185.0])  # 85 rows
+    assert box_height_m(box, 10.0, CameraCalibration("cam", 640, 480, K, P)) == pytest.approx(
+        height_m
+    )
 
 
 def test_config_is_checked() -> None:

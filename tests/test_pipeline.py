@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -25,9 +26,11 @@ from mcaptools.io.sync import SyncConfig
 from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.schemas.mcaptools.pedestrian_boxes_pb2 import PedestrianBox, PedestrianBoxes
 from mcaptools.track.tracker import TrackerConfig
-from mcaptools.types import Boxes, UInt8Array
+from mcaptools.types import Boxes, CameraCalibration, UInt8Array
 from tests.support.doubles import BlobDetector
-from tests.support.logs import MS, WALL_M, H, W, write_log
+from tests.support.logs import MS, WALL_M, H, W, calibration, write_log
+
+TRACKS_TOPIC = "/camera/front/image/pedestrians/tracks"
 
 
 def messages(path: Path, topic: str) -> list[tuple[int, bytes]]:
@@ -451,6 +454,30 @@ def test_depth_boxes_come_back_in_camera_pixels_where_the_lidar_points_are(
             min(cols.max() + 1 + r, W),
             min(rows.max() + 1 + r, H),
         )
+
+
+def _without_p(frame_id: str) -> CameraCalibration:
+    """The tests' calibration with P left empty (foxglove.CameraCalibration allows it)."""
+    return replace(calibration(frame_id), P=np.zeros((3, 4)))
+
+
+@pytest.mark.parametrize("depth_detector", ["geometric", "guided"])
+def test_a_calibration_without_p_measures_the_cameras_boxes_with_k(
+    tmp_path: Path, depth_detector: str
+) -> None:
+    """Its projection is [K | 0], and so are the focal lengths the LiDAR measures the
+    camera's boxes with (`fuse.lidar_sized`): the blob's track is the one a full P gives."""
+    fusion = FusionConfig(depth_detector=depth_detector)  # type: ignore[arg-type]
+    tracks = {}
+    for name, calibrate in (("P", calibration), ("no P", _without_p)):
+        src = write_log(
+            tmp_path / f"{name}.mcap", frames=4, blob=(20, 18, 30, 40), calibrate=calibrate
+        )
+        out = tmp_path / f"{name}-out.mcap"
+        annotate_log(src, out, PipelineConfig(fusion=fusion), detector=BlobDetector())
+        tracks[name] = [PedestrianBoxes.FromString(d) for _, d in messages(out, TRACKS_TOPIC)]
+    assert [len(t.boxes) for t in tracks["P"]] == [1, 1, 1, 1]
+    assert tracks["no P"] == tracks["P"]
 
 
 def test_the_report_counts_what_the_channels_hold(tmp_path: Path) -> None:

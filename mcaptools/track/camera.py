@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mcaptools.depth import focal_lengths
 from mcaptools.errors import UsageError
 from mcaptools.fuse import FrameDetections
 from mcaptools.track.flow import BoxFlow, FlowConfig
@@ -68,6 +69,13 @@ class LidarOnlyConfig:
     def __post_init__(self) -> None:
         if self.min_frames < 1:
             raise UsageError(f"LidarOnlyConfig.min_frames must be >= 1, got {self.min_frames}")
+
+
+def box_height_m(box: FloatArray, range_m: float, calib: CameraCalibration) -> float:
+    """The height in metres at `range_m` of a box [x_min, y_min, x_max, y_max] in the image
+    of `calib`: its rows times the range over the focal length fy (down the image)."""
+    _, fy = focal_lengths(calib)
+    return float(box[3] - box[1]) * range_m / fy
 
 
 class LidarEvidence:
@@ -193,12 +201,11 @@ class CameraTracking:
         if ids:
             boxes = np.array([candidates[i] for i in ids])
             positions = box_positions(points, lidar_to_camera, calib, boxes, self.position)
-            fy = float(calib.P[1, 1])
             for track_id, box, position in zip(ids, boxes, positions, strict=True):
                 if position is None:
                     self.evidence.pop(track_id, None)  # not located: the run starts again
                     continue
-                height_m = float(box[3] - box[1]) * position.range_m / fy
+                height_m = box_height_m(box, position.range_m, calib)
                 where = world_from_lidar[:3, :3] @ position.centroid_lidar
                 where = where + world_from_lidar[:3, 3]
                 evidence = self.evidence.setdefault(

@@ -49,10 +49,12 @@ def write_log(
     chunk_size: int = 1 << 20,
     blob: tuple[int, int, int, int] | None = None,
     jpeg: Callable[[int, bytes], bytes] | None = None,
+    calibrate: Callable[[str], CameraCalibration] = calibration,
 ) -> Path:
     """A log at 10 Hz: camera frames `camera_offset_ns` after each scan; `blob` (x0, y0, x1,
     y1) draws a white rectangle in every image (what tests.support.doubles.BlobDetector finds).
-    `jpeg`: images written as JPEG, frame i's bytes as `jpeg(i, bytes)` makes them."""
+    `jpeg`: images written as JPEG, frame i's bytes as `jpeg(i, bytes)` makes them.
+    `calibrate(frame_id)`: each camera's calibration (default: `calibration`)."""
     with SensorLogWriter(path, encoding, use_summary=use_summary, chunk_size=chunk_size) as w:
         if with_transforms:
             tfs = [
@@ -72,7 +74,7 @@ def write_log(
             w.write_transforms("/tf_static", tfs, 0)
         for c in cameras:
             if with_calibration:
-                w.write_calibration(f"/camera/{c}/camera_info", calibration(f"camera_{c}"), 0, 0)
+                w.write_calibration(f"/camera/{c}/camera_info", calibrate(f"camera_{c}"), 0, 0)
         for i in range(frames):
             t = 1_000 * MS + i * 100 * MS
             for lidar in lidars:
