@@ -38,6 +38,7 @@ PIPELINE_TESTS = (
     "tests/test_cli.py",
     "tests/test_bad_input.py",
     "tests/test_yolo.py",
+    "tests/test_options.py",
 )
 """Test files whose tests run ped-annotate (annotate_log or the CLI) on a whole log."""
 
@@ -159,6 +160,34 @@ MUTATIONS = [
         "mcaptools/io/write.py",
         "        elif isinstance(item, RawAttachment):\n",
         "        elif isinstance(item, RawAttachment) and False:\n",
+    ),
+    Mutation(
+        "max-skew-option-ignored",
+        "options: ped-annotate --max-skew-ms is accepted but its default (50 ms) is used",
+        "mcaptools/cli/options.py",
+        "sync=SyncConfig(max_skew_ns=round(max_skew_ms * NS_PER_MS)),",
+        "sync=SyncConfig(max_skew_ns=round(50.0 * NS_PER_MS)),",
+    ),
+    Mutation(
+        "max-range-option-ignored",
+        "options: ped-annotate --max-range is accepted but its default (80 m) is used",
+        "mcaptools/cli/options.py",
+        "depth_max_range_m=max_range,",
+        "depth_max_range_m=80.0,",
+    ),
+    Mutation(
+        "track-lag-option-ignored",
+        "options: ped-annotate --track-lag is accepted but its default (2 frames) is used",
+        "mcaptools/cli/options.py",
+        "track_lag=track_lag,",
+        "track_lag=2,",
+    ),
+    Mutation(
+        "skew-ms-as-us",
+        "options: --max-skew-ms is converted to ns with x1e3 instead of x1e6",
+        "mcaptools/cli/options.py",
+        "sync=SyncConfig(max_skew_ns=round(max_skew_ms * NS_PER_MS)),",
+        "sync=SyncConfig(max_skew_ns=round(max_skew_ms * 1_000)),",
     ),
 ]
 
