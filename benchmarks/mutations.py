@@ -189,6 +189,20 @@ MUTATIONS = [
         "sync=SyncConfig(max_skew_ns=round(max_skew_ms * NS_PER_MS)),",
         "sync=SyncConfig(max_skew_ns=round(max_skew_ms * 1_000)),",
     ),
+    Mutation(
+        "tf-chain-order-swapped",
+        "transforms: the links of a chain (lidar -> mount -> base_link) compose parent first",
+        "mcaptools/io/sync.py",
+        "m = self._edge(frame, stamp_ns).matrix() @ m",
+        "m = m @ self._edge(frame, stamp_ns).matrix()",
+    ),
+    Mutation(
+        "tf-lookup-order-swapped",
+        "transforms: source -> common and common -> target compose in the wrong order",
+        "mcaptools/io/sync.py",
+        "return np.linalg.inv(target_to_common) @ source_to_common",
+        "return source_to_common @ np.linalg.inv(target_to_common)",
+    ),
 ]
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import math
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -22,13 +23,21 @@ from mcaptools.errors import InputError, UsageError
 from mcaptools.fuse import FusionConfig
 from mcaptools.info import inspect_log
 from mcaptools.io.decode import plain_image
+from mcaptools.io.sensorlog import SensorLogWriter
 from mcaptools.io.sync import SyncConfig
 from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.schemas.mcaptools.pedestrian_boxes_pb2 import PedestrianBox, PedestrianBoxes
 from mcaptools.track.tracker import TrackerConfig
-from mcaptools.types import Boxes, CameraCalibration, UInt8Array
+from mcaptools.types import (
+    Boxes,
+    CameraCalibration,
+    CameraFrame,
+    LidarScan,
+    Transform,
+    UInt8Array,
+)
 from tests.support.doubles import BlobDetector
-from tests.support.logs import MS, WALL_M, H, W, calibration, write_log
+from tests.support.logs import MS, OPTICAL, WALL_M, H, W, calibration, write_log
 
 TRACKS_TOPIC = "/camera/front/image/pedestrians/tracks"
 
@@ -207,6 +216,50 @@ def test_every_camera_against_the_same_lidar(tmp_path: Path) -> None:
         src, tmp_path / "one.mcap", PipelineConfig(detector="none", cameras=("/camera/left/image",))
     )
     assert list(only.cameras) == ["/camera/left/image"]
+
+
+def test_a_point_lands_on_its_pixel_through_a_lidar_mounted_on_a_mount(tmp_path: Path) -> None:
+    """The LiDAR -> camera transform composed along the tree, lidar -> mount -> base_link ->
+    camera, links that rotate about different axes and translate (so their order matters):
+    a LiDAR point lands on the pixel computed here by hand, at its z-depth."""
+    s = math.sqrt(0.5)
+    yaw_90 = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])  # mount -> base_link, about z
+    roll_90 = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # lidar -> mount, about x
+    optical = np.array([[0.0, 0, 1], [-1, 0, 0], [0, -1, 0]])  # camera -> base_link
+    mount_in_base, lidar_in_mount = np.array([1.0, 0, 1.5]), np.array([0.0, 0.1, 0.2])
+    camera_in_base = np.array([1.5, 0.0, 1.2])
+    point = np.array([0.5, -0.7, 9.1])  # in the LiDAR frame
+    in_base = yaw_90 @ (roll_90 @ point + lidar_in_mount) + mount_in_base
+    np.testing.assert_allclose(in_base, [10.0, 0.5, 1.0])  # 10 m ahead, 0.5 m left, 1 m up
+    in_camera = optical.T @ (in_base - camera_in_base)
+    np.testing.assert_allclose(in_camera, [-0.5, 0.2, 8.5])  # left of and below the camera
+    # non-square pixels too: u = 70 * -0.5 / 8.5 + 32 = 27.88, v = 50 * 0.2 / 8.5 + 24 = 25.18
+    K = np.array([[70.0, 0, 32], [0, 50.0, 24], [0, 0, 1]])
+    want_row, want_col = 25, 28
+    src = tmp_path / "in.mcap"
+    with SensorLogWriter(src, "foxglove") as w:
+        w.write_transforms(
+            "/tf_static",
+            [
+                Transform("base_link", "mount", 0, mount_in_base, np.array([0, 0, s, s]), True),
+                Transform("mount", "lidar", 0, lidar_in_mount, np.array([s, 0, 0, s]), True),
+                Transform("base_link", "camera", 0, camera_in_base, OPTICAL, True),
+            ],
+            0,
+        )
+        calib = CameraCalibration("camera", W, H, K, np.hstack([K, np.zeros((3, 1))]))
+        w.write_calibration("/camera/front/camera_info", calib, 0, 0)
+        t = 1_000 * MS
+        w.write_scan(LidarScan("/lidar/top/points", "lidar", t, t, point[None].astype(np.float32)))
+        rgb = np.zeros((H, W, 3), np.uint8)
+        w.write_image(CameraFrame("/camera/front/image", "camera", t + MS, t + MS, rgb))
+    out = tmp_path / "out.mcap"
+    annotate_log(src, out, PipelineConfig(detector="none"))
+    ((_, data),) = messages(out, "/camera/front/image/depth")
+    depth = np.frombuffer(RawImage.FromString(data).data, "<f4").reshape(H, W)
+    rows, cols = np.nonzero(depth)
+    assert (rows.tolist(), cols.tolist()) == ([want_row], [want_col])
+    assert depth[want_row, want_col] == pytest.approx(8.5, abs=1e-5)
 
 
 def test_unindexed_input_gives_the_same_output(tmp_path: Path) -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -120,6 +122,29 @@ def test_transform_chain_composes() -> None:
     # in base: (11, 1, 1.5); relative to the camera: 9.5 ahead, 1 left, 0 up
     np.testing.assert_allclose(p[:3], [-1.0, 0.0, 9.5], atol=1e-9)
     np.testing.assert_allclose(tree.lookup("lidar", "camera") @ lidar_to_cam, np.eye(4), atol=1e-12)
+
+
+def test_a_chain_of_two_links_composes_in_order() -> None:
+    """lidar -> mount (rolled 90 deg about x, 0.1 m left, 0.2 m up) -> base_link (mount yawed
+    90 deg about z, 1 m ahead, 1.5 m up) -> camera: links that do not commute, so each side
+    of the lookup must compose them child first. Values by hand (R_z(90) (x, y, z) =
+    (-y, x, z), R_x(90) (x, y, z) = (x, -z, y))."""
+    s = math.sqrt(0.5)
+    tree = TransformTree(
+        [
+            tf("base_link", "mount", (1.0, 0.0, 1.5), (0, 0, s, s)),
+            tf("mount", "lidar", (0.0, 0.1, 0.2), (s, 0, 0, s)),
+            tf("base_link", "camera", (1.5, 0.0, 1.2), (-0.5, 0.5, -0.5, 0.5)),
+        ]
+    )
+    point_in_lidar = np.array([0.5, -0.7, 9.1, 1.0])
+    # in mount: (0.5, -9.1, -0.7) + (0, 0.1, 0.2) = (0.5, -9.0, -0.5); in base_link:
+    # (9.0, 0.5, -0.5) + (1, 0, 1.5) = (10, 0.5, 1.0); from the camera (x right, y down,
+    # z forward): (-0.5, 0.2, 8.5)
+    np.testing.assert_allclose(tree.lookup("base_link", "lidar") @ point_in_lidar, [10, 0.5, 1, 1])
+    in_camera = tree.lookup("camera", "lidar") @ point_in_lidar
+    np.testing.assert_allclose(in_camera, [-0.5, 0.2, 8.5, 1.0], atol=1e-12)
+    np.testing.assert_allclose(tree.lookup("lidar", "camera") @ in_camera, point_in_lidar)
 
 
 def test_lookup_at_a_stamp_takes_the_nearest_odometry() -> None:
