@@ -203,6 +203,55 @@ MUTATIONS = [
         "return np.linalg.inv(target_to_common) @ source_to_common",
         "return source_to_common @ np.linalg.inv(target_to_common)",
     ),
+    Mutation(
+        "focal-fy-is-fx",
+        "focal lengths: fy is read from P[0, 0] (fx) where metres per pixel are computed",
+        "mcaptools/depth.py",
+        "return float(P[0, 0]), float(P[1, 1])",
+        "return float(P[0, 0]), float(P[0, 0])",
+    ),
+    Mutation(
+        "box-height-by-fx",
+        "fusion: a camera box's height at the LiDAR's range is measured with fx",
+        "mcaptools/fuse.py",
+        "xyxy[i, 1] = max(y0, y1 - config.max_height_m * fy / range_m)",
+        "xyxy[i, 1] = max(y0, y1 - config.max_height_m * fx / range_m)",
+    ),
+    Mutation(
+        "box-width-by-fy",
+        "fusion: a camera box's width at the LiDAR's range is measured with fy",
+        "mcaptools/fuse.py",
+        "keep[i] = x1 - x0 <= config.max_width_m * fx / range_m",
+        "keep[i] = x1 - x0 <= config.max_width_m * fy / range_m",
+    ),
+    Mutation(
+        "pipeline-focal-swapped",
+        "fusion: the pipeline hands lidar_sized (fy, fx) instead of (fx, fy)",
+        "mcaptools/pipeline.py",
+        "focal_px = depth.focal_lengths(view.calibration) if view is not None else None",
+        "focal_px = depth.focal_lengths(view.calibration)[::-1] if view is not None else None",
+    ),
+    Mutation(
+        "lidar-only-height-by-fx",
+        "LiDAR-only tracks: a box's height in metres is its rows times its range over fx",
+        "mcaptools/track/camera.py",
+        "    _, fy = focal_lengths(calib)\n",
+        "    fy, _ = focal_lengths(calib)\n",
+    ),
+    Mutation(
+        "widen-by-fy",
+        "guided: a proposal is widened to min_width_m by fy instead of fx",
+        "mcaptools/detect/guided.py",
+        "    fx, _ = focal_lengths(calib)\n",
+        "    _, fx = focal_lengths(calib)\n",
+    ),
+    Mutation(
+        "info-fx-fy-swapped",
+        "info: a calibration's fx and fy are printed swapped",
+        "mcaptools/info.py",
+        "fx, fy, cx, cy = calib.K[0, 0], calib.K[1, 1], calib.K[0, 2], calib.K[1, 2]",
+        "fx, fy, cx, cy = calib.K[1, 1], calib.K[0, 0], calib.K[0, 2], calib.K[1, 2]",
+    ),
 ]
 
 

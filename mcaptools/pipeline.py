@@ -459,9 +459,7 @@ class _Run:
             return boxes
         score_of = {id(c): s for c, s in zip(clusters, scores, strict=True)}
         boxes = boxes.with_columns(score=[score_of[id(c)] for c in seen])
-        calib = view.calibration
-        fx, _ = depth.focal_lengths(calib)
-        return widened(boxes, fx, calib.width, self.guided.min_width_m)
+        return widened(boxes, view.calibration, self.guided.min_width_m)
 
     def scored_clusters(self, scan: LidarScan, up: FloatArray) -> tuple[list[Cluster], list[float]]:
         """The scan's clusters and their shape scores, computed once per scan (every camera

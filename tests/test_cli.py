@@ -6,11 +6,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
 from mcaptools.cli import annotate_app, app
-from tests.support.logs import write_log
+from mcaptools.types import CameraCalibration
+from tests.support.logs import H, W, write_log
 
 runner = CliRunner(env={"COLUMNS": "200"})
 
@@ -101,6 +103,20 @@ def test_info_command(tmp_path: Path) -> None:
     result = runner.invoke(app, ["info", str(src)])
     assert result.exit_code == 0, result.output
     assert "5 paired" in result.output and "/tf_static" in result.output
+
+
+def test_info_gives_each_calibrations_focal_lengths_and_principal_point(tmp_path: Path) -> None:
+    def calibrate(frame_id: str) -> CameraCalibration:
+        K = np.array([[120.0, 0, 31.5], [0, 80.0, 23.5], [0, 0, 1]])
+        return CameraCalibration(frame_id, W, H, K, np.hstack([K, np.zeros((3, 1))]))
+
+    src = write_log(tmp_path / "in.mcap", calibrate=calibrate)
+    result = runner.invoke(app, ["info", str(src)])
+    assert result.exit_code == 0, result.output
+    assert (
+        "calibration /camera/front/camera_info: frame camera_front, 64x48, fx 120.0 fy 80.0 "
+        "cx 31.5 cy 23.5" in result.output
+    )
 
 
 def test_console_scripts_run() -> None:

@@ -381,7 +381,7 @@ K_700_500 = np.array([[700.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
         # P left empty (foxglove.CameraCalibration may): the projection is [K | 0], so K's
         (np.zeros((3, 4)), (700.0, 500.0)),
     ],
-    ids=["K|0", "P", "empty P"],
+    ids=["K|0", "P", "no-P"],
 )
 def test_focal_lengths_are_those_of_the_projection_fx_across_fy_down(
     P: np.ndarray, want: tuple[float, float]

@@ -34,7 +34,7 @@ from mcaptools.errors import UsageError
 from mcaptools.eval.truth import read_boxes
 from mcaptools.fuse import FusionConfig
 from mcaptools.pipeline import PipelineConfig, annotate_log
-from mcaptools.types import Boxes, BoxSource
+from mcaptools.types import Boxes, BoxSource, CameraCalibration
 
 from .conftest import shared_data
 from .test_geometric import CONFIG, Block, Ground, Post, person, scan
@@ -357,15 +357,18 @@ def test_the_mode_is_an_option_of_the_command_line() -> None:
 
 
 def test_a_narrow_proposal_is_widened_to_a_person_s_width_at_its_range() -> None:
-    # f = 500 px: 0.6 m at 10 m is 30 px; at 5 m, 60 px (cut at the image's right edge)
+    # fx = 500 px (fy = 250: the width is across the image): 0.6 m at 10 m is 30 px; at
+    # 5 m, 60 px (cut at the image's right edge)
+    K = np.array([[500.0, 0, 320], [0, 250.0, 240], [0, 0, 1]])
+    calib = CameraCalibration("cam", 640, 480, K, np.hstack([K, np.zeros((3, 1))]))
     boxes = Boxes.create(
         [[100, 50, 110, 150], [200, 50, 260, 150], [620, 50, 630, 150]], range_m=[10, 10, 5]
     )
-    out = widened(boxes, 500.0, 640, 0.6)
+    out = widened(boxes, calib, 0.6)
     np.testing.assert_allclose(
         out.xyxy, [[90, 50, 120, 150], [200, 50, 260, 150], [595, 50, 640, 150]]
     )
-    assert widened(boxes, 500.0, 640, 0.0) is boxes
+    assert widened(boxes, calib, 0.0) is boxes
 
 
 # --- which tiles the camera sees --------------------------------------------------------------

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import math
-from collections.abc import Sequence
-from dataclasses import replace
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -37,7 +36,7 @@ from mcaptools.types import (
     UInt8Array,
 )
 from tests.support.doubles import BlobDetector
-from tests.support.logs import MS, OPTICAL, WALL_M, H, W, calibration, write_log
+from tests.support.logs import MS, OPTICAL, WALL_M, H, W, write_log
 
 TRACKS_TOPIC = "/camera/front/image/pedestrians/tracks"
 
@@ -509,28 +508,39 @@ def test_depth_boxes_come_back_in_camera_pixels_where_the_lidar_points_are(
         )
 
 
-def _without_p(frame_id: str) -> CameraCalibration:
-    """The tests' calibration with P left empty (foxglove.CameraCalibration allows it)."""
-    return replace(calibration(frame_id), P=np.zeros((3, 4)))
+def _non_square(with_p: bool) -> Callable[[str], CameraCalibration]:
+    """The tests' camera with pixels twice as tall as wide (fx 100, fy 50), its P given or
+    left empty (foxglove.CameraCalibration allows it: the projection is then [K | 0])."""
+
+    def calibrate(frame_id: str) -> CameraCalibration:
+        K = np.array([[100.0, 0, W / 2], [0, 50.0, H / 2], [0, 0, 1]])
+        P = np.hstack([K, np.zeros((3, 1))]) if with_p else np.zeros((3, 4))
+        return CameraCalibration(frame_id, W, H, K, P)
+
+    return calibrate
 
 
 @pytest.mark.parametrize("depth_detector", ["geometric", "guided"])
-def test_a_calibration_without_p_measures_the_cameras_boxes_with_k(
-    tmp_path: Path, depth_detector: str
+@pytest.mark.parametrize("with_p", [True, False], ids=["P", "no-P"])
+def test_the_lidar_measures_the_cameras_boxes_with_fx_across_and_fy_down(
+    tmp_path: Path, depth_detector: str, with_p: bool
 ) -> None:
-    """Its projection is [K | 0], and so are the focal lengths the LiDAR measures the
-    camera's boxes with (`fuse.lidar_sized`): the blob's track is the one a full P gives."""
+    """The blob before the wall 10 m away is 10 px wide, 1 m by fx (a pedestrian's width;
+    2 m by fy), and 22 px tall, 4.4 m by fy: its track's top is taken down to
+    `FusionConfig.max_height_m` 2.4 m (12 px) above its bottom. With P left empty the
+    focal lengths are K's, as the projection's are."""
     fusion = FusionConfig(depth_detector=depth_detector)  # type: ignore[arg-type]
-    tracks = {}
-    for name, calibrate in (("P", calibration), ("no P", _without_p)):
-        src = write_log(
-            tmp_path / f"{name}.mcap", frames=4, blob=(20, 18, 30, 40), calibrate=calibrate
+    src = write_log(
+        tmp_path / "in.mcap", frames=4, blob=(20, 18, 30, 40), calibrate=_non_square(with_p)
+    )
+    out = tmp_path / "out.mcap"
+    annotate_log(src, out, PipelineConfig(fusion=fusion), detector=BlobDetector())
+    tracks = [PedestrianBoxes.FromString(d).boxes for _, d in messages(out, TRACKS_TOPIC)]
+    assert [len(t) for t in tracks] == [1, 1, 1, 1]
+    for (box,) in tracks:
+        assert (box.x_min, box.y_min, box.x_max, box.y_max) == pytest.approx(
+            (20, 40 - 2.4 * 50 / WALL_M, 30, 40), abs=0.5
         )
-        out = tmp_path / f"{name}-out.mcap"
-        annotate_log(src, out, PipelineConfig(fusion=fusion), detector=BlobDetector())
-        tracks[name] = [PedestrianBoxes.FromString(d) for _, d in messages(out, TRACKS_TOPIC)]
-    assert [len(t.boxes) for t in tracks["P"]] == [1, 1, 1, 1]
-    assert tracks["no P"] == tracks["P"]
 
 
 def test_the_report_counts_what_the_channels_hold(tmp_path: Path) -> None:

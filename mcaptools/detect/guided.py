@@ -48,11 +48,19 @@ import numpy as np
 import numpy.typing as npt
 
 from mcaptools.boxes import either_right, iou_matrix, nms, pair_box
+from mcaptools.depth import focal_lengths
 from mcaptools.detect.calibration import ScoreCalibration
 from mcaptools.detect.geometric import Cluster, GeometricConfig, horizontal_basis, membership
 from mcaptools.detect.tiling import Tile
 from mcaptools.errors import UsageError
-from mcaptools.types import Boxes, BoxSource, Float32Array, FloatArray, UInt8Array
+from mcaptools.types import (
+    Boxes,
+    BoxSource,
+    CameraCalibration,
+    Float32Array,
+    FloatArray,
+    UInt8Array,
+)
 
 Contrast = Literal["none", "clahe", "stretch"]
 TileChoice = Literal["auto", "all", "seen", "proposed"]
@@ -232,16 +240,17 @@ def _width(along: FloatArray) -> float:
     return float(high - low)
 
 
-def widened(boxes: Boxes, focal_px: float, width: int, min_width_m: float) -> Boxes:
-    """Boxes at least `min_width_m` wide at their `range_m` (a camera of focal length
-    `focal_px`, `width` pixels wide), widened about their centres and cut to the image."""
+def widened(boxes: Boxes, calib: CameraCalibration, min_width_m: float) -> Boxes:
+    """Boxes in the image of `calib` at least `min_width_m` wide at their `range_m` (across
+    the image: by the focal length fx), widened about their centres and cut to the image."""
     if len(boxes) == 0 or min_width_m <= 0:
         return boxes
+    fx, _ = focal_lengths(calib)
     xyxy = boxes.xyxy.copy()
-    want = np.where(boxes.range_m > 0, min_width_m * focal_px / np.maximum(boxes.range_m, 1e-6), 0)
+    want = np.where(boxes.range_m > 0, min_width_m * fx / np.maximum(boxes.range_m, 1e-6), 0)
     grow = np.maximum(want - (xyxy[:, 2] - xyxy[:, 0]), 0.0) / 2.0
     xyxy[:, 0] = np.maximum(xyxy[:, 0] - grow, 0.0)
-    xyxy[:, 2] = np.minimum(xyxy[:, 2] + grow, float(width))
+    xyxy[:, 2] = np.minimum(xyxy[:, 2] + grow, float(calib.width))
     return boxes.with_columns(xyxy=xyxy)
 
 
