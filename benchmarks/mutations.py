@@ -252,6 +252,34 @@ MUTATIONS = [
         "fx, fy, cx, cy = calib.K[0, 0], calib.K[1, 1], calib.K[0, 2], calib.K[1, 2]",
         "fx, fy, cx, cy = calib.K[1, 1], calib.K[0, 0], calib.K[0, 2], calib.K[1, 2]",
     ),
+    Mutation(
+        "cluster-points-gate-strict",
+        "geometric: a cluster needs more than min_points points (not at least)",
+        "mcaptools/detect/geometric.py",
+        "    if len(members) < cfg.min_points:\n",
+        "    if len(members) <= cfg.min_points:\n",
+    ),
+    Mutation(
+        "candidate-points-gate-strict",
+        "geometric: a component needs more than min_points points to be a candidate",
+        "mcaptools/detect/geometric.py",
+        "& (n >= cfg.min_points)",
+        "& (n > cfg.min_points)",
+    ),
+    Mutation(
+        "image-points-gate-strict",
+        "geometric: a cluster needs more than min_points_in_image points in the image",
+        "mcaptools/detect/geometric.py",
+        "if np.count_nonzero(body) < cfg.min_points_in_image:",
+        "if np.count_nonzero(body) <= cfg.min_points_in_image:",
+    ),
+    Mutation(
+        "kalman-q-cross-term",
+        "Kalman: the process noise's position-rate term is q dt^2 instead of q dt^2 / 2",
+        "mcaptools/track/kalman.py",
+        "out[idx, idx + BOX_DIM] = out[idx + BOX_DIM, idx] = q * dt_s**2 / 2",
+        "out[idx, idx + BOX_DIM] = out[idx + BOX_DIM, idx] = q * dt_s**2",
+    ),
 ]
 
 

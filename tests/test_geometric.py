@@ -260,6 +260,29 @@ def test_the_cluster_holds_the_person_s_3d_facts() -> None:
     assert (np.hypot(on[:, 0] - 12.0, on[:, 1] + 2.0) < walker.radius + 0.05).all()
 
 
+@pytest.mark.parametrize(
+    ("gate", "more", "found"),
+    [
+        ("min_points", 0, True),
+        ("min_points", 1, False),
+        ("min_points_in_image", 0, True),
+        ("min_points_in_image", 1, False),
+    ],
+)
+def test_a_cluster_with_exactly_a_gates_points_passes_it_one_more_does_not(
+    gate: str, more: int, found: bool
+) -> None:
+    """The point gates are "at least": a person whose cluster holds n points (all of them
+    in the image) is a cluster, and a box, with the gate at n, and neither with it at n + 1."""
+    walker = person(10.0, 1.5)
+    points = scan(Ground(), walker)
+    (cluster,) = geometric_clusters(points, config=CONFIG)
+    n = len(cluster.index)
+    assert n > max(CONFIG.min_points, CONFIG.min_points_in_image)
+    boxes, _ = detect(points, replace(CONFIG, **{gate: n + more}))
+    assert len(boxes) == (1 if found else 0)
+
+
 def test_the_scan_density_is_measured_when_not_given() -> None:
     walker = person(9.0, 0.0)
     points = scan(Ground(), walker, Block((-30, 20, -2), (30, 21, 6)))  # a building behind

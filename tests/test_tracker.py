@@ -574,6 +574,22 @@ def test_process_noise_grows_with_dt() -> None:
     assert traces[0] == 0 and traces == sorted(traces) and len(set(traces)) == 4
 
 
+@pytest.mark.parametrize(("dt", "height_px"), [(0.1, 100.0), (0.5, 40.0), (1.0, 1.0)])
+def test_process_noise_is_white_noise_acceleration_per_axis(dt: float, height_px: float) -> None:
+    """Q(dt) for the state [cx, cy, w, h, vcx, vcy, vw, vh]: per axis a (position, rate)
+    block q [[dt^3/3, dt^2/2], [dt^2/2, dt]], q = (walk * h)^2 (centre_walk_h for cx, cy,
+    size_walk_h for w, h), and no term between axes."""
+    cfg = KalmanConfig(centre_walk_h=0.8, size_walk_h=0.3)
+    q = (np.array([0.8, 0.8, 0.3, 0.3]) * height_px) ** 2
+    want = np.zeros((8, 8))
+    for axis in range(4):
+        position, rate = axis, axis + 4
+        want[position, position] = q[axis] * dt**3 / 3
+        want[position, rate] = want[rate, position] = q[axis] * dt**2 / 2
+        want[rate, rate] = q[axis] * dt
+    np.testing.assert_allclose(process_noise(dt, height_px, cfg), want, rtol=1e-12, atol=0)
+
+
 def test_flow_updates_the_velocity_not_the_size() -> None:
     f = BoxFilterFactory().new(np.array(box(100, 100)))
     f.predict(1 / FPS)
