@@ -57,15 +57,17 @@ MUTATIONS = [
         "rounds-swapped",
         "association: the low-score (ByteTrack) round runs before the high-score one",
         "mcaptools/track/tracker.py",
-        """        unmatched = self._associate(self._tracks, strong, BoxSource.RGB, cfg.min_iou)
+        """        free_strong = self._associate(self._tracks, strong, BoxSource.RGB, cfg.min_iou)
+        free_weak = np.arange(len(weak), dtype=np.int64)
         if cfg.low_score_min_iou < 1.0:
             rest = [t for t in self._tracks if not t.seen_by]
-            self._associate(rest, weak, BoxSource.RGB, cfg.low_score_min_iou)
+            free_weak = self._associate(rest, weak, BoxSource.RGB, cfg.low_score_min_iou)
 """,
-        """        if cfg.low_score_min_iou < 1.0:
-            self._associate(self._tracks, weak, BoxSource.RGB, cfg.low_score_min_iou)
+        """        free_weak = np.arange(len(weak), dtype=np.int64)
+        if cfg.low_score_min_iou < 1.0:
+            free_weak = self._associate(self._tracks, weak, BoxSource.RGB, cfg.low_score_min_iou)
         rest = [t for t in self._tracks if not t.seen_by]
-        unmatched = self._associate(rest, strong, BoxSource.RGB, cfg.min_iou)
+        free_strong = self._associate(rest, strong, BoxSource.RGB, cfg.min_iou)
 """,
     ),
     Mutation(
@@ -84,10 +86,10 @@ MUTATIONS = [
     ),
     Mutation(
         "birth-any-score",
-        "association: every unmatched high-score box starts a track (birth_score ignored)",
+        "association: every unmatched camera box starts a track (birth_score ignored)",
         "mcaptools/track/tracker.py",
-        "born = unmatched[strong.score[unmatched] >= cfg.birth_score]",
-        "born = unmatched",
+        "            if score < cfg.birth_score:\n",
+        "            if False:\n",
     ),
     Mutation(
         "flow-ignored",
