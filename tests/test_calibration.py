@@ -151,6 +151,20 @@ def test_mcaptools_calibrate_fits_the_real_detector_on_a_simulated_log(tmp_path:
     assert log.read_bytes() == before
 
 
+def test_mcaptools_calibrate_fits_at_the_min_score_and_tiles_asked_for(tmp_path: Path) -> None:
+    log = SAMPLES / "day_foxglove.mcap"
+    fits = {}
+    for name, args in (("default", []), ("asked", ["--min-score", "0.5", "--tile", "400"])):
+        out = tmp_path / f"{name}.calibration.json"
+        result = CliRunner().invoke(app, ["calibrate", str(log), "--out", str(out), *args])
+        assert result.exit_code == 0, result.output
+        fits[name] = ScoreCalibration.load(out)
+    assert fits["default"].fitted_on.endswith("; min_score 0.3, tile 0")
+    assert fits["asked"].fitted_on.endswith("; min_score 0.5, tile 400")
+    # each knot of the fit is a mean of raw scores the detector kept
+    assert min(fits["asked"].raw) >= 0.5 > min(fits["default"].raw)
+
+
 def test_calibrate_lidar_fits_the_depth_boxes_of_guided_detection(tmp_path: Path) -> None:
     from mcaptools.calibrate import calibrate_lidar
     from mcaptools.detect.geometric import GeometricConfig

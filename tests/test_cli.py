@@ -2,15 +2,21 @@
 
 from __future__ import annotations
 
+import inspect
+import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 from typer.testing import CliRunner
 
 from mcaptools.cli import annotate_app, app
+from mcaptools.cli.tools import simulate
+from mcaptools.sim import SimConfig
 from mcaptools.types import CameraCalibration
 from tests.support.logs import H, W, write_log
 
@@ -117,6 +123,62 @@ def test_info_gives_each_calibrations_focal_lengths_and_principal_point(tmp_path
         "calibration /camera/front/camera_info: frame camera_front, 64x48, fx 120.0 fy 80.0 "
         "cx 31.5 cy 23.5" in result.output
     )
+
+
+@pytest.mark.parametrize(("max_skew_ms", "paired"), [("2.9", 0), ("3.1", 5), (None, 5)])
+def test_info_pairs_the_frames_within_max_skew_ms(
+    tmp_path: Path, max_skew_ms: str | None, paired: int
+) -> None:
+    """The test log's frames are 3 ms after their scans (the default limit is 50 ms)."""
+    src = write_log(tmp_path / "in.mcap")
+    args = [] if max_skew_ms is None else ["--max-skew-ms", max_skew_ms]
+    result = runner.invoke(app, ["info", str(src), *args])
+    assert result.exit_code == 0, result.output
+    assert f"5 frames, {paired} paired, {5 - paired} unpaired" in result.output
+
+
+SIMULATE: dict[str, tuple[list[str], Any]] = {
+    # option: (on the command line, not its default; the value the log's record must hold)
+    "seed": (["--seed", "7"], 7),
+    "frames": (["--frames", "2"], 2),
+    "lighting": (["--lighting", "night"], "night"),
+    "encoding": (["--encoding", "ros2"], "ros2"),
+    "pedestrians": (["--pedestrians", "2"], 2),
+    "width": (["--width", "96"], 96),
+    "height": (["--height", "40"], 40),
+    "hfov_deg": (["--hfov-deg", "60"], 60.0),
+    "jpeg_quality": (["--jpeg-quality", "50"], 50),
+}
+SIMULATE_OPTIONS = [n for n in inspect.signature(simulate).parameters if n != "output_path"]
+
+
+@pytest.fixture(scope="module")
+def simulated(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A log of mcaptools simulate given every option at once."""
+    out = tmp_path_factory.mktemp("simulate") / "sim.mcap"
+    args = [arg for name in SIMULATE_OPTIONS if name in SIMULATE for arg in SIMULATE[name][0]]
+    result = runner.invoke(app, ["simulate", str(out), *args])
+    assert result.exit_code == 0, result.output
+    return out
+
+
+@pytest.mark.parametrize("name", SIMULATE_OPTIONS)
+def test_every_simulate_option_reaches_the_logs_record(name: str, simulated: Path) -> None:
+    if name not in SIMULATE:
+        pytest.fail(f"simulate's option {name!r} has no value in SIMULATE to test it with")
+    _, value = SIMULATE[name]
+    assert getattr(SimConfig(), name) != value
+    with simulated.open("rb") as f:
+        meta = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+    assert json.loads(meta["mcaptools.simulate"]["config"])[name] == value
+
+
+def test_a_simulated_camera_has_the_size_and_field_of_view_asked_for(simulated: Path) -> None:
+    """96 px across 60 degrees: fx = fy = 48 / tan(30 deg) = 83.1 px, in 2 frames."""
+    result = runner.invoke(app, ["info", str(simulated)])
+    assert result.exit_code == 0, result.output
+    assert "96x40, fx 83.1 fy 83.1 cx 47.5 cy 19.5" in result.output
+    assert "2 frames, 2 paired" in result.output
 
 
 def test_console_scripts_run() -> None:

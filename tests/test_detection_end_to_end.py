@@ -5,13 +5,19 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
+import cv2
+import numpy as np
 from typer.testing import CliRunner
 
 from mcaptools.cli import app
+from mcaptools.detect.loader import calibration_for
 from mcaptools.eval.matching import match_frame
+from mcaptools.io.read import LogReader, RawMessage
 from mcaptools.pipeline import PipelineConfig, annotate_log
-from tests.conftest import shared_data
+from mcaptools.types import CameraFrame
+from tests.conftest import SAMPLE_LOGS, shared_data
 from tests.support.digest import boxes_messages
 
 runner = CliRunner(env={"COLUMNS": "200"})
@@ -29,6 +35,38 @@ def test_detect_command_prints_json_boxes_for_photos() -> None:
     for box in found[str(bus)]:
         x0, y0, x1, y1 = box["box"]
         assert 0 <= x0 < x1 <= 810 and 0 <= y0 < y1 <= 1080 and box["score"] >= 0.3
+
+
+def detect_json(image: Path, *args: str) -> list[dict[str, Any]]:
+    result = runner.invoke(app, ["detect", str(image), "--json", *args])
+    assert result.exit_code == 0, result.output
+    boxes: list[dict[str, Any]] = json.loads(result.output)[str(image)]
+    return sorted(boxes, key=lambda b: b["box"])
+
+
+def test_detect_keeps_the_boxes_at_min_score_and_calibrates_their_scores(tmp_path: Path) -> None:
+    """The day sample's last frame, where the bundled detector finds five boxes (raw scores
+    0.32-0.93): --min-score 0.5 keeps those at or above it, and the scores printed without
+    --score-calibration none are the raw ones through the bundled calibration."""
+    reader = LogReader(SAMPLE_LOGS / "day_foxglove.mcap")
+    reader.survey()
+    frames = [reader.decode(m) for m in reader.stream() if isinstance(m, RawMessage)]
+    last = [f for f in frames if isinstance(f, CameraFrame)][-1]
+    image = tmp_path / "frame.png"
+    cv2.imwrite(str(image), cv2.cvtColor(last.rgb, cv2.COLOR_RGB2BGR))
+    raw = detect_json(image, "--score-calibration", "none")
+    want = [b for b in raw if b["score"] >= 0.5]
+    assert 0 < len(want) < len(raw)
+    assert detect_json(image, "--score-calibration", "none", "--min-score", "0.5") == want
+    calibrated = detect_json(image)
+    assert [b["box"] for b in calibrated] == [b["box"] for b in raw]
+    bundled = calibration_for("ssdlite", "auto")
+    assert bundled is not None
+    np.testing.assert_allclose(
+        [b["score"] for b in calibrated],
+        bundled.apply(np.array([b["score"] for b in raw])),
+        atol=2e-4,  # both printed to 4 decimals
+    )
 
 
 def test_detect_command_refuses_a_missing_image(tmp_path: Path) -> None:

@@ -164,6 +164,33 @@ def test_tracks_against_truth_without_ids_fail_in_one_line(tmp_path: Path) -> No
     assert result.output.count("\n") == 1 and f"camera {CAM}" in result.output, result.output
 
 
+@pytest.mark.parametrize(
+    ("args", "tp_fp_fn"),
+    [
+        # a pram's truth box (40 x 100) and a detection on the body (16 x 100): one pedestrian
+        # once both are 0.41 of their height wide (the default), a miss and a false box as given
+        ([], (1, 0, 0)),
+        (["--aspect-ratio", "0"], (0, 1, 1)),
+        # the truth on another channel, a box on the body itself: found, boxes as given
+        (["--truth-topic", "/pedestrians/labels", "--aspect-ratio", "0"], (1, 0, 0)),
+    ],
+)
+def test_the_truth_channel_and_the_aspect_ratio_are_options(
+    tmp_path: Path, args: list[str], tp_fp_fn: tuple[int, int, int]
+) -> None:
+    log = tmp_path / "in.mcap"
+    with SensorLogWriter(log, "foxglove") as w:
+        for channel, xyxy in (
+            ("truth", [0, 0, 40, 100]),
+            ("labels", [12, 0, 28, 100]),
+            ("detections", [12, 0, 28, 100]),
+        ):
+            boxes = Boxes.create([xyxy], [0.9], track_id=[1])
+            w.write_truth(BoxesMessage(f"{CAM}/pedestrians/{channel}", "camera_front", 1, 1, boxes))
+    o = run_json(str(log), *args)["overall"]
+    assert (o["TP"], o["FP"], o["FN"]) == tp_fp_fn
+
+
 def test_day_sample_log_figures_match_direct_counts(tmp_path: Path) -> None:
     out = tmp_path / "day.mcap"
     annotate_log(SAMPLE_LOGS / "day_foxglove.mcap", out, PipelineConfig())

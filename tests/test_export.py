@@ -227,6 +227,14 @@ def test_several_cameras_give_one_mot_file_each(tmp_path: Path) -> None:
     }
     for path in summary.paths:
         assert {int(r[0]) for r in read_mot(path)} == {1, 2, 3}, "frames from 1 per camera"
-    summary = export_log(out, "coco", "detections", cameras=("/camera/left/image",))
-    doc = json.loads(summary.paths[0].read_text())
+    coco = tmp_path / "left.json"
+    result = runner.invoke(
+        app,
+        [
+            *("export", str(out), "--format", "coco", "--channel", "detections"),
+            *("--camera", "/camera/left/image", "--output", str(coco)),
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    doc = json.loads(coco.read_text())
     assert {im["camera"] for im in doc["images"]} == {"/camera/left/image"}

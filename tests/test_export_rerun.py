@@ -10,7 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from typer.testing import CliRunner
 
+from mcaptools.cli import app
 from mcaptools.errors import UsageError
 from mcaptools.export_rerun import camera_entity, export_rerun, track_labels
 from mcaptools.pipeline import PipelineConfig, annotate_log
@@ -65,6 +67,23 @@ def test_a_three_camera_log_has_every_kind_of_row(three_cameras: Path, tmp_path:
     assert got[("/lidar/points", "Points3D")] == 6
     assert got[("/lidar/pedestrians", "Boxes3D")] > 0
     assert summary.counts["Boxes2D"] == 2 * 6 * len(CAMERAS)
+
+
+def test_the_command_exports_the_cameras_asked_for(three_cameras: Path, tmp_path: Path) -> None:
+    rrd = tmp_path / "left.rrd"
+    result = CliRunner().invoke(
+        app,
+        [
+            *("export", str(three_cameras), "--format", "rerun"),
+            *("--camera", "/camera/left/image", "--output", str(rrd)),
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    assert "1 camera(s) (/camera/left/image)" in result.output
+    cameras = {entity for entity, _ in rows(rrd) if "/cameras/" in entity}
+    assert cameras and {e.split("/cameras/")[1].split("/")[0] for e in cameras} == {
+        "camera_left_image"
+    }
 
 
 def test_one_timeline_the_logs_own_log_time(three_cameras: Path, tmp_path: Path) -> None:
