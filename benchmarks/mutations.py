@@ -39,6 +39,7 @@ PIPELINE_TESTS = (
     "tests/test_bad_input.py",
     "tests/test_yolo.py",
     "tests/test_options.py",
+    "tests/test_ros2_output.py",
 )
 """Test files whose tests run ped-annotate (annotate_log or the CLI) on a whole log."""
 
@@ -283,6 +284,15 @@ MUTATIONS = [
         "out[idx, idx + BOX_DIM] = out[idx + BOX_DIM, idx] = q * dt_s**2",
     ),
     Mutation(
+        "range-rows-cols-swapped",
+        "range image: --range-rows sets the columns and --range-cols the rows",
+        "mcaptools/pipeline.py",
+        "rows=self.config.range_rows or fitted.rows,\n"
+        "            cols=self.config.range_cols or fitted.cols,",
+        "rows=self.config.range_cols or fitted.rows,\n"
+        "            cols=self.config.range_rows or fitted.cols,",
+    ),
+    Mutation(
         "info-max-skew-ignored",
         "options: mcaptools info --max-skew-ms is accepted but 50 ms is used",
         "mcaptools/cli/tools.py",
@@ -358,6 +368,20 @@ MUTATIONS = [
         "mcaptools/cli/tools.py",
         "fusion=FusionConfig(tile=tile_config(tile)),",
         'fusion=FusionConfig(tile=tile_config("auto")),',
+    ),
+    Mutation(
+        "marker-lifetime-in-ms",
+        "ROS 2 scene: a marker's lifetime is split into sec/nanosec by 1e6 instead of 1e9",
+        "mcaptools/io/encode/ros2.py",
+        "sec, nanosec = divmod(lifetime_ns, NS_PER_S)",
+        "sec, nanosec = divmod(lifetime_ns, 1_000_000)",
+    ),
+    Mutation(
+        "steady-step-in-radians",
+        "range image: the 2 degree step of a sweep is compared as 2 radians",
+        "mcaptools/depth.py",
+        "steps < math.radians(STEADY_STEP_DEG)",
+        "steps < STEADY_STEP_DEG",
     ),
 ]
 

@@ -16,6 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mcaptools.depth import (
+    STEADY_STEP_DEG,
     RangeImageConfig,
     depth_in_box,
     depth_to_grey,
@@ -310,6 +311,14 @@ def test_beams_are_read_from_the_scan_order_and_each_gets_its_row(order: str, be
     assert (cfg.rows, cfg.cols) == (beams, 2048)
     rows = np.nonzero(range_image(cloud, cfg))[0]
     assert np.unique(rows).tolist() == list(range(beams))  # one beam, one row, none left out
+
+
+@pytest.mark.parametrize(("share", "beams"), [(0.9, 16), (1.1, None)])
+def test_a_sweep_is_points_less_than_the_steady_step_apart(share: float, beams: int | None) -> None:
+    """Consecutive points of a beam 0.9 x STEADY_STEP_DEG (degrees) apart are a sweep, and
+    the scan's beams are its turns; 1.1 x apart, its order is not read (beams unknown)."""
+    cloud = synthetic_scan(16, round(360 / (share * STEADY_STEP_DEG)) + 1, "rows")
+    assert detect_beams(cloud) == beams
 
 
 def test_beams_unknown_for_an_unordered_cloud() -> None:

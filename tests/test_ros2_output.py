@@ -223,6 +223,33 @@ def test_both_encodings_carry_the_same_cubes(night: dict[str, Path]) -> None:
         np.testing.assert_allclose(a[2], b[2], rtol=0, atol=1e-6)  # MarkerArray: float64 too
 
 
+def test_both_encodings_give_the_cubes_the_same_lifetime(night: dict[str, Path]) -> None:
+    """A cube and its label vanish SCENE_LIFETIME_NS (0.3 s) after their frame unless
+    renewed: in a MarkerArray builtin_interfaces/Duration (sec, nanosec), in a SceneUpdate
+    google.protobuf.Duration (seconds, nanos)."""
+    from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+
+    from mcaptools.annotations import SCENE_LIFETIME_NS
+
+    want = divmod(SCENE_LIFETIME_NS, 1_000_000_000)
+    assert want == (0, 300_000_000)
+    with AnyReader([night["auto"]], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
+        scene = [c for c in r.connections if c.msgtype == MARKER_ARRAY]
+        markers = [
+            m
+            for connection, _, raw in r.messages(connections=scene)
+            for m in r.deserialize(raw, connection.msgtype).markers
+        ]
+    assert markers and {(m.lifetime.sec, m.lifetime.nanosec) for m in markers} == {want}
+    with night["protobuf"].open("rb") as f:
+        entities = [
+            e
+            for _, _, message in make_reader(f).iter_messages(topics=["/pedestrians/scene"])
+            for e in SceneUpdate.FromString(message.data).entities
+        ]
+    assert entities and {(e.lifetime.seconds, e.lifetime.nanos) for e in entities} == {want}
+
+
 def test_pymcap_cli_doctor_finds_no_error(night: dict[str, Path]) -> None:
     """pymcap-cli's doctor (not a dependency: run where it is installed, on PATH or in
     MCAPTOOLS_PYMCAP_CLI) reports no error on outputs of both encodings, the ROS 2 sidecar
