@@ -38,6 +38,8 @@ PIPELINE_TESTS = (
     "tests/test_cli.py",
     "tests/test_bad_input.py",
     "tests/test_yolo.py",
+    "tests/test_options.py",
+    "tests/test_ros2_output.py",
 )
 """Test files whose tests run ped-annotate (annotate_log or the CLI) on a whole log."""
 
@@ -56,15 +58,17 @@ MUTATIONS = [
         "rounds-swapped",
         "association: the low-score (ByteTrack) round runs before the high-score one",
         "mcaptools/track/tracker.py",
-        """        unmatched = self._associate(self._tracks, strong, BoxSource.RGB, cfg.min_iou)
+        """        free_strong = self._associate(self._tracks, strong, BoxSource.RGB, cfg.min_iou)
+        free_weak = np.arange(len(weak), dtype=np.int64)
         if cfg.low_score_min_iou < 1.0:
             rest = [t for t in self._tracks if not t.seen_by]
-            self._associate(rest, weak, BoxSource.RGB, cfg.low_score_min_iou)
+            free_weak = self._associate(rest, weak, BoxSource.RGB, cfg.low_score_min_iou)
 """,
-        """        if cfg.low_score_min_iou < 1.0:
-            self._associate(self._tracks, weak, BoxSource.RGB, cfg.low_score_min_iou)
+        """        free_weak = np.arange(len(weak), dtype=np.int64)
+        if cfg.low_score_min_iou < 1.0:
+            free_weak = self._associate(self._tracks, weak, BoxSource.RGB, cfg.low_score_min_iou)
         rest = [t for t in self._tracks if not t.seen_by]
-        unmatched = self._associate(rest, strong, BoxSource.RGB, cfg.min_iou)
+        free_strong = self._associate(rest, strong, BoxSource.RGB, cfg.min_iou)
 """,
     ),
     Mutation(
@@ -83,10 +87,10 @@ MUTATIONS = [
     ),
     Mutation(
         "birth-any-score",
-        "association: every unmatched high-score box starts a track (birth_score ignored)",
+        "association: every unmatched camera box starts a track (birth_score ignored)",
         "mcaptools/track/tracker.py",
-        "born = unmatched[strong.score[unmatched] >= cfg.birth_score]",
-        "born = unmatched",
+        "            if score < cfg.birth_score:\n",
+        "            if False:\n",
     ),
     Mutation(
         "flow-ignored",
@@ -159,6 +163,225 @@ MUTATIONS = [
         "mcaptools/io/write.py",
         "        elif isinstance(item, RawAttachment):\n",
         "        elif isinstance(item, RawAttachment) and False:\n",
+    ),
+    Mutation(
+        "max-skew-option-ignored",
+        "options: ped-annotate --max-skew-ms is accepted but its default (50 ms) is used",
+        "mcaptools/cli/options.py",
+        "sync=SyncConfig(max_skew_ns=round(max_skew_ms * NS_PER_MS)),",
+        "sync=SyncConfig(max_skew_ns=round(50.0 * NS_PER_MS)),",
+    ),
+    Mutation(
+        "max-range-option-ignored",
+        "options: ped-annotate --max-range is accepted but its default (80 m) is used",
+        "mcaptools/cli/options.py",
+        "depth_max_range_m=max_range,",
+        "depth_max_range_m=80.0,",
+    ),
+    Mutation(
+        "track-lag-option-ignored",
+        "options: ped-annotate --track-lag is accepted but its default (2 frames) is used",
+        "mcaptools/cli/options.py",
+        "track_lag=track_lag,",
+        "track_lag=2,",
+    ),
+    Mutation(
+        "skew-ms-as-us",
+        "options: --max-skew-ms is converted to ns with x1e3 instead of x1e6",
+        "mcaptools/cli/options.py",
+        "sync=SyncConfig(max_skew_ns=round(max_skew_ms * NS_PER_MS)),",
+        "sync=SyncConfig(max_skew_ns=round(max_skew_ms * 1_000)),",
+    ),
+    Mutation(
+        "tf-chain-order-swapped",
+        "transforms: the links of a chain (lidar -> mount -> base_link) compose parent first",
+        "mcaptools/io/sync.py",
+        "m = self._edge(frame, stamp_ns).matrix() @ m",
+        "m = m @ self._edge(frame, stamp_ns).matrix()",
+    ),
+    Mutation(
+        "tf-lookup-order-swapped",
+        "transforms: source -> common and common -> target compose in the wrong order",
+        "mcaptools/io/sync.py",
+        "return np.linalg.inv(target_to_common) @ source_to_common",
+        "return source_to_common @ np.linalg.inv(target_to_common)",
+    ),
+    Mutation(
+        "focal-fy-is-fx",
+        "focal lengths: fy is read from P[0, 0] (fx) where metres per pixel are computed",
+        "mcaptools/depth.py",
+        "return float(P[0, 0]), float(P[1, 1])",
+        "return float(P[0, 0]), float(P[0, 0])",
+    ),
+    Mutation(
+        "box-height-by-fx",
+        "fusion: a camera box's height at the LiDAR's range is measured with fx",
+        "mcaptools/fuse.py",
+        "xyxy[i, 1] = max(y0, y1 - config.max_height_m * fy / range_m)",
+        "xyxy[i, 1] = max(y0, y1 - config.max_height_m * fx / range_m)",
+    ),
+    Mutation(
+        "box-width-by-fy",
+        "fusion: a camera box's width at the LiDAR's range is measured with fy",
+        "mcaptools/fuse.py",
+        "keep[i] = x1 - x0 <= config.max_width_m * fx / range_m",
+        "keep[i] = x1 - x0 <= config.max_width_m * fy / range_m",
+    ),
+    Mutation(
+        "pipeline-focal-swapped",
+        "fusion: the pipeline hands lidar_sized (fy, fx) instead of (fx, fy)",
+        "mcaptools/pipeline.py",
+        "focal_px = depth.focal_lengths(view.calibration) if view is not None else None",
+        "focal_px = depth.focal_lengths(view.calibration)[::-1] if view is not None else None",
+    ),
+    Mutation(
+        "lidar-only-height-by-fx",
+        "LiDAR-only tracks: a box's height in metres is its rows times its range over fx",
+        "mcaptools/track/camera.py",
+        "    _, fy = focal_lengths(calib)\n",
+        "    fy, _ = focal_lengths(calib)\n",
+    ),
+    Mutation(
+        "widen-by-fy",
+        "guided: a proposal is widened to min_width_m by fy instead of fx",
+        "mcaptools/detect/guided.py",
+        "    fx, _ = focal_lengths(calib)\n",
+        "    _, fx = focal_lengths(calib)\n",
+    ),
+    Mutation(
+        "info-fx-fy-swapped",
+        "info: a calibration's fx and fy are printed swapped",
+        "mcaptools/info.py",
+        "fx, fy, cx, cy = calib.K[0, 0], calib.K[1, 1], calib.K[0, 2], calib.K[1, 2]",
+        "fx, fy, cx, cy = calib.K[1, 1], calib.K[0, 0], calib.K[0, 2], calib.K[1, 2]",
+    ),
+    Mutation(
+        "cluster-points-gate-strict",
+        "geometric: a cluster needs more than min_points points (not at least)",
+        "mcaptools/detect/geometric.py",
+        "    if len(members) < cfg.min_points:\n",
+        "    if len(members) <= cfg.min_points:\n",
+    ),
+    Mutation(
+        "candidate-points-gate-strict",
+        "geometric: a component needs more than min_points points to be a candidate",
+        "mcaptools/detect/geometric.py",
+        "& (n >= cfg.min_points)",
+        "& (n > cfg.min_points)",
+    ),
+    Mutation(
+        "image-points-gate-strict",
+        "geometric: a cluster needs more than min_points_in_image points in the image",
+        "mcaptools/detect/geometric.py",
+        "if np.count_nonzero(body) < cfg.min_points_in_image:",
+        "if np.count_nonzero(body) <= cfg.min_points_in_image:",
+    ),
+    Mutation(
+        "kalman-q-cross-term",
+        "Kalman: the process noise's position-rate term is q dt^2 instead of q dt^2 / 2",
+        "mcaptools/track/kalman.py",
+        "out[idx, idx + BOX_DIM] = out[idx + BOX_DIM, idx] = q * dt_s**2 / 2",
+        "out[idx, idx + BOX_DIM] = out[idx + BOX_DIM, idx] = q * dt_s**2",
+    ),
+    Mutation(
+        "range-rows-cols-swapped",
+        "range image: --range-rows sets the columns and --range-cols the rows",
+        "mcaptools/pipeline.py",
+        "rows=self.config.range_rows or fitted.rows,\n"
+        "            cols=self.config.range_cols or fitted.cols,",
+        "rows=self.config.range_cols or fitted.rows,\n"
+        "            cols=self.config.range_rows or fitted.cols,",
+    ),
+    Mutation(
+        "info-max-skew-ignored",
+        "options: mcaptools info --max-skew-ms is accepted but 50 ms is used",
+        "mcaptools/cli/tools.py",
+        "SyncConfig(max_skew_ns=round(max_skew_ms * NS_PER_MS))",
+        "SyncConfig(max_skew_ns=round(50.0 * NS_PER_MS))",
+    ),
+    Mutation(
+        "simulate-hfov-ignored",
+        "options: mcaptools simulate --hfov-deg is accepted but 81.4 is used",
+        "mcaptools/cli/tools.py",
+        "hfov_deg=hfov_deg,",
+        "hfov_deg=81.4,",
+    ),
+    Mutation(
+        "simulate-width-height-swapped",
+        "options: mcaptools simulate --width sets the height and --height the width",
+        "mcaptools/cli/tools.py",
+        "width=width,\n        height=height,",
+        "width=height,\n        height=width,",
+    ),
+    Mutation(
+        "eval-truth-topic-ignored",
+        "options: mcaptools eval --truth-topic is accepted but the default is used",
+        "mcaptools/cli/tools.py",
+        "truth_suffix=truth_topic,",
+        'truth_suffix="/pedestrians/truth",',
+    ),
+    Mutation(
+        "eval-aspect-ratio-ignored",
+        "options: mcaptools eval --aspect-ratio is accepted but 0.41 is used",
+        "mcaptools/cli/tools.py",
+        "aspect_ratio=aspect_ratio or None",
+        "aspect_ratio=0.41",
+    ),
+    Mutation(
+        "export-camera-ignored",
+        "options: mcaptools export --camera is accepted but every camera is exported",
+        "mcaptools/cli/tools.py",
+        "export_log(input_path, fmt.value, channel.value, cameras, output)",
+        "export_log(input_path, fmt.value, channel.value, (), output)",
+    ),
+    Mutation(
+        "export-rerun-camera-ignored",
+        "options: mcaptools export --format rerun --camera exports every camera",
+        "mcaptools/cli/tools.py",
+        "export_rerun(input_path, output, cameras)",
+        "export_rerun(input_path, output, ())",
+    ),
+    Mutation(
+        "detect-min-score-ignored",
+        "options: mcaptools detect --min-score is accepted but 0.3 is used",
+        "mcaptools/cli/tools.py",
+        "min_score=min_score, device=device.value, calibration=score_calibration,",
+        "min_score=0.3, device=device.value, calibration=score_calibration,",
+    ),
+    Mutation(
+        "detect-score-calibration-ignored",
+        "options: mcaptools detect --score-calibration is accepted but auto is used",
+        "mcaptools/cli/tools.py",
+        "calibration=score_calibration, engine=engine.value",
+        'calibration="auto", engine=engine.value',
+    ),
+    Mutation(
+        "calibrate-min-score-ignored",
+        "options: mcaptools calibrate --min-score is accepted but 0.3 is used",
+        "mcaptools/cli/tools.py",
+        "            min_score=min_score, device=device.value, engine=engine.value\n",
+        "            min_score=0.3, device=device.value, engine=engine.value\n",
+    ),
+    Mutation(
+        "calibrate-tile-ignored",
+        "options: mcaptools calibrate --tile is accepted but auto is used",
+        "mcaptools/cli/tools.py",
+        "fusion=FusionConfig(tile=tile_config(tile)),",
+        'fusion=FusionConfig(tile=tile_config("auto")),',
+    ),
+    Mutation(
+        "marker-lifetime-in-ms",
+        "ROS 2 scene: a marker's lifetime is split into sec/nanosec by 1e6 instead of 1e9",
+        "mcaptools/io/encode/ros2.py",
+        "sec, nanosec = divmod(lifetime_ns, NS_PER_S)",
+        "sec, nanosec = divmod(lifetime_ns, 1_000_000)",
+    ),
+    Mutation(
+        "steady-step-in-radians",
+        "range image: the 2 degree step of a sweep is compared as 2 radians",
+        "mcaptools/depth.py",
+        "steps < math.radians(STEADY_STEP_DEG)",
+        "steps < STEADY_STEP_DEG",
     ),
 ]
 

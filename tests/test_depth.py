@@ -16,12 +16,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mcaptools.depth import (
+    STEADY_STEP_DEG,
     RangeImageConfig,
     depth_in_box,
     depth_to_grey,
     depth_to_jet,
     detect_beams,
     dilate_nearest,
+    focal_lengths,
     median_depth_in_box,
     project_points,
     project_to_camera,
@@ -316,6 +318,14 @@ def test_beams_are_read_from_the_scan_order_and_each_gets_its_row(order: str, be
     assert np.unique(rows).tolist() == list(range(beams))  # one beam, one row, none left out
 
 
+@pytest.mark.parametrize(("share", "beams"), [(0.9, 16), (1.1, None)])
+def test_a_sweep_is_points_less_than_the_steady_step_apart(share: float, beams: int | None) -> None:
+    """Consecutive points of a beam 0.9 x STEADY_STEP_DEG (degrees) apart are a sweep, and
+    the scan's beams are its turns; 1.1 x apart, its order is not read (beams unknown)."""
+    cloud = synthetic_scan(16, round(360 / (share * STEADY_STEP_DEG)) + 1, "rows")
+    assert detect_beams(cloud) == beams
+
+
 def test_beams_unknown_for_an_unordered_cloud() -> None:
     cloud = np.random.default_rng(0).permutation(synthetic_scan(32, 500, "rows"))
     assert detect_beams(cloud) is None
@@ -371,6 +381,26 @@ def test_dilation_spreads_points_nearest_first_and_only_within_the_radius() -> N
     assert not out[-1, -1] and not out[0, 0]  # no border artefacts
     assert dilate_nearest(d, 0) is d
     assert np.count_nonzero(depth_to_grey(d, 80.0, dilate_px=1)) == np.count_nonzero(out)
+
+
+K_700_500 = np.array([[700.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+
+
+@pytest.mark.parametrize(
+    ("P", "want"),
+    [
+        (np.hstack([K_700_500, np.zeros((3, 1))]), (700.0, 500.0)),
+        # a rectified P's own focal lengths, not K's (KITTI's P differs from its K)
+        (np.array([[720.0, 0, 320, -380], [0, 710.0, 240, 0], [0, 0, 1, 0]]), (720.0, 710.0)),
+        # P left empty (foxglove.CameraCalibration may): the projection is [K | 0], so K's
+        (np.zeros((3, 4)), (700.0, 500.0)),
+    ],
+    ids=["K|0", "P", "no-P"],
+)
+def test_focal_lengths_are_those_of_the_projection_fx_across_fy_down(
+    P: np.ndarray, want: tuple[float, float]
+) -> None:
+    assert focal_lengths(CameraCalibration("cam", 640, 480, K_700_500, P)) == want
 
 
 def test_depth_in_box_reads_the_pixels_whose_centres_lie_in_the_central_part() -> None:
