@@ -34,6 +34,7 @@ from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.types import CameraFrame, LidarScan, Transform
 from tests.conftest import SAMPLE_LOGS
 from tests.support.doubles import BlobDetector
+from tests.support.killed import killed_writer, process_state
 from tests.support.logs import MS, OPTICAL, H, W, calibration, wall_points, write_log
 
 PED_ANNOTATE = str(Path(sys.executable).parent / "ped-annotate")
@@ -289,6 +290,20 @@ def test_only_partials_of_dead_processes_of_this_host_are_removed(tmp_path: Path
     finally:
         live.kill()
         live.wait()
+
+
+def test_the_partial_of_a_killed_writer_not_yet_reaped_is_removed(tmp_path: Path) -> None:
+    """A SIGKILLed batch's workers are orphans: zombies (their pids still there) until pid 1
+    reaps them, seconds later on some machines, never in some containers. A zombie writes
+    nothing: its partial is stale."""
+    out = tmp_path / "out.mcap"
+    proc, partial = killed_writer(out)
+    try:
+        assert process_state(proc.pid) == "Z"
+        assert remove_stale_partials(out) == [partial]
+        assert list(tmp_path.iterdir()) == []
+    finally:
+        proc.wait()
 
 
 def test_the_temporary_file_names_this_host_and_process(tmp_path: Path) -> None:

@@ -2,8 +2,9 @@
 complete, so a failed or interrupted run never leaves a partial OUT.
 
 The temporary name is `.OUT.HOST-PIDNS.PID.RANDOM.partial`: a run removes the partials of its
-OUT left by dead processes of this host and pid namespace (a reused pid is told apart by its
-process start time), never a live process's nor another host's. The folder is fsynced after the
+OUT left by dead processes of this host and pid namespace (zombies, not yet reaped, count as
+dead; a reused pid is told apart by its process start time), never a live process's nor another
+host's. The folder is fsynced after the
 rename. ped-annotate's output, `mcaptools simulate`, `convert` and `export` all write this way.
 """
 
@@ -69,9 +70,31 @@ def _process_start_s(pid: int) -> float | None:
     return boot + ticks / os.sysconf("SC_CLK_TCK")
 
 
+PF_EXITING = 0x4
+"""The kernel's flag of a task that is exiting (field 9 of /proc/PID/task/TID/stat)."""
+
+
+def _exited(pid: int) -> bool:
+    """Whether process `pid` is dead though its pid still exists: every one of its threads
+    is a zombie, or exiting (killed). A SIGKILLed batch's workers are orphans, zombies until
+    the pid-1 process reaps them, which some (a container's, a VM's init) take seconds to
+    do, or never do; a zombie writes nothing. False when unknown (not Linux)."""
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+        stats = [Path(f"/proc/{pid}/task/{tid}/stat").read_text() for tid in tasks]
+    except OSError:
+        return False
+    for stat in stats:
+        fields = stat.rsplit(")", 1)[1].split()  # after comm: state is field 3, flags 9
+        if fields[0] not in "ZX" and not int(fields[6]) & PF_EXITING:
+            return False
+    return bool(stats)
+
+
 def _writer_alive(pid: int, partial: Path) -> bool:
-    """Whether process `pid` (of this host) may still be writing `partial`: it exists, and
-    it did not start after the file last changed (then the pid was reused)."""
+    """Whether process `pid` (of this host) may still be writing `partial`: it exists and
+    is not a zombie nor exiting, and it did not start after the file last changed (then the
+    pid was reused)."""
     if pid == os.getpid():
         return True
     try:
@@ -80,6 +103,8 @@ def _writer_alive(pid: int, partial: Path) -> bool:
         return False
     except PermissionError:
         pass  # alive, another user's
+    if _exited(pid):
+        return False
     started = _process_start_s(pid)
     try:
         changed = partial.stat().st_mtime
