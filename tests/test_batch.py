@@ -46,9 +46,15 @@ def _batch(*args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
-def _start_batch(folder: Path, out: Path, workers: int, first: str) -> subprocess.Popen[str]:
+def _temporary(out: Path) -> list[str]:
+    return sorted(p.name for p in out.iterdir() if p.name.startswith("."))
+
+
+def _start_batch(
+    folder: Path, out: Path, workers: int, first: str, writing: int = 0
+) -> subprocess.Popen[str]:
     """A depth-only batch over `folder` in its own process group, returned once the output
-    of log `first` exists (or after 60 s)."""
+    of log `first` exists and `writing` logs have their temporary files (or after 60 s)."""
     options = ["--out-dir", str(out), "--workers", str(workers), "--detector", "none"]
     proc = subprocess.Popen(
         [str(MCAPTOOLS), "batch", str(folder), *options],
@@ -58,7 +64,9 @@ def _start_batch(folder: Path, out: Path, workers: int, first: str) -> subproces
         start_new_session=True,
     )
     deadline = time.monotonic() + 60
-    while not (out / first).exists() and time.monotonic() < deadline:
+    while time.monotonic() < deadline:
+        if (out / first).exists() and len(_temporary(out)) >= writing:
+            break
         time.sleep(0.02)
     return proc
 
@@ -212,9 +220,10 @@ def test_a_batch_killed_outright_is_finished_by_a_rerun(tmp_path: Path) -> None:
     what the killed runs left, keeps what they finished, and does the rest, byte for byte."""
     logs = _logs(tmp_path / "in", (3, 600, 600, 600))
     out = tmp_path / "out"
-    proc = _start_batch(tmp_path / "in", out, 2, logs[0].name)
+    proc = _start_batch(tmp_path / "in", out, 2, logs[0].name, writing=2)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.communicate()
+    assert _temporary(out), "the kill landed while no worker was writing"
     finished = {p.name for p in out.iterdir() if not p.name.startswith(".")}
     assert logs[0].name in finished and len(finished) < len(logs)
 
