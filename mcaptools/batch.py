@@ -4,7 +4,9 @@ Each input log gives one output of the same name in the output folder, written b
 `pipeline.annotate_log` (atomically, so an interrupted batch leaves only finished outputs).
 A log whose output already carries a matching `ped-annotate` record (same input name, size
 and fingerprint, same options, same version) is skipped, so rerunning a batch after a crash
-or Ctrl-C does only what is left. One log failing is a result, never the end of the batch.
+or Ctrl-C does only what is left (and removes the temporary files that killed runs left
+beside the outputs, of skipped logs too). One log failing is a result, never the end of the
+batch.
 
 Local runs use worker processes (spawned, each loads the detector once and gets its share of
 the cores); a worker that dies (killed, out of memory) fails only the log it held, and is
@@ -33,6 +35,7 @@ from typing import TYPE_CHECKING, Any, Literal
 from mcaptools import interrupt
 from mcaptools.detect.runtime import limit_threads, usable_cores
 from mcaptools.errors import InputError, McapToolsError, OutputError, UsageError
+from mcaptools.io.atomic import remove_stale_partials
 from mcaptools.io.decode.native import NativeStderr
 from mcaptools.io.read import check_mcap
 from mcaptools.io.record import METADATA_NAME, RESULT_NAME, read_run_records, run_record
@@ -312,6 +315,7 @@ def run_batch(
         if done is None:
             todo.append(index)
             continue
+        remove_stale_partials(job.output_path)  # of a killed --force run: no redo removes them
         lost = done.get("lost", "") if done.get("status") == "partial" else ""
         said = f"up to date from an earlier run, which found: {lost}" if lost else ""
         record(index, LogResult(job.input_path, job.output_path, "skipped", message=said))

@@ -28,6 +28,7 @@ from mcaptools.cli import annotate_app, app
 from mcaptools.errors import UsageError
 from mcaptools.io.record import RESULT_NAME, read_run_records
 from mcaptools.pipeline import PipelineConfig
+from tests.support.killed import killed_writer
 from tests.support.logs import write_log
 
 runner = CliRunner(env={"COLUMNS": "200"})
@@ -235,6 +236,20 @@ def test_a_batch_killed_outright_is_finished_by_a_rerun(tmp_path: Path) -> None:
     result = runner.invoke(annotate_app, [str(logs[-1]), str(single), "-q", "--detector", "none"])
     assert result.exit_code == 0, result.output
     assert (out / logs[-1].name).read_bytes() == single.read_bytes()
+
+
+def test_a_rerun_removes_what_a_killed_run_left_beside_a_log_it_skips(tmp_path: Path) -> None:
+    """A killed `--force` rerun leaves a temporary file beside an output that is up to date:
+    the next run, which skips that log, removes it all the same."""
+    logs = _logs(tmp_path / "in")
+    jobs = plan_jobs(logs, tmp_path / "out")
+    assert _statuses(run_batch(jobs, DEPTH_ONLY, workers=1)) == ["done", "done", "done"]
+    proc, partial = killed_writer(jobs[1].output_path)
+    proc.wait()
+    again = run_batch(jobs, DEPTH_ONLY, workers=1)
+    assert _statuses(again) == ["skipped", "skipped", "skipped"]
+    assert not partial.exists()
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [log.name for log in logs]
 
 
 def test_batch_runs_the_detector_in_its_workers(tmp_path: Path) -> None:
