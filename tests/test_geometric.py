@@ -19,7 +19,7 @@ from typing import Any
 import cv2
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from mcaptools.boxes import iou_matrix
@@ -213,16 +213,36 @@ def detect(
     return boxes.xyxy, seen
 
 
+def step_px(offset_px: float, step_rad: float, focal: float = FOCAL) -> float:
+    """Pixels that one angular step of the rays spans at `offset_px` from the principal
+    point: the pinhole puts an angle t off its axis at focal * tan(t), so a step widens as
+    1 / cos(t)^2 off the centre (1.5x at 35 degrees). The larger of the steps on either
+    side of the point (tan is convex)."""
+    t = math.atan(abs(offset_px) / focal)
+    return focal * (math.tan(t + step_rad) - math.tan(t))
+
+
 def matches(found: np.ndarray, shape: Person) -> bool:
     """Whether one of the boxes (N, 4) is the person's. The rays sample the silhouette, so
     each side may fall short of the truth by one ray spacing (plus the pixel its edge
     point falls in) and the top by one beam spacing. The feet are put back on the ground
     as judged from the lowest points around, which may be a shin as much as a beam
     spacing above it; where the image cuts the feet off, the bottom is the lowest beam in
-    the image."""
+    the image. A spacing is measured in pixels where the edge is: off the image's centre a
+    ray step spans more of them, and a beam step too, by 1 / cos(azimuth) more again (a
+    point off to the side at elevation e is at v = cy - FOCAL tan(e) / cos(azimuth))."""
     expected = true_box(shape)
-    ray_px, beam_px = FOCAL * RAY_STEP_RAD + 1, FOCAL * BEAM_STEP_RAD + 1
-    tolerance = np.array([ray_px, beam_px, ray_px, beam_px])
+    cx, cy = WIDTH / 2, HEIGHT / 2
+    azimuth = max(abs(math.atan((u - cx) / FOCAL)) for u in expected[0::2])
+    beam_focal = FOCAL / math.cos(azimuth)
+    tolerance = np.array(
+        [
+            step_px(expected[0] - cx, RAY_STEP_RAD) + 1,
+            step_px(expected[1] - cy, BEAM_STEP_RAD, beam_focal) + 1,
+            step_px(expected[2] - cx, RAY_STEP_RAD) + 1,
+            step_px(expected[3] - cy, BEAM_STEP_RAD, beam_focal) + 1,
+        ]
+    )
     return bool((np.abs(found - expected) <= tolerance).all(axis=1).any())
 
 
@@ -389,6 +409,8 @@ def test_a_person_at_the_image_edge_gives_a_box_clipped_to_the_image() -> None:
 
 
 @settings(max_examples=25, deadline=None)
+@example(azimuth_deg=34.5, range_m=13.0, height=1.5)  # a ray step spans 6.6 px there, not 4.4
+@example(azimuth_deg=-35.0, range_m=23.0, height=1.9)  # a beam step 6.6 px, not 5.4
 @given(
     azimuth_deg=st.floats(-180.0, 180.0),
     range_m=st.floats(5.0, 25.0),
