@@ -28,6 +28,7 @@ from mcaptools.cli import annotate_app, app
 from mcaptools.errors import UsageError
 from mcaptools.io.record import RESULT_NAME, read_run_records
 from mcaptools.pipeline import PipelineConfig
+from tests.support.killed import killed_writer
 from tests.support.logs import write_log
 
 runner = CliRunner(env={"COLUMNS": "200"})
@@ -46,9 +47,15 @@ def _batch(*args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
-def _start_batch(folder: Path, out: Path, workers: int, first: str) -> subprocess.Popen[str]:
+def _temporary(out: Path) -> list[str]:
+    return sorted(p.name for p in out.iterdir() if p.name.startswith("."))
+
+
+def _start_batch(
+    folder: Path, out: Path, workers: int, first: str, writing: int = 0
+) -> subprocess.Popen[str]:
     """A depth-only batch over `folder` in its own process group, returned once the output
-    of log `first` exists (or after 60 s)."""
+    of log `first` exists and `writing` logs have their temporary files (or after 60 s)."""
     options = ["--out-dir", str(out), "--workers", str(workers), "--detector", "none"]
     proc = subprocess.Popen(
         [str(MCAPTOOLS), "batch", str(folder), *options],
@@ -58,7 +65,9 @@ def _start_batch(folder: Path, out: Path, workers: int, first: str) -> subproces
         start_new_session=True,
     )
     deadline = time.monotonic() + 60
-    while not (out / first).exists() and time.monotonic() < deadline:
+    while time.monotonic() < deadline:
+        if (out / first).exists() and len(_temporary(out)) >= writing:
+            break
         time.sleep(0.02)
     return proc
 
@@ -212,9 +221,10 @@ def test_a_batch_killed_outright_is_finished_by_a_rerun(tmp_path: Path) -> None:
     what the killed runs left, keeps what they finished, and does the rest, byte for byte."""
     logs = _logs(tmp_path / "in", (3, 600, 600, 600))
     out = tmp_path / "out"
-    proc = _start_batch(tmp_path / "in", out, 2, logs[0].name)
+    proc = _start_batch(tmp_path / "in", out, 2, logs[0].name, writing=2)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.communicate()
+    assert _temporary(out), "the kill landed while no worker was writing"
     finished = {p.name for p in out.iterdir() if not p.name.startswith(".")}
     assert logs[0].name in finished and len(finished) < len(logs)
 
@@ -226,6 +236,20 @@ def test_a_batch_killed_outright_is_finished_by_a_rerun(tmp_path: Path) -> None:
     result = runner.invoke(annotate_app, [str(logs[-1]), str(single), "-q", "--detector", "none"])
     assert result.exit_code == 0, result.output
     assert (out / logs[-1].name).read_bytes() == single.read_bytes()
+
+
+def test_a_rerun_removes_what_a_killed_run_left_beside_a_log_it_skips(tmp_path: Path) -> None:
+    """A killed `--force` rerun leaves a temporary file beside an output that is up to date:
+    the next run, which skips that log, removes it all the same."""
+    logs = _logs(tmp_path / "in")
+    jobs = plan_jobs(logs, tmp_path / "out")
+    assert _statuses(run_batch(jobs, DEPTH_ONLY, workers=1)) == ["done", "done", "done"]
+    proc, partial = killed_writer(jobs[1].output_path)
+    proc.wait()
+    again = run_batch(jobs, DEPTH_ONLY, workers=1)
+    assert _statuses(again) == ["skipped", "skipped", "skipped"]
+    assert not partial.exists()
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [log.name for log in logs]
 
 
 def test_batch_runs_the_detector_in_its_workers(tmp_path: Path) -> None:
