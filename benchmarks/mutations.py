@@ -383,6 +383,27 @@ MUTATIONS = [
         "steps < math.radians(STEADY_STEP_DEG)",
         "steps < STEADY_STEP_DEG",
     ),
+    Mutation(
+        "depth-one-cm-farther",
+        "depth: every point of the camera depth image 1 cm farther",
+        "mcaptools/depth.py",
+        "        depth=w[inside].astype(np.float32),",
+        "        depth=(w[inside] + 0.01).astype(np.float32),",
+    ),
+    Mutation(
+        "range-image-column-off-by-one",
+        "depth: every point of the range image one column to the right",
+        "mcaptools/depth.py",
+        "col = ((start - theta) * (cfg.cols / _TWO_PI)).astype(np.int64) % cfg.cols",
+        "col = ((start - theta) * (cfg.cols / _TWO_PI)).astype(np.int64) % cfg.cols + 1",
+    ),
+    Mutation(
+        "grey-level-truncates",
+        "depth: a colour depth pixel's grey level is truncated instead of rounded",
+        "mcaptools/depth.py",
+        "np.clip(np.rint(clamped * (255.0 / max_range_m)), 1, 255)",
+        "np.clip(np.floor(clamped * (255.0 / max_range_m)), 1, 255)",
+    ),
 ]
 
 
