@@ -1,4 +1,4 @@
-"""`convert_nuscenes(src, out)`: nuScenes samples, from an mmdetection3d info file -> a drive log.
+"""`convert_info(src, out)`: nuScenes samples, from an mmdetection3d info file -> a drive log.
 
 Input: a folder with one mmdet3d v1.x info file as JSON (`*.json` holding `data_list`; or the
 file itself), the camera JPEGs and LIDAR_TOP `.pcd.bin` files it names, next to it or under
@@ -37,50 +37,35 @@ from mcaptools.convert import (
     transform_from_matrix,
     write_image_file,
 )
+from mcaptools.convert.nuscenes.common import (
+    EGO_FRAME,
+    LIDAR_CHANNEL,
+    LIDAR_FRAME,
+    LIDAR_TOPIC,
+    MAP_FRAME,
+    camera_frame,
+    camera_info_topic,
+    camera_topic,
+    read_lidar_file,
+    stamp_ns,
+)
 from mcaptools.errors import InputError, UsageError
 from mcaptools.io.sensorlog import SensorLogWriter
-from mcaptools.names import BASE_FRAME, TF_STATIC_TOPIC, TF_TOPIC, TRUTH
+from mcaptools.names import TF_STATIC_TOPIC, TF_TOPIC, TRUTH
 from mcaptools.types import (
     Boxes,
     BoxesMessage,
     BoxSource,
     CameraCalibration,
     FloatArray,
-    LidarScan,
     Transform,
 )
 
-LIDAR_CHANNEL = "LIDAR_TOP"
-LIDAR_FRAME = "lidar_top"
-LIDAR_TOPIC = "/lidar/top/points"
-EGO_FRAME = BASE_FRAME
-MAP_FRAME = "map"
 PEDESTRIAN_LABEL = 7  # mmdet3d nuScenes category id (metainfo.categories.pedestrian)
-LIDAR_FIELDS = 5  # x, y, z, intensity, ring, float32
-US_PER_S = 1_000_000
-NS_PER_US = 1_000
 EXPECTED = (
     "an mmdetection3d nuScenes info file (*.json with data_list) and the files it names "
     "(next to it or under samples/<CHANNEL>/)"
 )
-
-
-def camera_name(channel: str) -> str:
-    """CAM_FRONT_LEFT -> front_left."""
-    return channel.removeprefix("CAM_").lower()
-
-
-def camera_topic(channel: str) -> str:
-    return f"/camera/{camera_name(channel)}/image"
-
-
-def camera_frame(channel: str) -> str:
-    return f"camera_{camera_name(channel)}"
-
-
-def stamp_ns(seconds: float) -> int:
-    """nuScenes stamps are whole microseconds, given as float seconds."""
-    return round(float(seconds) * US_PER_S) * NS_PER_US
 
 
 @dataclass(frozen=True)
@@ -89,7 +74,7 @@ class _Sample:
     record: dict[str, Any]
 
 
-def convert_nuscenes(
+def convert_info(
     src: Path | str,
     out: Path | str,
     encoding: str = "foxglove",
@@ -196,13 +181,7 @@ class _Builder:
         self._transforms(writer, TF_TOPIC, [pose], stamp)
         name = _field(sample, self.info_path, "lidar_points", "lidar_path")
         path = self.locate(Path(name).name, LIDAR_CHANNEL)
-        data = np.fromfile(path, dtype="<f4")
-        if data.size % LIDAR_FIELDS:
-            raise InputError(f"{path}: {data.size} floats is not N x 5 (x, y, z, intensity, ring)")
-        data = data.reshape(-1, LIDAR_FIELDS)
-        data = data[np.isfinite(data[:, :4]).all(axis=1)]
-        points, intensity = np.ascontiguousarray(data[:, :3]), np.ascontiguousarray(data[:, 3])
-        writer.write_scan(LidarScan(LIDAR_TOPIC, LIDAR_FRAME, stamp, stamp, points, intensity))
+        writer.write_scan(read_lidar_file(path, stamp))
         self.scans += 1
         self.topics.add(LIDAR_TOPIC)
 
@@ -217,7 +196,7 @@ class _Builder:
             frame_id, image.width, image.height, K, np.hstack([K, np.zeros((3, 1))]),
             D=np.zeros(5), distortion_model="plumb_bob",
         )  # fmt: skip
-        info_topic = f"/camera/{camera_name(channel)}/camera_info"
+        info_topic = camera_info_topic(channel)
         writer.write_calibration(info_topic, calib, stamp, stamp)
         lidar2cam = _matrix(sample, self.info_path, "images", channel, "lidar2cam")
         cam_to_lidar = np.asarray(np.linalg.inv(lidar2cam), dtype=np.float64)
