@@ -19,6 +19,7 @@ from mcaptools.convert.nuscenes import (
     convert_nuscenes,
     stamp_ns,
 )
+from mcaptools.convert.nuscenes.truth import image_box
 from mcaptools.depth import project_to_camera
 from mcaptools.errors import InputError
 from mcaptools.io.read import Decoded, LogReader, RawMessage
@@ -115,3 +116,42 @@ def test_nuscenes_sample_gives_six_cameras_that_project_as_the_info_file_says(
     )
     assert sorted(report.cameras) == sorted(camera_topic(c) for c in CAMERAS)
     assert all(stats.paired == 1 for stats in report.cameras.values())
+
+
+# -- nuScenes 3D boxes -> image boxes --------------------------------------------------------
+
+W, H = 160, 90
+K_FRONT = [[200.0, 0.0, 80.0], [0.0, 200.0, 45.0], [0.0, 0.0, 1.0]]
+
+
+NEAR_FACE = 100 / 9.5
+"""Half the size in pixels of the near face of a 1 m cube 10 m away (at 9.5 m)."""
+
+
+def cube(x: float, y: float, z: float, half: float = 0.5) -> np.ndarray:
+    """(8, 3) corners of a cube centred at (x, y, z) in the camera frame (z forward)."""
+    signs = np.array([[sx, sy, sz] for sx in (1, -1) for sy in (1, -1) for sz in (1, -1)])
+    return np.array([x, y, z]) + half * signs
+
+
+@pytest.mark.parametrize(
+    ("corners", "expected"),
+    [
+        # 200 px focal length, centre (80, 45): x = 200 X / Z + 80.5 on a 160 x 90 image
+        (cube(0, 0, 10), [80.5 - NEAR_FACE, 45.5 - NEAR_FACE, 80.5 + NEAR_FACE, 45.5 + NEAR_FACE]),
+        (cube(4, 0, 10), [80.5 + 700 / 10.5, 45.5 - NEAR_FACE, 160.0, 45.5 + NEAR_FACE]),
+        (cube(0, 0, -5), None),  # behind the camera
+        (cube(20, 0, 10), None),  # in front, beside the image
+        # across the near plane (z from -0.1 to 0.5, y from 0 down to 0.6): the part in front,
+        # cut at 0.1 m, reaches out of the image on three sides; its top is y = 0
+        (cube(0, 0.3, 0.2, 0.3), [0.0, 45.5, 160.0, 90.0]),
+    ],
+)
+def test_image_box_is_the_part_in_front_of_the_camera_clipped_to_the_image(
+    corners: np.ndarray, expected: list[float] | None
+) -> None:
+    box = image_box(corners, np.array(K_FRONT), W, H)
+    if expected is None:
+        assert np.isnan(box).all()
+    else:
+        assert box == pytest.approx(expected, abs=1e-9)
