@@ -24,6 +24,7 @@ from mcaptools.cli.options import (
     TileOpt,
     tile_config,
 )
+from mcaptools.names import LogEncoding
 from mcaptools.units import NS_PER_MS
 
 T = TypeVar("T")
@@ -122,18 +123,50 @@ def convert_mot(
 @convert_app.command(
     "nuscenes",
     help=(
-        "Convert nuScenes samples described by an mmdetection3d info file (.json) in DIR: six "
-        "cameras, LIDAR_TOP, calibration, and pedestrian 2D boxes as ground truth."
+        "Convert nuScenes into drive logs: six cameras (JPEG as they are, calibration), "
+        "LIDAR_TOP, /tf_static base_link -> each sensor, /tf map -> base_link at every sensor "
+        "stamp, and pedestrian truth per camera at each keyframe: the 3D boxes projected, with "
+        "track ids; boxes with no LiDAR point on .../pedestrians/truth_ignore. DIR is the "
+        "devkit layout (DIR/v1.0-*/ tables, DIR/samples, DIR/sweeps where present: sweeps "
+        "whose files are absent are skipped and counted) or a folder with an mmdetection3d "
+        "info file (.json). An OUT ending in .mcap is the log of one scene (--scene NAME, or "
+        "tables that hold one); any other OUT is a folder (made if absent) that receives "
+        "<scene-name>.mcap for each scene whose files are in DIR."
     ),
 )
 def convert_nuscenes(
-    source: Annotated[Path, typer.Argument(metavar="DIR", help="Folder with the info file.")],
-    output_path: OutOpt,
+    source: Annotated[
+        Path, typer.Argument(metavar="DIR", help="nuScenes folder (holds v1.0-*) or info file.")
+    ],
+    output_path: Annotated[
+        Path, typer.Argument(metavar="OUT", help="Output MCAP, or a folder for one per scene.")
+    ],
+    scene: Annotated[
+        str | None,
+        typer.Option(metavar="NAME", help="Convert this scene only (e.g. scene-0061)."),
+    ] = None,
     encoding: EncodingOpt = EncodingChoice.foxglove,
 ) -> None:
-    from mcaptools.convert.nuscenes import convert_nuscenes as convert
+    from mcaptools.convert.nuscenes import plan_nuscenes
 
-    _convert(convert, source, output_path, encoding)
+    plan = guarded(lambda: plan_nuscenes(source, output_path, scene))
+    for job in plan.jobs:
+        _write_job(job.out, job.write, encoding)
+    if plan.skipped:
+        names = ", ".join(plan.skipped[:5]) + (", ..." if len(plan.skipped) > 5 else "")
+        out().print(
+            f"skipped {len(plan.skipped)} scenes whose files are not in {source}: {names}",
+            markup=False,
+            soft_wrap=True,
+        )
+
+
+def _write_job(
+    output_path: Path, write: Callable[[Path, LogEncoding], object], encoding: EncodingChoice
+) -> None:
+    """Writes one log onto OUT atomically and says what it wrote."""
+    summary = guarded(lambda: _atomic(output_path, lambda p: write(p, encoding.value)))
+    out().print(f"wrote {output_path}: {summary}", markup=False, soft_wrap=True)
 
 
 def _convert(

@@ -40,13 +40,16 @@ class ConvertSummary:
     last_stamp_ns: int
     timestamps: str
     """Where the stamps came from: "timestamps.txt" or "10 Hz (no timestamps)"."""
+    notes: str = ""
+    """Anything else worth a line: what was skipped, where ignore regions went."""
 
     def __str__(self) -> str:
         span_s = (self.last_stamp_ns - self.first_stamp_ns) / NS_PER_S
-        return (
+        text = (
             f"{self.layout}: {self.images} images, {self.scans} scans, "
             f"{self.pedestrians} pedestrian boxes, {span_s:.1f} s ({self.timestamps})"
         )
+        return f"{text}; {self.notes}" if self.notes else text
 
 
 def rotation_to_quaternion(R: FloatArray) -> FloatArray:

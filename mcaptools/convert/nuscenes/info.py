@@ -97,13 +97,18 @@ def convert_info(
     return builder.summary()
 
 
+def info_files(folder: Path) -> list[Path]:
+    """The `*.json` in `folder` that hold a data_list."""
+    return [p for p in sorted(folder.glob("*.json")) if '"data_list"' in p.read_text()]
+
+
 def find_info_file(src: Path) -> Path:
     """The info JSON: `src` itself, or the one `*.json` with a data_list in the folder."""
     if src.is_file():
         return src
     if not src.is_dir():
         raise InputError(f"{src}: not a file or folder; expected {EXPECTED}")
-    candidates = [p for p in sorted(src.glob("*.json")) if '"data_list"' in p.read_text()]
+    candidates = info_files(src)
     if len(candidates) != 1:
         found = ", ".join(p.name for p in candidates) or "none"
         raise InputError(f"{src}: needs exactly one info file, found {found}; expected {EXPECTED}")
