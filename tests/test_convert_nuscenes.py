@@ -40,6 +40,7 @@ from mcaptools.types import (
     CameraCalibration,
     CameraFrame,
     LidarScan,
+    Transform,
 )
 
 from .conftest import shared_data
@@ -432,6 +433,108 @@ def test_devkit_bad_layouts_exit_2_with_one_line_and_no_output(
     assert message in result.output
     assert len(result.output.strip().splitlines()) == 1 and "Traceback" not in result.output
     assert not out.exists() and list(tmp_path.iterdir()) == [root]
+
+
+# -- scene-0523 of the real devkit layout (../shared/data, skipped when absent) ---------------
+
+SCENE_0523_BOXES = {  # measured: (truth, ignore regions) image boxes per camera, 40 keyframes
+    "front": (13, 0),
+    "front_left": (4, 5),
+    "front_right": (9, 0),
+    "back": (21, 4),
+    "back_left": (23, 3),
+    "back_right": (9, 1),
+}
+"""84 pedestrian boxes of 13 pedestrians (MANIFEST.txt); 8 of them in two cameras' views, 12
+with no LiDAR point (their 13 image boxes are ignore regions); none under 25 px tall."""
+
+
+def pose_of(t: object) -> np.ndarray:
+    assert isinstance(t, Transform)
+    return t.matrix()
+
+
+def test_scene_0523_every_keyframe_of_six_cameras_and_its_pedestrians(tmp_path: Path) -> None:
+    src = shared_data("nuscenes-scene-0523")
+    tables = {
+        name: json.loads((src / "v1.0-mini" / f"{name}.json").read_text())
+        for name in ("sample_annotation", "instance", "category")
+    }
+    pedestrian = {c["token"] for c in tables["category"] if c["name"].startswith("human.ped")}
+    category = {i["token"]: i["category_token"] for i in tables["instance"]}
+    instances = [i["token"] for i in tables["instance"]]
+    people = [a for a in tables["sample_annotation"] if category[a["instance_token"]] in pedestrian]
+    assert (len(people), len({a["instance_token"] for a in people})) == (84, 13)
+    summary = convert_nuscenes(src, tmp_path / "0523.mcap")  # the only scene: no --scene
+    assert (summary.images, summary.scans) == (240, 40)
+    channels = read_boxes(tmp_path / "0523.mcap", (TRUTH, TRUTH_IGNORE)).channels
+    counts, ids, ignored_ids = {}, set(), set()
+    for camera in SCENE_0523_BOXES:
+        truth = channels[TRUTH][f"/camera/{camera}/image"]
+        ignore = channels[TRUTH_IGNORE][f"/camera/{camera}/image"]
+        assert len(truth) == len(ignore) == 40
+        counts[camera] = (sum(map(len, truth.values())), sum(map(len, ignore.values())))
+        ids |= {int(i) for b in truth.values() for i in b.track_id}
+        ignored_ids |= {int(i) for b in ignore.values() for i in b.track_id}
+        assert not any(ignored(b).any() for b in truth.values())
+    assert counts == SCENE_0523_BOXES
+    assert ids | ignored_ids == {instances.index(a["instance_token"]) + 1 for a in people}
+    without_points = {
+        instances.index(a["instance_token"]) + 1 for a in people if not a["num_lidar_pts"]
+    }
+    assert ignored_ids == without_points  # each of them in some camera's view
+
+
+def test_scene_0523_lidar_points_of_each_box_land_in_its_truth_box(tmp_path: Path) -> None:
+    """Independent of the converter's geometry: the LiDAR points inside each pedestrian's 3D
+    box (as many as its num_lidar_pts), taken through the log's transforms (LiDAR -> map at the
+    scan's stamp -> camera at the image's) and its K, fall inside that pedestrian's truth box."""
+    src = shared_data("nuscenes-scene-0523")
+    out = tmp_path / "0523.mcap"
+    convert_nuscenes(src, out)
+    log = read_log(out)
+    boxes = json.loads((src / "v1.0-mini" / "sample_annotation.json").read_text())
+    instances = [i["token"] for i in json.loads((src / "v1.0-mini/instance.json").read_text())]
+    data = json.loads((src / "v1.0-mini" / "sample_data.json").read_text())
+    sample_of = {d["timestamp"] * US: d["sample_token"] for d in data}
+    ego = {t.stamp_ns: pose_of(t) for msg in log["/tf"] for t in msg}
+    static = {t.child_frame: pose_of(t) for msg in log["/tf_static"] for t in msg}
+    scans = {sample_of[s.stamp_ns]: s for s in log[LIDAR_TOPIC] if isinstance(s, LidarScan)}
+    truths = read_boxes(out, (TRUTH,)).channels[TRUTH]
+    checked = 0
+    for channel in CAMERAS:
+        (calib, *_) = log[camera_topic(channel).replace("/image", "/camera_info")]
+        assert isinstance(calib, CameraCalibration)
+        for stamp, truth in truths[camera_topic(channel)].items():
+            scan = scans[sample_of[stamp]]
+            lidar_to_map = ego[scan.stamp_ns] @ static[LIDAR_FRAME]
+            map_to_camera = np.linalg.inv(ego[stamp] @ static[camera_frame(channel)])
+            for xyxy, track_id in zip(truth.xyxy, truth.track_id, strict=True):
+                (box,) = [
+                    b
+                    for b in boxes
+                    if b["sample_token"] == sample_of[stamp]
+                    and instances.index(b["instance_token"]) + 1 == track_id
+                ]
+                inside = points_in_box(
+                    scan.points @ lidar_to_map[:3, :3].T + lidar_to_map[:3, 3], box
+                )
+                assert len(inside) == box["num_lidar_pts"]
+                q = inside @ map_to_camera[:3, :3].T + map_to_camera[:3, 3]
+                uv = (q @ calib.K.T)[:, :2] / q[:, 2:3] + 0.5
+                seen = (uv >= 0).all(axis=1) & (uv < [calib.width, calib.height]).all(axis=1)
+                assert (uv[seen] >= xyxy[:2] - 1e-3).all() and (uv[seen] <= xyxy[2:] + 1e-3).all()
+                checked += int(seen.sum())
+    assert checked > 300  # 30 boxes with 5 or more points
+
+
+def points_in_box(points: np.ndarray, box: dict) -> np.ndarray:
+    """The points (N, 3) in the global frame inside a sample_annotation's box."""
+    w, x, y, z = box["rotation"]
+    R = Transform("", "", 0, np.zeros(3), np.array([x, y, z, w])).matrix()[:3, :3]
+    local = (points - np.asarray(box["translation"])) @ R
+    width, length, height = box["size"]
+    return points[(np.abs(local) <= [length / 2, width / 2, height / 2]).all(axis=1)]
 
 
 NEAR_FACE = 100 / 9.5
