@@ -251,7 +251,13 @@ def test_range_image_columns_run_clockwise_from_behind(
 
 
 @PROPERTY
-@given(cfg=range_configs(), r=st.floats(0.0, 400.0), elevation_deg=st.floats(-89.0, 89.0))
+@given(
+    cfg=range_configs(),
+    # 0, or a range float32 coordinates can give a direction at: at 1e-45 m they underflow
+    # to a subnormal x alone, whose elevation is 0 whatever was asked
+    r=st.one_of(st.just(0.0), st.floats(1e-3, 400.0)),
+    elevation_deg=st.floats(-89.0, 89.0),
+)
 def test_range_image_drops_points_outside_its_span_and_keeps_the_rest(
     cfg: RangeImageConfig, r: float, elevation_deg: float
 ) -> None:
