@@ -124,7 +124,9 @@ class Rig:
             return None
         _check_size(self.path, frame, calib, self.sensors.cameras[frame.topic])
         try:
-            return self.tree.lookup(calib.frame_id or frame.frame_id, scan.frame_id)
+            camera = calib.frame_id or frame.frame_id
+            # the scan as the LiDAR saw it at its stamp, in the camera as it stood at its own
+            return self.tree.lookup(camera, scan.frame_id, frame.stamp_ns, scan.stamp_ns)
         except InputError as err:
             at = f"camera {frame.topic} at log time {frame.log_time_ns / NS_PER_S:.3f} s"
             where = f"{self.path}: {at}: {err}"

@@ -163,6 +163,52 @@ def test_lookup_at_a_stamp_takes_the_nearest_odometry() -> None:
     np.testing.assert_allclose(tree.lookup("base_link", "lidar", 0)[:3, 3], [0.0, 0.0, 2.0])
 
 
+def _driving_tree(poses: dict[int, tuple[float, float]]) -> TransformTree:
+    """lidar and camera on a vehicle whose base_link is at `poses` {stamp_ns: (x, yaw deg)}
+    of map at those stamps."""
+    tree = TransformTree(
+        [
+            tf("base_link", "lidar", (0.5, 0.0, 1.8)),
+            tf("base_link", "camera", (1.5, 0.0, 1.5), (-0.5, 0.5, -0.5, 0.5)),
+        ]
+    )
+    for stamp, (x, yaw) in poses.items():
+        half = math.radians(yaw) / 2
+        quat = np.array([0.0, 0.0, math.sin(half), math.cos(half)])
+        tree.add(Transform("map", "base_link", stamp, np.array([x, 0.0, 0.0]), quat))
+    return tree
+
+
+def test_a_scan_is_seen_from_where_the_camera_stood_at_its_own_stamp() -> None:
+    """The vehicle drives 0.4 m and turns 2 deg between the LiDAR's stamp (0) and the
+    camera's (40 ms): a point fixed in the map is where the camera then sees it."""
+    tree = _driving_tree({0: (0.0, 0.0), 40_000_000: (0.4, 2.0)})
+    point_in_lidar = np.array([9.5, 1.0, -0.8, 1.0])  # in map at t=0: (10, 1, 1)
+    got = tree.lookup("camera", "lidar", 40_000_000, 0) @ point_in_lidar
+    # in base_link at 40 ms: R_z(-2 deg) ((10, 1, 1) - (0.4, 0, 0)); then from the camera
+    c, s = math.cos(math.radians(2.0)), math.sin(math.radians(2.0))
+    bx, by, bz = c * 9.6 + s * 1.0, -s * 9.6 + c * 1.0, 1.0
+    np.testing.assert_allclose(got[:3], [-by, -(bz - 1.5), bx - 1.5], atol=1e-9)
+    # one stamp for both: the vehicle did not move between them
+    still = tree.lookup("camera", "lidar", 40_000_000) @ point_in_lidar
+    np.testing.assert_allclose(still[:3], [-1.0, 0.5, 8.5], atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("poses", "why"),
+    [
+        ({0: (0.0, 0.0)}, "one pose for both stamps"),
+        ({0: (0.0, 0.0), 300_000_000: (3.0, 0.0)}, "the camera's pose 260 ms from its stamp"),
+    ],
+)
+def test_no_motion_is_applied_without_a_pose_near_each_stamp(
+    poses: dict[int, tuple[float, float]], why: str
+) -> None:
+    tree = _driving_tree(poses)
+    moving = tree.lookup("camera", "lidar", 40_000_000, 0)
+    np.testing.assert_array_equal(moving, tree.lookup("camera", "lidar"), err_msg=why)
+
+
 def test_missing_transform_lists_frames() -> None:
     tree = TransformTree([tf("base_link", "lidar", (0, 0, 0))])
     with pytest.raises(InputError, match="no transform from frame 'lidar' to frame 'cam'"):

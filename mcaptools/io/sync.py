@@ -18,6 +18,7 @@ import numpy as np
 
 from mcaptools.errors import InputError
 from mcaptools.types import FloatArray, LidarScan, Transform
+from mcaptools.units import NS_PER_MS
 
 
 @dataclass(frozen=True)
@@ -111,6 +112,14 @@ class ScanMatcher(Generic[FrameT]):
         return SyncedPair(frame, best, best.stamp_ns - frame.stamp_ns)
 
 
+MAX_POSE_GAP_NS = 100 * NS_PER_MS
+"""Farthest a pose (a dynamic edge of /tf) may lie from the stamp it is looked up at for
+`TransformTree.lookup` to move a scan by the vehicle's motion: a camera fires within
+`--max-skew-ms` (50 ms) of the scan it is paired with, and a pose a tenth of a second off
+says less of the motion between them than it adds error. nuScenes logs have a pose at every
+sensor stamp, 10-100 Hz odometry one within 50 ms."""
+
+
 class TransformTree:
     """Static transforms of the whole log plus the latest of each dynamic one.
 
@@ -160,11 +169,26 @@ class TransformTree:
             chain.append(parent)
         return chain
 
-    def lookup(self, target: str, source: str, stamp_ns: int | None = None) -> FloatArray:
+    def lookup(
+        self,
+        target: str,
+        source: str,
+        stamp_ns: int | None = None,
+        source_stamp_ns: int | None = None,
+    ) -> FloatArray:
         """`source` -> `target`; dynamic edges as of `stamp_ns` (the one of the kept ones
-        stamped nearest it, no interpolation), or the latest of each when None."""
-        if target == source:
+        stamped nearest it, no interpolation), or the latest of each when None.
+
+        With `source_stamp_ns`, `source` is taken at that stamp and `target` at `stamp_ns`,
+        through the root of the tree (the world-fixed frame where the log has odometry): a
+        point the LiDAR saw at its stamp, in the camera as it stood at its own (a camera
+        firing 40 ms after the scan is 0.4 m further on at 10 m/s). Where the edges above
+        the two frames' common one are the same at both stamps (static, or one /tf for both),
+        or one of them lies more than `MAX_POSE_GAP_NS` from its stamp (it tells too little
+        of the motion between them), the vehicle is taken not to have moved."""
+        if target == source and source_stamp_ns is None:
             return np.eye(4)
+        source_stamp_ns = stamp_ns if source_stamp_ns is None else source_stamp_ns
         up_source = self._to_root(source)
         up_target = self._to_root(target)
         common = next((f for f in up_source if f in up_target), None)
@@ -175,12 +199,40 @@ class TransformTree:
                 f"transforms: {known})"
             )
             raise InputError(f"{lack}; the log needs /tf_static or /tf linking them", lack)
-        source_to_common = self._chain_matrix(up_source[: up_source.index(common)], stamp_ns)
+        below = up_source[: up_source.index(common)]
+        source_to_common = self._chain_matrix(below, source_stamp_ns)
         target_to_common = self._chain_matrix(up_target[: up_target.index(common)], stamp_ns)
+        motion = self._motion(up_source[up_source.index(common) : -1], source_stamp_ns, stamp_ns)
+        if motion is not None:
+            source_to_common = motion @ source_to_common
         return np.linalg.inv(target_to_common) @ source_to_common
 
-    def _chain_matrix(self, frames: list[str], stamp_ns: int | None) -> FloatArray:
+    def _motion(
+        self, frames: list[str], from_ns: int | None, to_ns: int | None
+    ) -> FloatArray | None:
+        """(4, 4) the bottom of `frames` (a chain up to just below the root) at `from_ns` ->
+        the same frame at `to_ns`; None when it did not move (`lookup` says when)."""
+        if from_ns is None or to_ns is None or from_ns == to_ns:
+            return None
+        at_from = [self._edge(f, from_ns) for f in frames]
+        at_to = [self._edge(f, to_ns) for f in frames]
+        if all(a is b for a, b in zip(at_from, at_to, strict=True)):
+            return None
+        stale = any(
+            not t.static and abs(t.stamp_ns - stamp) > MAX_POSE_GAP_NS
+            for edges, stamp in ((at_from, from_ns), (at_to, to_ns))
+            for t in edges
+        )
+        if stale:
+            return None
+        return np.asarray(np.linalg.inv(self._matrix_of(at_to)) @ self._matrix_of(at_from))
+
+    @staticmethod
+    def _matrix_of(edges: list[Transform]) -> FloatArray:
         m = np.eye(4)
-        for frame in frames:
-            m = self._edge(frame, stamp_ns).matrix() @ m
+        for edge in edges:
+            m = edge.matrix() @ m
         return m
+
+    def _chain_matrix(self, frames: list[str], stamp_ns: int | None) -> FloatArray:
+        return self._matrix_of([self._edge(frame, stamp_ns) for frame in frames])
