@@ -141,6 +141,7 @@ SIMULATE: dict[str, tuple[list[str], Any]] = {
     # option: (on the command line, not its default; the value the log's record must hold)
     "seed": (["--seed", "7"], 7),
     "frames": (["--frames", "2"], 2),
+    "rate_hz": (["--rate-hz", "2"], 2.0),
     "lighting": (["--lighting", "night"], "night"),
     "encoding": (["--encoding", "ros2"], "ros2"),
     "pedestrians": (["--pedestrians", "2"], 2),
@@ -191,3 +192,12 @@ def test_console_scripts_run() -> None:
     )
     assert result.returncode == 2
     assert result.stderr.strip() == "error: /nonexistent.mcap: no such file"
+
+
+@pytest.mark.parametrize("rate", ["0", "150"])
+def test_simulate_refuses_a_rate_out_of_range_in_one_line(tmp_path: Path, rate: str) -> None:
+    out = tmp_path / "sim.mcap"
+    result = runner.invoke(app, ["simulate", str(out), "--rate-hz", rate, "--frames", "1"])
+    assert result.exit_code == 2, result.output
+    assert "rate_hz must be in (0, 100.0]" in result.output
+    assert "Traceback" not in result.output and not out.exists()

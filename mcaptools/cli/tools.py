@@ -50,6 +50,14 @@ def simulate(
     output_path: OutOpt,
     seed: Annotated[int, typer.Option(help="Random seed: same seed, same bytes.")] = 0,
     frames: Annotated[int, typer.Option(help="Camera frames (and LiDAR scans).", min=1)] = 40,
+    rate_hz: Annotated[
+        float,
+        typer.Option(
+            metavar="HZ",
+            help="Frames a second: 10 as KITTI's and most drive logs' sensors; 2 as nuScenes' "
+            "annotated keyframes (a pedestrian moves 5x as far between frames).",
+        ),
+    ] = 10.0,
     lighting: Annotated[
         Lighting, typer.Option(help="day, dusk, or night (dark, noisy, lit by the headlights).")
     ] = Lighting.day,
@@ -70,16 +78,19 @@ def simulate(
 ) -> None:
     from mcaptools.sim import SimConfig, write_simulated_log
 
-    config = SimConfig(
-        seed=seed,
-        frames=frames,
-        lighting=lighting.value,
-        encoding=encoding.value,
-        pedestrians=pedestrians,
-        width=width,
-        height=height,
-        hfov_deg=hfov_deg,
-        jpeg_quality=jpeg_quality,
+    config = guarded(
+        lambda: SimConfig(
+            seed=seed,
+            frames=frames,
+            rate_hz=rate_hz,
+            lighting=lighting.value,
+            encoding=encoding.value,
+            pedestrians=pedestrians,
+            width=width,
+            height=height,
+            hfov_deg=hfov_deg,
+            jpeg_quality=jpeg_quality,
+        )
     )
     summary = guarded(lambda: _atomic(output_path, lambda p: write_simulated_log(p, config)))
     out().print(f"wrote {output_path}: {summary}", markup=False)
