@@ -404,6 +404,13 @@ MUTATIONS = [
         "np.clip(np.rint(clamped * (255.0 / max_range_m)), 1, 255)",
         "np.clip(np.floor(clamped * (255.0 / max_range_m)), 1, 255)",
     ),
+    Mutation(
+        "eval-iou-ignored",
+        "mcaptools eval: --iou accepted, matching stays at 0.5",
+        "mcaptools/cli/tools.py",
+        "        iou_threshold=iou,\n",
+        "        iou_threshold=0.5,\n",
+    ),
 ]
 
 

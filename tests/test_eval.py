@@ -171,11 +171,13 @@ def test_tracks_against_truth_without_ids_fail_in_one_line(tmp_path: Path) -> No
         # once both are 0.41 of their height wide (the default), a miss and a false box as given
         ([], (1, 0, 0)),
         (["--aspect-ratio", "0"], (0, 1, 1)),
+        # as given they overlap by IoU 0.4: a match at --iou 0.3
+        (["--aspect-ratio", "0", "--iou", "0.3"], (1, 0, 0)),
         # the truth on another channel, a box on the body itself: found, boxes as given
         (["--truth-topic", "/pedestrians/labels", "--aspect-ratio", "0"], (1, 0, 0)),
     ],
 )
-def test_the_truth_channel_and_the_aspect_ratio_are_options(
+def test_the_truth_channel_the_aspect_ratio_and_the_iou_are_options(
     tmp_path: Path, args: list[str], tp_fp_fn: tuple[int, int, int]
 ) -> None:
     log = tmp_path / "in.mcap"

@@ -335,8 +335,8 @@ class EvalChannel(str, Enum):
     name="eval",
     help=(
         "Compare an annotated log's detections or tracks with its ground truth "
-        "(C/pedestrians/truth): TP, FP, FN, accuracy, precision, recall at IoU 0.5, MR-FPPI "
-        "and LAMR, and for tracks MOTA, IDF1 and HOTA; per camera and overall."
+        "(C/pedestrians/truth): TP, FP, FN, accuracy, precision, recall at IoU 0.5 (--iou), "
+        "MR-FPPI and LAMR, and for tracks MOTA, IDF1 and HOTA; per camera and overall."
     ),
 )
 def eval_(
@@ -368,6 +368,16 @@ def eval_(
             "evaluation does; 0: the boxes as given.",
         ),
     ] = 0.41,
+    iou: Annotated[
+        float,
+        typer.Option(
+            metavar="IOU",
+            min=0.01,
+            max=1.0,
+            help="IoU a box needs with a truth box to match it (Caltech's and the paper's 0.5; "
+            "0.3 forgives the loose truth of 3D boxes projected into a camera, as nuScenes').",
+        ),
+    ] = 0.5,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print the metrics as JSON instead of a table.")
     ] = False,
@@ -383,7 +393,10 @@ def eval_(
     )
 
     config = EvalConfig(
-        truth_suffix=truth_topic, channel=channel.value, aspect_ratio=aspect_ratio or None
+        truth_suffix=truth_topic,
+        channel=channel.value,
+        iou_threshold=iou,
+        aspect_ratio=aspect_ratio or None,
     )
     result = guarded(lambda: evaluate_log(input_path, config))
     if report is not None:

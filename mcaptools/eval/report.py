@@ -39,7 +39,14 @@ from mcaptools.eval.matching import (
     FrameMatch,
     match_frame,
 )
-from mcaptools.eval.mot import MotMetrics, TrackFrame, combine, evaluate, metrics_dict
+from mcaptools.eval.mot import (
+    MotConfig,
+    MotMetrics,
+    TrackFrame,
+    combine,
+    evaluate,
+    metrics_dict,
+)
 from mcaptools.eval.mrfppi import MrFppiCurve, curve_from_scores, reference_fppi
 from mcaptools.eval.plots import plot_mr_fppi, plot_unavailable
 from mcaptools.eval.truth import IGNORE_SUFFIX, TRUTH_SUFFIX, ByStamp, ignored, read_boxes
@@ -83,6 +90,7 @@ class EvalReport:
     overall: Result
     lighting: str | None
     truth: dict[str, ByStamp] = field(default_factory=dict)
+    iou_threshold: float = IOU_THRESHOLD
     """The truth boxes per camera and stamp (to pick the example frames)."""
 
 
@@ -111,7 +119,8 @@ def _camera(frames: list[tuple[Boxes, Boxes, BoolArray]], config: EvalConfig) ->
     flags = [m.truth_of[k] >= 0 for m, k in zip(matches, kept, strict=True)]
     mot = None
     if config.channel == "tracks":
-        mot = evaluate([TrackFrame(t, b, mask) for b, t, mask in frames])
+        sequence = [TrackFrame(t, b, mask) for b, t, mask in frames]
+        mot = evaluate(sequence, MotConfig(iou_threshold=config.iou_threshold))
     return Result(
         Counts(
             tp=sum(m.tp for m in matches),
@@ -170,7 +179,9 @@ def evaluate_log(path: Path, config: EvalConfig | None = None) -> EvalReport:
             raise InputError(f"{path}: camera {camera}: {err}") from err
     lighting = boxes.metadata.get(SIM_METADATA, {}).get("lighting")
     overall = _overall(list(cameras.values()))
-    return EvalReport(path, config.channel, cameras, overall, lighting, dict(truth))
+    return EvalReport(
+        path, config.channel, cameras, overall, lighting, dict(truth), config.iou_threshold
+    )
 
 
 # -- output -------------------------------------------------------------------------------
@@ -212,7 +223,7 @@ def report_dict(report: EvalReport) -> dict[str, Any]:
     return {
         "log": str(report.path),
         "channel": report.channel,
-        "iou_threshold": IOU_THRESHOLD,
+        "iou_threshold": report.iou_threshold,
         "lighting": report.lighting,
         "cameras": {name: result_dict(r) for name, r in report.cameras.items()},
         "overall": overall,
@@ -260,9 +271,9 @@ def summary_markdown(
     lines = [
         f"# Evaluation of `{report.path.name}`: {report.channel}",
         "",
-        f"IoU {IOU_THRESHOLD}; truth: the reasonable subset (height >= 25 px, visibility >= 0.5 "
-        "where given), distractors ignored; LAMR over nine FPPI points in [1e-2, 1e0]."
-        + (f" Lighting: {report.lighting}." if report.lighting else ""),
+        f"IoU {report.iou_threshold:g}; truth: the reasonable subset (height >= 25 px, "
+        "visibility >= 0.5 where given), distractors ignored; LAMR over nine FPPI points in "
+        "[1e-2, 1e0]." + (f" Lighting: {report.lighting}." if report.lighting else ""),
         "",
         "| " + " | ".join(header) + " |",
         "|" + "---|" * len(header),
