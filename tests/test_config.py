@@ -33,7 +33,7 @@ BAD = [
     (PositionConfig, {"inner_fraction": 2.0}, "inner_fraction must be in (0, 1], got 2.0"),
     (PositionConfig, {"bin_m": -1.0}, "PositionConfig.bin_m and band_m must be > 0"),
     (TrackerConfig, {"low_score": 0.9}, "low_score (0.9) <= high_score (0.5)"),
-    (TrackerConfig, {"max_age": -1}, "TrackerConfig.max_age must be >= 0, got -1"),
+    (TrackerConfig, {"max_age_s": -1.0}, "TrackerConfig.max_age_s must be >= 0, got -1.0"),
 ]
 
 

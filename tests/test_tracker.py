@@ -99,7 +99,7 @@ def walker(k: int) -> list[float]:
 
 
 def test_pedestrian_unseen_for_fewer_than_max_age_frames_keeps_its_id() -> None:
-    cfg = TrackerConfig(max_age=10, max_reported_misses=None)
+    cfg = TrackerConfig(max_age_s=10 / FPS, max_reported_misses=None, max_reported_coast_s=None)
     gap = range(20, 28)  # 8 < max_age missed frames
     tracker = Tracker(cfg)
     outs = run(tracker, iter((NONE if k in gap else rgb(walker(k)), NONE) for k in range(40)))
@@ -111,20 +111,44 @@ def test_pedestrian_unseen_for_fewer_than_max_age_frames_keeps_its_id() -> None:
 
 
 def test_a_coasting_track_is_reported_only_a_few_frames_but_keeps_its_id() -> None:
-    cfg = TrackerConfig(max_age=10, max_reported_misses=3)
+    cfg = TrackerConfig(max_age_s=10 / FPS, max_reported_misses=3)
     gap = range(20, 28)
     outs = run(Tracker(cfg), iter((NONE if k in gap else rgb(walker(k)), NONE) for k in range(40)))
     assert [len(outs[k]) for k in gap] == [1, 1, 1, 0, 0, 0, 0, 0]
     assert ids(outs[28]) == ids(outs[39]) == {1}, "seen again: the same id"
 
 
+@pytest.mark.parametrize(
+    ("rate_hz", "reported", "alive"),
+    [
+        # one missed frame written at 10 Hz (0.1 s), none at 2 Hz (0.5 s); the track lives
+        # 3 s either way: 30 missed frames at 10 Hz, 6 at 2 Hz
+        (10.0, [1, 0, 0], 30),
+        (2.0, [0, 0, 0], 6),
+    ],
+)
+def test_coasting_is_written_and_kept_by_the_time_since_the_last_box(
+    rate_hz: float, reported: list[int], alive: int
+) -> None:
+    period_ns = int(1e9 / rate_hz)
+    cfg = TrackerConfig()
+    tracker = Tracker(cfg)
+    for k in range(5):
+        tracker.update(k * period_ns, rgb(walker(k)), NONE)
+    outs = [tracker.update((5 + k) * period_ns, NONE, NONE) for k in range(alive)]
+    assert [len(o) for o in outs[:3]] == reported
+    assert len(tracker.last_boxes()) == 1, f"alive after {alive} missed frames"
+    tracker.update((5 + alive) * period_ns, NONE, NONE)
+    assert not tracker.last_boxes(), "deleted once max_age_s has passed"
+
+
 def test_pedestrian_unseen_for_longer_than_max_age_gets_a_new_id() -> None:
-    cfg = TrackerConfig(max_age=5, max_reported_misses=None)
+    cfg = TrackerConfig(max_age_s=5 / FPS, max_reported_misses=None, max_reported_coast_s=None)
     gap = range(20, 27)  # 7 > max_age missed frames
     outs = run(Tracker(cfg), iter((NONE if k in gap else rgb(walker(k)), NONE) for k in range(40)))
     assert ids(outs[19]) == {1}
-    assert ids(outs[20 + cfg.max_age - 1]) == {1}  # still coasting at its last allowed frame
-    assert len(outs[20 + cfg.max_age + 1]) == 0  # then deleted
+    assert ids(outs[20 + 5 - 1]) == {1}  # still coasting at its last allowed frame
+    assert len(outs[20 + 5 + 1]) == 0  # then deleted
     assert ids(outs[39]) == {2}
 
 
@@ -291,7 +315,7 @@ def test_a_track_scores_its_mean_when_the_frame_box_is_weaker() -> None:
 
 
 def test_flow_moves_a_coasting_box_in_the_direction_of_the_flow() -> None:
-    coast = TrackerConfig(max_reported_misses=None)
+    coast = TrackerConfig(max_reported_misses=None, max_reported_coast_s=None)
     tracker, still = Tracker(coast), Tracker(coast)
     for k in range(10):  # a standing pedestrian
         for t in (tracker, still):
@@ -313,7 +337,7 @@ def test_irregular_frame_times_use_dt_from_the_stamps() -> None:
     def truth(t: float) -> list[float]:
         return box(*(np.array([200.0, 500.0]) + velocity * t))
 
-    tracker = Tracker()
+    tracker = Tracker(TrackerConfig(max_reported_coast_s=None))  # default: not written at 0.5 s
     for t in stamps[:30]:
         tracker.update(int(t * 1e9), rgb(truth(t)), NONE)
     # After half a second with no detection, the prediction is where the walker is.
@@ -335,7 +359,7 @@ def test_flow_for_a_track_that_is_not_live_is_refused() -> None:
 
 
 def test_low_score_boxes_keep_a_track_but_never_start_one() -> None:
-    cfg = TrackerConfig(tentative_max_age=0, max_age=2)
+    cfg = TrackerConfig(tentative_max_age=0, max_age_s=2 / FPS)
     low = [rgb(walker(k), score=0.3) for k in range(10)]
     assert all(len(o) == 0 for o in run(Tracker(cfg), iter((b, NONE) for b in low)))
     frames = [(rgb(walker(k)), NONE) for k in range(5)] + [(b, NONE) for b in low[5:]]
@@ -361,7 +385,7 @@ def test_a_strong_box_wins_its_track_over_a_weak_box_on_the_same_pedestrian() ->
 def test_the_weak_round_keeps_a_track_only_within_its_stricter_iou() -> None:
     """A weak box (below high_score) updates an unmatched track only at IoU >= 0.5: at IoU
     0.23 (above the strong round's 0.2) the track coasts, PREDICTED; at 0.74 it is seen, RGB."""
-    cfg = TrackerConfig(max_reported_misses=None)
+    cfg = TrackerConfig(max_reported_misses=None, max_reported_coast_s=None)
     for shift_px, source in ((25.0, BoxSource.PREDICTED), (6.0, BoxSource.RGB)):
         frames = [(rgb(box(300, 300)), NONE) for _ in range(5)]
         frames.append((rgb(box(300 + shift_px, 300), score=0.3), NONE))
@@ -373,7 +397,7 @@ def test_the_iou_floor_refuses_a_box_too_far_from_the_prediction() -> None:
     """A strong box at IoU 0.14 with the track's prediction (< min_iou 0.2) does not update
     it: the track coasts and the box starts a new id; at IoU 0.33 it updates the track (the
     buffered round off: the next test)."""
-    cfg = TrackerConfig(max_reported_misses=None, min_hits=1, buffer=0.0)
+    cfg = TrackerConfig(max_reported_misses=None, max_reported_coast_s=None, min_hits=1, buffer=0.0)
     for shift_px, expected in ((30.0, {1, 2}), (20.0, {1})):
         frames = [(rgb(box(300, 300)), NONE) for _ in range(5)]
         frames.append((rgb(box(300 + shift_px, 300)), NONE))
@@ -421,7 +445,11 @@ def test_flow_keeps_the_id_of_a_pedestrian_who_walks_on_unseen() -> None:
     standing = [(rgb(box(300, 300)), NONE) for _ in range(10)]
     seen_again = rgb(box(300 + speed_px_s * 6 / FPS + speed_px_s / FPS, 300))
     for with_flow, expected in ((True, {1}), (False, {2})):
-        tracker = Tracker(TrackerConfig(max_reported_misses=None, min_hits=1, buffer=0.0))
+        tracker = Tracker(
+            TrackerConfig(
+                max_reported_misses=None, max_reported_coast_s=None, min_hits=1, buffer=0.0
+            )
+        )
         run(tracker, iter(standing))
         for k in range(10, 16):
             flow = {1: (speed_px_s, 0.0)} if with_flow else None
@@ -502,7 +530,7 @@ def test_weak_depth_boxes_keep_a_track_but_never_start_one() -> None:
 
 
 def test_a_coasting_tracks_score_decays_with_each_missed_frame() -> None:
-    cfg = TrackerConfig(coast_score_decay=0.5, max_reported_misses=None)
+    cfg = TrackerConfig(coast_score_decay=0.5, max_reported_misses=None, max_reported_coast_s=None)
     frames = [(rgb(walker(k), score=0.9), NONE) for k in range(5)] + [(NONE, NONE)] * 3
     outs = run(Tracker(cfg), iter(frames))
     assert [float(o.score[0]) for o in outs[4:]] == pytest.approx([0.9, 0.45, 0.225, 0.1125])
@@ -516,7 +544,7 @@ def test_a_coasting_tracks_score_decays_with_each_missed_frame() -> None:
 
 def test_ids_count_from_one_per_tracker_and_are_never_reused() -> None:
     for _ in range(2):  # a second tracker starts at 1 again: no shared counter
-        tracker = Tracker(TrackerConfig(max_age=1, min_hits=1))
+        tracker = Tracker(TrackerConfig(max_age_s=1 / FPS, min_hits=1))
         seen: list[int] = []
         for k in range(30):  # a pedestrian that appears 3 frames out of 6
             out = tracker.update(k * FRAME_NS, rgb(box(300, 300)) if k % 6 < 3 else NONE, NONE)

@@ -17,7 +17,7 @@ Per frame (`Tracker.update`):
    depth-only tracks, reported once an RGB box confirms them or the caller does (`confirm`:
    `track.camera` weighs their 3D size and speed);
 7. tracks that got no box coast (PREDICTED, their score decaying per missed frame) and are
-   deleted after `max_age` missed frames.
+   deleted after `max_age_s` without a box.
 
 Call order for optical flow: `last_boxes()` (each live track's box in the previous frame:
 where flow features are picked in the previous image) -> measure flow between the previous
@@ -76,10 +76,10 @@ class TrackerConfig:
     frame (as ByteTrack activates confident boxes); a weaker one waits for `min_hits`. Scores
     are calibrated (`detect/calibration.py`: the precision measured at that score), so the
     same thresholds hold for every detector; 1.01 turns immediate reports off.
-    Swept with `max_reported_misses` on simulated logs (seeds 300-301, day and night, 160
-    frames; BENCHMARKS.md "Tracks that keep what detections find"): 0.7 keeps tracks recall at
-    0.98-1.02x the detections' for the bundled SSDLite and the YOLOv8 of issue 10 alike, at
-    a higher precision; 0.8 keeps 0.88-0.90x, 0.9 0.87-0.91x."""
+    Swept with `max_reported_coast_s` (then in frames) on simulated logs (seeds 300-301, day
+    and night, 160 frames; BENCHMARKS.md "Tracks that keep what detections find"): 0.7 keeps
+    tracks recall at 0.98-1.02x the detections' for the bundled SSDLite and the YOLOv8 of
+    issue 10 alike, at a higher precision; 0.8 keeps 0.88-0.90x, 0.9 0.87-0.91x."""
     min_iou: float = 0.2
     """First round: a track and an RGB box are paired only if their IoU is at least this."""
     low_score_min_iou: float = 0.5
@@ -97,22 +97,32 @@ class TrackerConfig:
     reported. 1 scores higher on
     MOT17-mini (IDF1 0.68 vs 0.61: its 4-8 frame sequences make a track's first frame
     12-25% of it), but on the full MOT17 detection files a one-hit track then coasts
-    `max_age` frames as PREDICTED: 2 costs one frame of latency and keeps those out."""
+    `max_age_s` as PREDICTED: 2 costs one frame of latency and keeps those out."""
     min_rgb_hits: int = 1
     """Frames with an RGB update a track needs before it is reported: depth-only tracks stay
     tentative until the camera confirms them (a lone depth box is never a pedestrian)."""
-    max_age: int = 30
-    """Missed frames a confirmed track coasts (reported PREDICTED) before it is deleted:
-    ByteTrack's track buffer, 1 s at 30 Hz, 3 s at 10 Hz (not measurable on MOT17-mini)."""
+    max_age_s: float = 3.0
+    """Seconds a confirmed track coasts (reported PREDICTED while `max_reported_coast_s`
+    allows) without a box before it is deleted: ByteTrack's track buffer of 30 frames, which
+    it scales by the frame rate, here in time (1 s at 30 Hz there; 3 s as this tracker had
+    at 10 Hz; not measurable on MOT17-mini)."""
     max_reported_misses: int | None = 1
     """A coasting track is reported (PREDICTED) for at most this many consecutive missed
-    frames, and kept alive (for re-association) up to `max_age`; None: reported throughout.
-    Measured (benchmarks/track.py data): on the simulated day/night logs, whose detections are
-    sparse, reporting throughout gave 266 false positives and MOTA -0.332, 3 gives 35 and
-    0.007 (HOTA 0.069 -> 0.102); MOT17-mini is unchanged (IDF1 0.607 -> 0.605). With
-    calibrated scores and `confirm_score` 0.7 (the sweep above), 1 instead of 3: tracks
-    precision 0.725 -> 0.798 for the YOLOv8 and 0.794 -> 0.830 for SSDLite, recall -0.003 and
-    -0.019: a coasting box is seldom still on its pedestrian a second frame later."""
+    frames (and `max_reported_coast_s`), and kept alive (for re-association) up to
+    `max_age_s`; None: reported throughout. Measured (benchmarks/track.py data): on the
+    simulated day/night logs, whose detections are sparse, reporting throughout gave 266
+    false positives and MOTA -0.332, 3 gives 35 and 0.007 (HOTA 0.069 -> 0.102); MOT17-mini
+    is unchanged (IDF1 0.607 -> 0.605). With calibrated scores and `confirm_score` 0.7 (the
+    sweep above), 1 instead of 3: tracks precision 0.725 -> 0.798 for the YOLOv8 and 0.794 ->
+    0.830 for SSDLite, recall -0.003 and -0.019: a coasting box is seldom still on its
+    pedestrian a second frame later. At 30 Hz too: on MOT17-mini (camera only, bundled
+    SSDLite) four frames (0.15 s) instead of one gave tracks 233 TP / 74 FP against 230 / 66."""
+    max_reported_coast_s: float | None = 0.15
+    """...and for at most this many seconds since its last box: a coasting box's error grows
+    with the time since it was last seen, and at 2 Hz (nuScenes keyframes) one missed frame
+    is half a second, after which the box is seldom on its pedestrian (scene-0523, bundled
+    SSDLite, IoU 0.3: 1 of 33 such boxes). 0.15 s keeps the one frame of 10 Hz logs whatever
+    the stamps' jitter; None: no limit in time."""
     report_detection_box: bool = True
     """A track a box updated in this frame is reported with that box (the RGB one when both
     sensors saw it), not with the filter's estimate; a coasting track with the estimate.
@@ -207,7 +217,9 @@ class TrackerConfig:
             )
         if not self.buffer >= 0:
             raise UsageError(f"TrackerConfig.buffer must be >= 0, got {self.buffer}")
-        for name in ("min_hits", "min_rgb_hits", "max_age", "tentative_max_age"):
+        if not self.max_age_s >= 0:
+            raise UsageError(f"TrackerConfig.max_age_s must be >= 0, got {self.max_age_s}")
+        for name in ("min_hits", "min_rgb_hits", "tentative_max_age"):
             if getattr(self, name) < 0:
                 raise UsageError(f"TrackerConfig.{name} must be >= 0, got {getattr(self, name)}")
 
@@ -343,6 +355,8 @@ class Track:
     """Sensors whose box updated the track in the current frame."""
     lidar_before: bool = False
     """A depth box updated the track in the previous frame (its filter holds the feet)."""
+    seen_ns: int = 0
+    """The stamp of the latest frame a box updated the track in (its birth's at first)."""
 
     def observe(self, box: FloatArray, source: BoxSource, score: float, range_m: float) -> None:
         """One box of the frame (the RGB one, if any, comes first; a depth box after it takes
@@ -553,6 +567,7 @@ class Tracker:
                 t.misses += 1
                 continue
             t.misses = 0
+            t.seen_ns = self._stamp_ns or 0
             t.hits += 1
             t.score_sum += t.score
             t.rgb_hits += BoxSource.RGB in t.seen_by
@@ -566,8 +581,16 @@ class Tracker:
         self._tracks = [
             t
             for t in self._tracks
-            if t.misses <= (cfg.max_age if t.confirmed else cfg.tentative_max_age)
+            if (
+                self._unseen_s(t) <= cfg.max_age_s
+                if t.confirmed
+                else t.misses <= cfg.tentative_max_age
+            )
         ]
+
+    def _unseen_s(self, t: Track) -> float:
+        """Seconds since a box last updated `t` (0 in a frame one did)."""
+        return ((self._stamp_ns or 0) - t.seen_ns) / NS_PER_S
 
     @staticmethod
     def _score(t: Track) -> float:
@@ -624,8 +647,14 @@ class Tracker:
     def report(self) -> Boxes:
         """The confirmed tracks of the latest frame, as `update` returns them (with the
         tracks `confirm`ed since)."""
-        limit = self.config.max_reported_misses
-        shown = [t for t in self._tracks if t.confirmed and (limit is None or t.misses <= limit)]
+        frames, seconds = self.config.max_reported_misses, self.config.max_reported_coast_s
+        shown = [
+            t
+            for t in self._tracks
+            if t.confirmed
+            and (frames is None or t.misses <= frames)
+            and (seconds is None or self._unseen_s(t) <= seconds)
+        ]
 
         def box(t: Track) -> FloatArray:
             if self.config.report_detection_box and t.seen_by and t.observed_box is not None:
