@@ -196,8 +196,8 @@ MUTATIONS = [
         "tf-chain-order-swapped",
         "transforms: the links of a chain (lidar -> mount -> base_link) compose parent first",
         "mcaptools/io/sync.py",
-        "m = self._edge(frame, stamp_ns).matrix() @ m",
-        "m = m @ self._edge(frame, stamp_ns).matrix()",
+        "            m = edge.matrix() @ m",
+        "            m = m @ edge.matrix()",
     ),
     Mutation(
         "tf-lookup-order-swapped",
@@ -310,8 +310,8 @@ MUTATIONS = [
         "simulate-width-height-swapped",
         "options: mcaptools simulate --width sets the height and --height the width",
         "mcaptools/cli/tools.py",
-        "width=width,\n        height=height,",
-        "width=height,\n        height=width,",
+        "            width=width,\n            height=height,",
+        "            width=height,\n            height=width,",
     ),
     Mutation(
         "eval-truth-topic-ignored",
