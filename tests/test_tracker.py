@@ -397,7 +397,13 @@ def test_the_iou_floor_refuses_a_box_too_far_from_the_prediction() -> None:
     """A strong box at IoU 0.14 with the track's prediction (< min_iou 0.2) does not update
     it: the track coasts and the box starts a new id; at IoU 0.33 it updates the track (the
     buffered round off: the next test)."""
-    cfg = TrackerConfig(max_reported_misses=None, max_reported_coast_s=None, min_hits=1, buffer=0.0)
+    cfg = TrackerConfig(
+        max_reported_misses=None,
+        max_reported_coast_s=None,
+        min_hits=1,
+        buffer=0.0,
+        buffer_per_s=0.0,
+    )
     for shift_px, expected in ((30.0, {1, 2}), (20.0, {1})):
         frames = [(rgb(box(300, 300)), NONE) for _ in range(5)]
         frames.append((rgb(box(300 + shift_px, 300)), NONE))
@@ -419,9 +425,25 @@ def test_the_buffered_round_keeps_a_young_track_on_its_pedestrian() -> None:
     ):
         moved = box(300 + shift_px, 300)
         for now, expected in (((rgb(moved), NONE), by_camera), ((NONE, depth(moved)), by_lidar)):
-            out = run(Tracker(TrackerConfig(buffer=buffer)), iter([born, now]))[-1]
+            cfg = TrackerConfig(buffer=buffer, buffer_per_s=0.0)
+            out = run(Tracker(cfg), iter([born, now]))[-1]
             got = dict(zip(out.track_id.tolist(), out.source.tolist(), strict=True))
             assert got == expected, (shift_px, buffer, now)
+
+
+@pytest.mark.parametrize(("rate_hz", "same_id"), [(2.0, True), (10.0, False)])
+def test_the_buffered_round_grows_with_the_time_between_frames(
+    rate_hz: float, same_id: bool
+) -> None:
+    """A pedestrian seen once, 60 px on in the next frame (no overlap with his track's
+    prediction, which has no velocity yet): half a second later (2 Hz, nuScenes keyframes)
+    that is a walk and the buffer, 2.5 x 0.5 s = 1.25 of the boxes' size, keeps his id; a
+    tenth of a second later (10 Hz, buffer 0.3) it is someone else."""
+    period_ns = int(1e9 / rate_hz)
+    tracker = Tracker()
+    tracker.update(0, rgb(box(300, 300)), NONE)
+    out = tracker.update(period_ns, rgb(box(360, 300)), NONE)
+    assert (ids(out) == {1}) == same_id, ids(out)
 
 
 def test_the_mahalanobis_gate_refuses_a_box_of_the_wrong_size() -> None:
@@ -447,7 +469,11 @@ def test_flow_keeps_the_id_of_a_pedestrian_who_walks_on_unseen() -> None:
     for with_flow, expected in ((True, {1}), (False, {2})):
         tracker = Tracker(
             TrackerConfig(
-                max_reported_misses=None, max_reported_coast_s=None, min_hits=1, buffer=0.0
+                max_reported_misses=None,
+                max_reported_coast_s=None,
+                min_hits=1,
+                buffer=0.0,
+                buffer_per_s=0.0,
             )
         )
         run(tracker, iter(standing))

@@ -196,6 +196,14 @@ class TrackerConfig:
     bundled SSDLite (a pedestrian leaving the image at 29 px a frame), 6 -> 3 false ones with
     the YOLOv8 of issue 10; the bundled SSDLite's paper table unchanged, MOT17-mini MOTA
     0.195 -> 0.198. 0: off."""
+    buffer_per_s: float = 2.5
+    """...grown further where frames are far apart: the buffer is at least this times the
+    seconds since the previous frame (0.3 at 10 Hz, as `buffer`; 1.5 at 2 Hz, where a
+    pedestrian walks 0.7 m, 100-300 px near the camera, between nuScenes keyframes and a
+    track's prediction has had half a second to drift). scene-0523 (bundled SSDLite, IoU
+    0.3): tracks 19 TP / 18 FP -> 22 / 21, IDF1 0.103 -> 0.197, identity switches 10 -> 8;
+    the 2 Hz simulated logs (seeds 100-101, day and night, 12 frames) 30 / 0 -> 29 / 1; 10 Hz
+    and faster unchanged (2.5 x 0.1 s < 0.3). 0 (and `buffer` 0): the round off."""
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
 
     def __post_init__(self) -> None:
@@ -393,6 +401,8 @@ class Tracker:
         self._tracks: list[Track] = []
         self._next_id = 1
         self._stamp_ns: int | None = None
+        self._dt_s = 0.0
+        """Seconds between the latest frame and the one before it."""
 
     # --- the public calls, in frame order ---
 
@@ -440,15 +450,16 @@ class Tracker:
             rest = [t for t in self._tracks if not t.seen_by]
             free_weak = self._associate(rest, weak, BoxSource.RGB, cfg.low_score_min_iou)
         free_depth = self._associate(self._tracks, depth, BoxSource.DEPTH, cfg.depth_min_iou)
-        if cfg.buffer > 0:  # the last round: what is left, on buffered IoU
+        buffer = max(cfg.buffer, cfg.buffer_per_s * self._dt_s)
+        if buffer > 0:  # the last round: what is left, on buffered IoU
             rest = [t for t in self._tracks if not t.seen_by]
             left = self._associate(
-                rest, strong.take(free_strong), BoxSource.RGB, cfg.min_iou, cfg.buffer
+                rest, strong.take(free_strong), BoxSource.RGB, cfg.min_iou, buffer
             )
             free_strong = free_strong[left]
             rest = [t for t in rest if not t.seen_by]
             left = self._associate(
-                rest, depth.take(free_depth), BoxSource.DEPTH, cfg.depth_min_iou, cfg.buffer
+                rest, depth.take(free_depth), BoxSource.DEPTH, cfg.depth_min_iou, buffer
             )
             free_depth = free_depth[left]
         if weak_depth is not None and len(weak_depth):
@@ -471,6 +482,8 @@ class Tracker:
                 f"{self._stamp_ns} ns; feed each camera's frames in stamp order"
             )
         dt_s = 0.0 if self._stamp_ns is None else (stamp_ns - self._stamp_ns) / NS_PER_S
+        if stamp_ns != self._stamp_ns:
+            self._dt_s = dt_s
         for t in self._tracks:
             t.filter.predict(dt_s)
         self._stamp_ns = stamp_ns
