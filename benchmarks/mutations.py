@@ -411,6 +411,13 @@ MUTATIONS = [
         "        iou_threshold=iou,\n",
         "        iou_threshold=0.5,\n",
     ),
+    Mutation(
+        "cross-camera-ids-off",
+        "identity: each camera writes its own tracker's ids (one pedestrian, two ids)",
+        "mcaptools/track/identity.py",
+        "        self.shared = len(cameras) > 1\n",
+        "        self.shared = False\n",
+    ),
 ]
 
 

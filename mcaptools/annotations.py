@@ -30,6 +30,7 @@ from mcaptools.names import (
     DETECTIONS,
     PEDESTRIANS,
     RANGE_IMAGE,
+    SCENE_NAMESPACE,
     SCENE_TOPIC,
     TRACKS,
 )
@@ -129,18 +130,14 @@ class AnnotationChannels:
             f" {place.speed_mps:.1f} m/s" if place.speed_mps is not None else ""
         )
         return Cube(
-            entity_id=self.entity_id(camera, place.track_id),
-            namespace=camera,
+            entity_id=str(place.track_id),  # the run's id across cameras (track.identity)
+            namespace=SCENE_NAMESPACE,
             track_id=place.track_id,
             frame_id=lidar_frame,
             centre=tuple(float(v) for v in place.centroid_lidar),  # type: ignore[arg-type]
             size=PEDESTRIAN_SIZE_M,
             label=label,
         )
-
-    def entity_id(self, camera: str, track_id: int) -> str:
-        """The SceneUpdate entity of a track: its id (with the camera when there are several)."""
-        return str(track_id) if len(self.sensors.cameras) == 1 else f"{camera}#{track_id}"
 
 
 def range_text(boxes: Boxes, i: int) -> str:

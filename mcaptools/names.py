@@ -24,6 +24,9 @@ TRUTH = "/pedestrians/truth"
 TRUTH_IGNORE = "/pedestrians/truth_ignore"
 """C/pedestrians/truth_ignore: truth that counts neither for nor against (MOT distractors)."""
 SCENE_TOPIC = "/pedestrians/scene"
+SCENE_NAMESPACE = "pedestrians"
+"""The namespace of every cube (a ROS 2 Marker's ns): ids are the run's across cameras, so a
+pedestrian two cameras see is one marker."""
 """A cube per located track, in the LiDAR frame (SceneUpdate)."""
 
 # -- transforms -----------------------------------------------------------------------------

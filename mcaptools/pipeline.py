@@ -70,6 +70,7 @@ from mcaptools.rig import CameraView, Rig
 from mcaptools.sensors import Sensors, select_sensors
 from mcaptools.track.camera import CameraTracking, LidarOnlyConfig, TrackPlace
 from mcaptools.track.flow import FlowConfig
+from mcaptools.track.identity import CrossCameraConfig, PedestrianIds
 from mcaptools.track.lag import HeldFrame, LaggedTracks
 from mcaptools.track.position3d import PositionConfig, VelocityConfig
 from mcaptools.track.tracker import TrackerConfig, in_view, same_pedestrian
@@ -147,6 +148,8 @@ class PipelineConfig:
     """How a track's 3D speed comes from its positions."""
     lidar_only: LidarOnlyConfig = field(default_factory=LidarOnlyConfig)
     """When a track only the LiDAR has seen is reported (`track.camera`)."""
+    cross_camera: CrossCameraConfig = field(default_factory=CrossCameraConfig)
+    """When two cameras' tracks are one pedestrian: one id, one cube (`track.identity`)."""
     track_lag: int = 2
     """Frames a camera frame's tracks wait before they are written, so that a track confirmed
     within them is reported from its first frame (`track.lag`; 0: written as tracked).
@@ -242,6 +245,8 @@ class _Run:
             c: LaggedTracks(config.track_lag, config.tracker.feet_from_lidar) for c in self.trackers
         }
         """Each camera's tracked frames waiting `track_lag` frames to be written."""
+        self.identities = PedestrianIds(list(self.trackers), config.cross_camera)
+        """The run's pedestrian ids: one per pedestrian across cameras (`track.identity`)."""
         self.written: dict[str, set[int]] = {c: set() for c in self.trackers}
         """Each camera's track ids written in its last written frame (`without_repeats`)."""
         self.fusion = replace(
@@ -343,7 +348,10 @@ class _Run:
         stats.count_detections(w.found.fused.source)
         with self.stages("write"):
             if tracks is not None:
-                tracks, w = self.without_repeats(tracks, w)
+                tracks, places = self.identities.assign(
+                    w.frame.topic, w.frame.stamp_ns, tracks, w.places
+                )
+                tracks, w = self.without_repeats(tracks, replace(w, places=places))
                 stats.count_tracks(tracks.track_id)
                 self.channels.tracks(w.frame, tracks, w.places, w.lidar_frame)
             self.channels.detections(w.frame, w.found, tracks)

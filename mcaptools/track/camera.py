@@ -112,6 +112,8 @@ class TrackPlace:
     centroid_lidar: FloatArray
     range_m: float
     speed_mps: float | None
+    world_m: FloatArray
+    """The centroid (3,) in the world-fixed frame (the LiDAR's own without odometry)."""
 
 
 class CameraTracking:
@@ -182,7 +184,9 @@ class CameraTracking:
             ranges[i] = position.range_m
             in_world = world[:3, :3] @ position.centroid_lidar + world[:3, 3]
             speed = self.velocity(track_id, in_world, stamp_ns)
-            places.append(TrackPlace(track_id, position.centroid_lidar, position.range_m, speed))
+            places.append(
+                TrackPlace(track_id, position.centroid_lidar, position.range_m, speed, in_world)
+            )
         self.forget_all_but({int(t) for t in tracks.track_id})
         return tracks.with_columns(range_m=ranges), places
 

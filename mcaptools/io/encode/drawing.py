@@ -47,8 +47,8 @@ def label_position(box: list[float], style: BoxStyle) -> tuple[float, float]:
 @dataclass(frozen=True)
 class Cube:
     """One tracked pedestrian in 3D: centre (x, y, z) in `frame_id` (metres), size (x, y, z)
-    metres, and its label. `entity_id` names it in a foxglove.SceneUpdate; `namespace` (the
-    camera topic) and `track_id` in a visualization_msgs/Marker."""
+    metres, and its label. `entity_id` names it in a foxglove.SceneUpdate; `namespace` and
+    `track_id` in a visualization_msgs/Marker."""
 
     entity_id: str
     namespace: str

@@ -193,7 +193,7 @@ def _marker(
 
 def marker_array(cubes: Sequence[Cube], stamp_ns: int, lifetime_ns: int) -> bytes:
     """A visualization_msgs/msg/MarkerArray (RViz, Foxglove): per cube a CUBE marker
-    (namespace the camera topic, id the track id) and its label (TEXT_VIEW_FACING, in the
+    (namespace "pedestrians", id the track id) and its label (TEXT_VIEW_FACING, in the
     namespace + MARKER_LABELS_SUFFIX) above it; each vanishes after `lifetime_ns` unless renewed.
     The twin of `foxglove.scene_update`."""
     b = CdrBuilder().uint32(2 * len(cubes))
