@@ -88,7 +88,8 @@ class PedestrianIds:
             if local in where:
                 self._seen[pedestrian] = _Seen(camera, where[local], stamp_ns)
         out = tracks.with_columns(track_id=np.array(ids, np.int64).reshape(-1))
-        return out, [replace(p, track_id=mine[p.track_id][0]) for p in places]
+        # a place is of one of the frame's tracks (`CameraTracking.locate`)
+        return out, [replace(p, track_id=mine[p.track_id][0]) for p in places if p.track_id in mine]
 
     def _forget(self, stamp_ns: int) -> None:
         horizon = stamp_ns - FORGET_AFTER_S * NS_PER_S
