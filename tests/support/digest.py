@@ -146,12 +146,9 @@ def _depth_blocks(depth: np.ndarray) -> list[list[Any]]:
     return out
 
 
-def colour_bound(depth: np.ndarray | None, max_range_m: float) -> np.ndarray:
+def colour_bound(depth: np.ndarray, max_range_m: float) -> np.ndarray:
     """(H, W) bool: the pixels whose colour another CPU may change, those whose depth moved
-    by one float32 step crosses a grey level boundary (all of them when the depth image is
-    not at hand)."""
-    if depth is None:
-        return np.ones((1, 1), dtype=bool)
+    by one float32 step crosses a grey level boundary."""
     d = depth.astype(np.float32)
     up, down = np.nextafter(d, np.float32(np.inf)), np.nextafter(d, np.float32(0))
     grey = depth_to_grey(d, max_range_m)
@@ -167,13 +164,14 @@ def _palette_step() -> int:
 
 
 def _colour_blocks(rgb: np.ndarray, depth: np.ndarray | None, max_range_m: float) -> list[Any]:
-    knife = colour_bound(depth, max_range_m)
+    # without its depth twin, any pixel may flip
+    knife = colour_bound(depth, max_range_m) if depth is not None else rgb.any(axis=2)
     step = _palette_step()
     out: list[Any] = []
     for rs, cs in _block_slices(*rgb.shape[:2]):
         rows, cols = np.nonzero(rgb[rs, cs].any(axis=2))
         sums = rgb[rs, cs][rows, cols].astype(np.int64).sum(axis=0)
-        flips = int(knife[rs, cs].sum()) if knife.shape == rgb.shape[:2] else len(rows)
+        flips = int(knife[rs, cs].sum())
         out.append(
             [
                 len(rows),
