@@ -58,25 +58,22 @@ MUTATIONS = [
         "rounds-swapped",
         "association: the low-score (ByteTrack) round runs before the high-score one",
         "mcaptools/track/tracker.py",
-        """        free_strong = self._associate(self._tracks, strong, BoxSource.RGB, cfg.min_iou)
-        free_weak = np.arange(len(weak), dtype=np.int64)
+        """        steps = [Round("strong", rgb, True, cfg.min_iou)]
         if cfg.low_score_min_iou < 1.0:
-            rest = [t for t in self._tracks if not t.seen_by]
-            free_weak = self._associate(rest, weak, BoxSource.RGB, cfg.low_score_min_iou)
+            steps.append(Round("weak", rgb, False, cfg.low_score_min_iou))
 """,
-        """        free_weak = np.arange(len(weak), dtype=np.int64)
+        """        steps = []
         if cfg.low_score_min_iou < 1.0:
-            free_weak = self._associate(self._tracks, weak, BoxSource.RGB, cfg.low_score_min_iou)
-        rest = [t for t in self._tracks if not t.seen_by]
-        free_strong = self._associate(rest, strong, BoxSource.RGB, cfg.min_iou)
+            steps.append(Round("weak", rgb, True, cfg.low_score_min_iou))
+        steps.append(Round("strong", rgb, False, cfg.min_iou))
 """,
     ),
     Mutation(
         "weak-round-loose-iou",
         "association: the low-score round takes the high-score round's IoU floor",
         "mcaptools/track/tracker.py",
-        "self._associate(rest, weak, BoxSource.RGB, cfg.low_score_min_iou)",
-        "self._associate(rest, weak, BoxSource.RGB, cfg.min_iou)",
+        'steps.append(Round("weak", rgb, False, cfg.low_score_min_iou))',
+        'steps.append(Round("weak", rgb, False, cfg.min_iou))',
     ),
     Mutation(
         "no-mahalanobis-gate",

@@ -446,6 +446,25 @@ def test_the_buffered_round_grows_with_the_time_between_frames(
     assert (ids(out) == {1}) == same_id, ids(out)
 
 
+def test_the_rounds_are_the_configured_steps_in_order() -> None:
+    """The association rounds as one list: at 2 Hz the buffered ones grow to 2.5 x 0.5 s;
+    `low_score_min_iou` 1.0 and a zero buffer take their rounds out."""
+    tracker = Tracker()
+    tracker.update(0, NONE, NONE)
+    tracker.update(500_000_000, NONE, NONE)
+    steps = [(r.boxes, r.every_track, r.min_iou, r.buffer) for r in tracker.rounds()]
+    assert steps == [
+        ("strong", True, 0.2, 0.0),
+        ("weak", False, 0.5, 0.0),
+        ("depth", True, 0.2, 0.0),
+        ("strong", False, 0.2, 1.25),
+        ("depth", False, 0.2, 1.25),
+        ("weak depth", False, 0.5, 0.0),
+    ]
+    fewer = Tracker(TrackerConfig(low_score_min_iou=1.0, buffer=0.0, buffer_per_s=0.0))
+    assert [r.boxes for r in fewer.rounds()] == ["strong", "depth", "weak depth"]
+
+
 def test_the_mahalanobis_gate_refuses_a_box_of_the_wrong_size() -> None:
     """A box at IoU 0.5 with the track but half its height is many sigmas off: with the gate
     (CHI2_4DOF_99) it starts a new track, without it (the default) it updates the old one."""

@@ -4,19 +4,18 @@ optical flow; IoU association with Mahalanobis gating and Hungarian assignment.
 Per frame (`Tracker.update`):
 1. predict every live track to the frame's stamp (dt from the stamps);
 2. optical flow, measured in each track's box of the previous frame, updates its velocity;
-3. RGB boxes of high score are assigned to tracks (IoU cost, gated); then, as ByteTrack does,
-   low-score RGB boxes to the tracks still unmatched, with a stricter IoU;
-4. matched tracks are updated with their RGB box;
-5. depth boxes are assigned to all tracks (a track an RGB box updated can take a depth box
-   too: both sensors update its filter, the track is FUSED); then weak depth boxes (LiDAR
-   clusters under the detection gate) to the tracks no box took, with the stricter IoU:
-   they keep a track, never start one;
-6. each RGB box no track took is paired with a free depth box it overlaps, and starts a track
+3. the association rounds (`Tracker.rounds`, one list of (boxes, tracks, IoU floor, buffer)
+   steps as ByteTrack composes its costs): strong RGB boxes, weak RGB boxes, depth boxes
+   (a track an RGB box updated can take a depth box too: both sensors update its filter,
+   the track is FUSED), the strong RGB and depth boxes left on buffered IoU, weak depth
+   boxes (LiDAR clusters under the detection gate: they keep a track, never start one);
+   each matched track is updated with its box (Hungarian assignment, IoU cost, gated);
+4. each RGB box no track took is paired with a free depth box it overlaps, and starts a track
    when its score, combined with its pair's, reaches `birth_score` (reported at once when it
    reaches `confirm_score`, else after `min_hits`); the other free depth boxes start
    depth-only tracks, reported once an RGB box confirms them or the caller does (`confirm`:
    `track.camera` weighs their 3D size and speed);
-7. tracks that got no box coast (PREDICTED, their score decaying per missed frame) and are
+5. tracks that got no box coast (PREDICTED, their score decaying per missed frame) and are
    deleted after `max_age_s` without a box.
 
 Call order for optical flow: `last_boxes()` (each live track's box in the previous frame:
@@ -38,6 +37,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment  # type: ignore[import-untyped]
@@ -392,6 +392,30 @@ class Track:
         return BoxSource.PREDICTED
 
 
+@dataclass(frozen=True)
+class Round:
+    """One association round of `Tracker.update`: the boxes of a pool still free, paired
+    with the tracks (every live one, or those no box has updated in this frame yet) on IoU
+    of boxes grown by `buffer` (`buffered`), at least `min_iou`."""
+
+    boxes: Literal["strong", "weak", "depth", "weak depth"]
+    source: BoxSource
+    every_track: bool
+    min_iou: float
+    buffer: float = 0.0
+
+
+class Pool:
+    """The boxes of one kind in a frame, and which of them no round has taken yet."""
+
+    def __init__(self, boxes: Boxes) -> None:
+        self.boxes = boxes
+        self.free = np.arange(len(boxes), dtype=np.int64)
+
+    def left(self) -> Boxes:
+        return self.boxes.take(self.free)
+
+
 class Tracker:
     """Tracks the pedestrians of one camera. Ids count from 1 per instance, never reused."""
 
@@ -433,7 +457,7 @@ class Tracker:
         weak_depth: Boxes | None = None,
     ) -> Boxes:
         """One camera frame: RGB and depth boxes (xyxy, score, range_m), optional optical
-        flow {track_id: (vx, vy) px/s} and weak depth boxes (step 5). Returns the confirmed
+        flow {track_id: (vx, vy) px/s} and weak depth boxes (the last round). Returns the confirmed
         tracks' boxes (track_id, xyxy, score, source FUSED/RGB/DEPTH/PREDICTED, range_m)."""
         cfg = self.config
         self._predict(stamp_ns)
@@ -443,35 +467,51 @@ class Tracker:
 
         rgb = rgb.take(rgb.score >= cfg.low_score)
         high = rgb.score >= cfg.high_score
-        strong, weak = rgb.take(high), rgb.take(~high)
-        free_strong = self._associate(self._tracks, strong, BoxSource.RGB, cfg.min_iou)
-        free_weak = np.arange(len(weak), dtype=np.int64)
-        if cfg.low_score_min_iou < 1.0:
-            rest = [t for t in self._tracks if not t.seen_by]
-            free_weak = self._associate(rest, weak, BoxSource.RGB, cfg.low_score_min_iou)
-        free_depth = self._associate(self._tracks, depth, BoxSource.DEPTH, cfg.depth_min_iou)
-        buffer = max(cfg.buffer, cfg.buffer_per_s * self._dt_s)
-        if buffer > 0:  # the last round: what is left, on buffered IoU
-            rest = [t for t in self._tracks if not t.seen_by]
-            left = self._associate(
-                rest, strong.take(free_strong), BoxSource.RGB, cfg.min_iou, buffer
+        pools = {
+            "strong": Pool(rgb.take(high)),
+            "weak": Pool(rgb.take(~high)),
+            "depth": Pool(depth),
+            "weak depth": Pool(weak_depth if weak_depth is not None else Boxes.empty()),
+        }
+        for step in self.rounds():
+            pool = pools[step.boxes]
+            tracks = (
+                self._tracks if step.every_track else [t for t in self._tracks if not t.seen_by]
             )
-            free_strong = free_strong[left]
-            rest = [t for t in rest if not t.seen_by]
-            left = self._associate(
-                rest, depth.take(free_depth), BoxSource.DEPTH, cfg.depth_min_iou, buffer
-            )
-            free_depth = free_depth[left]
-        if weak_depth is not None and len(weak_depth):
-            rest = [t for t in self._tracks if not t.seen_by]
-            self._associate(rest, weak_depth, BoxSource.DEPTH, cfg.low_score_min_iou)
-        free_rgb = Boxes.concat([strong.take(free_strong), weak.take(free_weak)])
-        used = self._birth_rgb(free_rgb, depth.take(free_depth))
-        self._birth(depth.take(np.delete(free_depth, used)), BoxSource.DEPTH)
+            left = self._associate(tracks, pool.left(), step.source, step.min_iou, step.buffer)
+            pool.free = pool.free[left]
+        free_rgb = Boxes.concat([pools["strong"].left(), pools["weak"].left()])
+        free_depth = pools["depth"].left()
+        used = self._birth_rgb(free_rgb, free_depth)
+        self._birth(free_depth.take(np.delete(np.arange(len(free_depth)), used)), BoxSource.DEPTH)
 
         self._count_hits_and_misses()
         self._prune()
         return self.report()
+
+    def rounds(self) -> list[Round]:
+        """The association rounds of a frame, in order (ByteTrack's composition of costs):
+        1. strong RGB boxes (`high_score`) with every track, IoU >= `min_iou`;
+        2. weak RGB boxes with the tracks left, IoU >= `low_score_min_iou` (1.0: no round);
+        3. depth boxes with every track (a track an RGB box took can take one too: both
+           sensors update its filter, FUSED), IoU >= `depth_min_iou`;
+        4. and 5. the strong RGB, then the depth boxes left with the tracks left, on IoU of
+           both grown by the buffer (`buffer`, at least `buffer_per_s` x the seconds since
+           the previous frame; 0: no rounds);
+        6. weak depth boxes (LiDAR clusters under the detection gate) with the tracks left,
+           IoU >= `low_score_min_iou`: they keep a track, never start one."""
+        cfg = self.config
+        rgb, dep = BoxSource.RGB, BoxSource.DEPTH
+        buffer = max(cfg.buffer, cfg.buffer_per_s * self._dt_s)
+        steps = [Round("strong", rgb, True, cfg.min_iou)]
+        if cfg.low_score_min_iou < 1.0:
+            steps.append(Round("weak", rgb, False, cfg.low_score_min_iou))
+        steps.append(Round("depth", dep, True, cfg.depth_min_iou))
+        if buffer > 0:
+            steps.append(Round("strong", rgb, False, cfg.min_iou, buffer))
+            steps.append(Round("depth", dep, False, cfg.depth_min_iou, buffer))
+        steps.append(Round("weak depth", dep, False, cfg.low_score_min_iou))
+        return steps
 
     # --- the steps ---
 
