@@ -27,6 +27,10 @@ from mcaptools.eval.report import (
     FRAMES_DIR,
     PLOT_NAME,
     EvalConfig,
+    _camera,
+    _overall,
+    by_source,
+    by_source_line,
     evaluate_log,
     table_rows,
     write_report,
@@ -36,7 +40,7 @@ from mcaptools.fuse import FusionConfig
 from mcaptools.io.sensorlog import SensorLogWriter
 from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.track.tracker import TrackerConfig
-from mcaptools.types import Boxes, BoxesMessage, CameraFrame, LidarScan, Transform
+from mcaptools.types import Boxes, BoxesMessage, BoxSource, CameraFrame, LidarScan, Transform
 from tests.conftest import SAMPLE_LOGS
 from tests.support.digest import boxes_messages
 from tests.support.doubles import BlobDetector
@@ -114,6 +118,7 @@ def test_detections_by_hand(blob_log: Path) -> None:
     assert math.isclose(o["LAMR"], 0.5 ** (1 / 9))
     assert m["cameras"][CAM] == o
     assert m["lighting"] == "night" and m["by_lighting"] == {"night": o}
+    assert o["by_source"] == {"RGB": {"TP": 6, "FP": 6}}  # the blob detector is a camera's
 
 
 def test_tracks_by_hand(blob_log: Path) -> None:
@@ -128,10 +133,39 @@ def test_tracks_by_hand(blob_log: Path) -> None:
     assert 0 < t["HOTA"] < 1
 
 
+def test_true_and_false_boxes_are_counted_by_their_source() -> None:
+    """Which sensor the false boxes are of: each scored box counts under its source; a box
+    on an ignored truth box (the distractor) under none."""
+    truth = Boxes.create(np.array([[0.0, 0, 41, 100], [200, 0, 241, 100], [400, 0, 441, 100]]))
+    mask = np.array([False, False, True])
+    found = Boxes.create(
+        np.array([[x, 0.0, x + 41, 100] for x in (0, 600, 200, 800, 400)]),
+        score=[0.9, 0.8, 0.7, 0.6, 0.5],
+        source=[
+            BoxSource.FUSED,
+            BoxSource.DEPTH,
+            BoxSource.PREDICTED,
+            BoxSource.DEPTH,
+            BoxSource.RGB,
+        ],
+    )
+    result = _camera([(found, truth, mask)], EvalConfig())
+    assert by_source(result) == {
+        "DEPTH": {"TP": 0, "FP": 2},
+        "FUSED": {"TP": 1, "FP": 0},
+        "PREDICTED": {"TP": 1, "FP": 0},
+    }
+    assert by_source(_overall([result, result]))["DEPTH"] == {"TP": 0, "FP": 4}
+    assert by_source_line(result) == (
+        "true / false boxes by source: DEPTH 0 / 2, FUSED 1 / 0, PREDICTED 1 / 0"
+    )
+
+
 def test_report_folder_and_table(blob_log: Path, tmp_path: Path) -> None:
     result = runner.invoke(app, ["eval", str(blob_log), "--report", str(tmp_path / "r")])
     assert result.exit_code == 0, result.output
     assert CAM in result.output and "overall" in result.output and "night" in result.output
+    assert "overall true / false boxes by source: RGB 6 / 6" in result.output
     metrics = json.loads((tmp_path / "r" / "metrics.json").read_text())
     assert metrics["overall"]["TP"] == 6
     summary = (tmp_path / "r" / "summary.md").read_text()

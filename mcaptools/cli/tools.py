@@ -386,6 +386,7 @@ def eval_(
 
     from mcaptools.eval.report import (
         EvalConfig,
+        by_source_line,
         evaluate_log,
         report_dict,
         table_rows,
@@ -418,6 +419,7 @@ def eval_(
     for row in rows:
         table.add_row(*row)
     out().print(table)
+    out().print(f"overall {by_source_line(result.overall)}", markup=False)
 
 
 class ExportFormat(str, Enum):

@@ -50,7 +50,7 @@ from mcaptools.eval.mot import (
 from mcaptools.eval.mrfppi import MrFppiCurve, curve_from_scores, reference_fppi
 from mcaptools.eval.plots import plot_mr_fppi, plot_unavailable
 from mcaptools.eval.truth import IGNORE_SUFFIX, TRUTH_SUFFIX, ByStamp, ignored, read_boxes
-from mcaptools.types import BoolArray, Boxes, FloatArray
+from mcaptools.types import BoolArray, Boxes, BoxSource, FloatArray, IntArray
 
 SIM_METADATA = "mcaptools.simulate"
 Channel = Literal["detections", "tracks"]
@@ -75,6 +75,9 @@ class Result:
     scores: FloatArray
     is_tp: BoolArray
     mot: MotMetrics | None
+    sources: IntArray = field(default_factory=lambda: np.zeros(0, np.int64))
+    """The `BoxSource` of each scored box (beside `scores`): where the true and false ones
+    come from (`by_source`)."""
 
     @property
     def curve(self) -> MrFppiCurve:
@@ -116,6 +119,7 @@ def _camera(frames: list[tuple[Boxes, Boxes, BoolArray]], config: EvalConfig) ->
         matches.append(match_frame(boxes, truth, config.iou_threshold, mask, config.aspect_ratio))
     kept = [m.truth_of != IGNORED for m in matches]
     scores = [f[0].score[k] for f, k in zip(frames, kept, strict=True)]
+    sources = [f[0].source[k] for f, k in zip(frames, kept, strict=True)]
     flags = [m.truth_of[k] >= 0 for m, k in zip(matches, kept, strict=True)]
     mot = None
     if config.channel == "tracks":
@@ -131,6 +135,7 @@ def _camera(frames: list[tuple[Boxes, Boxes, BoolArray]], config: EvalConfig) ->
         np.concatenate([np.zeros(0), *scores]),
         np.concatenate([np.zeros(0, bool), *flags]),
         mot,
+        np.concatenate([np.zeros(0, np.int64), *sources]).astype(np.int64),
     )
 
 
@@ -147,6 +152,7 @@ def _overall(parts: list[Result]) -> Result:
         np.concatenate([p.scores for p in parts]),
         np.concatenate([p.is_tp for p in parts]),
         combine(mots) if mots else None,
+        np.concatenate([np.zeros(0, np.int64), *(p.sources for p in parts)]),
     )
 
 
@@ -191,6 +197,24 @@ def _finite(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
+def by_source(r: Result) -> dict[str, dict[str, int]]:
+    """{source name: {"TP": n, "FP": n}} of the scored boxes, for each source among them, in
+    `BoxSource` order (RGB, DEPTH, FUSED, PREDICTED): which sensor the false boxes are of."""
+    out = {}
+    for source in BoxSource:
+        of = r.sources == int(source)
+        if of.any():
+            tp = int(np.count_nonzero(r.is_tp[of]))
+            out[source.name] = {"TP": tp, "FP": int(np.count_nonzero(of)) - tp}
+    return out
+
+
+def by_source_line(r: Result) -> str:
+    """`by_source` in one line: "by source: FUSED 10 TP / 3 FP, RGB 5 / 20, ..."."""
+    parts = [f"{name} {c['TP']} / {c['FP']}" for name, c in by_source(r).items()]
+    return "true / false boxes by source: " + (", ".join(parts) if parts else "none")
+
+
 def result_dict(r: Result) -> dict[str, Any]:
     c, curve = r.counts, r.curve
     out: dict[str, Any] = {
@@ -213,6 +237,7 @@ def result_dict(r: Result) -> dict[str, Any]:
             "miss_rate": curve.miss_rate.tolist(),
         },
     }
+    out["by_source"] = by_source(r)
     if r.mot is not None:
         out["tracking"] = metrics_dict(r.mot)
     return out
@@ -278,6 +303,8 @@ def summary_markdown(
         "| " + " | ".join(header) + " |",
         "|" + "---|" * len(header),
         *("| " + " | ".join(row) + " |" for row in rows),
+        "",
+        f"Overall, {by_source_line(report.overall)}.",
         "",
         "The MR-FPPI curves' points are in metrics.json.",
         "",
