@@ -498,11 +498,12 @@ class _Run:
         tracking = self.trackers[frame.topic]
         places: list[TrackPlace] = []
         with self.stages("track"):
-            tracks = tracking.track(frame, found)
             where = None
             if scan is not None and view is not None:
                 world = self.rig.world_from(scan.frame_id, scan.stamp_ns)
                 where = (scan.points, view.lidar_to_camera, view.calibration, scan.stamp_ns, world)
+            tracks = tracking.track(frame, found, where)
+            if where is not None:
                 tracks = tracking.confirm_by_lidar(*where)
             height, width = frame.rgb.shape[:2]
             tracks = in_view(tracks, width, height, self.config.tracker.min_in_view)

@@ -113,3 +113,35 @@ def test_on_the_night_sample_the_lidar_reports_pedestrians_the_camera_cannot_see
         if len(extra) and len(truth[stamp]):
             on_people += int((iou_matrix(extra.xyxy, truth[stamp].xyxy).max(axis=1) >= 0.5).sum())
     assert on_people > 0
+
+
+def test_the_ground_takes_a_box_back_to_where_its_lidar_point_stands_in_the_world() -> None:
+    """A LiDAR point projected into the camera (the depth image's projection, a rotated
+    camera off the LiDAR) and a box centred on its pixel at its z-depth: the box's spot is
+    the point, in the world the vehicle's pose puts it in; a box without a range has none."""
+    from mcaptools.depth import projection_matrix
+    from mcaptools.track.camera import CameraTracking
+
+    K = np.array([[1266.0, 0, 816], [0, 1266, 491], [0, 0, 1]])
+    calib = CameraCalibration("cam", 1600, 900, K, np.hstack([K, np.zeros((3, 1))]))
+    lidar_to_camera = np.eye(4)
+    lidar_to_camera[:3, :3] = [[0, -1, 0], [0, 0, -1], [1, 0, 0]]  # x forward -> z
+    lidar_to_camera[:3, 3] = [0.1, 0.3, -0.5]
+    turn = np.deg2rad(30)
+    world_from_lidar = np.eye(4)
+    world_from_lidar[:3, :3] = [
+        [np.cos(turn), -np.sin(turn), 0],
+        [np.sin(turn), np.cos(turn), 0],
+        [0, 0, 1],
+    ]
+    world_from_lidar[:3, 3] = [400.0, 1100.0, 0.5]
+    point = np.array([14.0, 3.0, -0.6])
+    u, v, w = projection_matrix(lidar_to_camera, calib) @ np.append(point, 1.0)
+    u, v = u / w, v / w
+    ground = CameraTracking.ground(lidar_to_camera, calib, world_from_lidar)
+    boxes = np.array([[u - 20, v - 60, u + 20, v + 60], [0, 0, 10, 10]])
+    spot, none = ground(boxes, np.array([w, 0.0]))
+    assert spot is not None and none is None
+    expected = world_from_lidar[:3, :3] @ point + world_from_lidar[:3, 3]
+    np.testing.assert_allclose(spot.world_m, expected, atol=1e-9)
+    assert spot.range_m == w

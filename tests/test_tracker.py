@@ -23,6 +23,8 @@ from mcaptools.track.kalman import (
 )
 from mcaptools.track.tracker import (
     CHI2_4DOF_99,
+    Ground,
+    Spot,
     Tracker,
     TrackerConfig,
     in_view,
@@ -235,6 +237,11 @@ def test_the_feet_the_lidar_saw_a_frame_ago_stay_when_the_camera_box_stops_at_th
     tracker = Tracker()
     tracker.update(0, rgb(whole), NONE)
     out = tracker.update(dt, rgb(knees), NONE)
+    np.testing.assert_allclose(out.xyxy[0], knees)
+    # half a second on (2 Hz, more than feet_max_gap_s) the feet of then are not his now
+    tracker = Tracker()
+    tracker.update(0, rgb(whole), depth(whole))
+    out = tracker.update(500_000_000, rgb(knees), NONE)
     np.testing.assert_allclose(out.xyxy[0], knees)
 
 
@@ -463,6 +470,77 @@ def test_the_rounds_are_the_configured_steps_in_order() -> None:
     ]
     fewer = Tracker(TrackerConfig(low_score_min_iou=1.0, buffer=0.0, buffer_per_s=0.0))
     assert [r.boxes for r in fewer.rounds()] == ["strong", "depth", "weak depth"]
+
+
+def ground_from(camera_z_m: float) -> Ground:
+    """A camera at (0, 0, `camera_z_m`) in the world looking along +z (f = 1000 px, centre
+    (500, 500)): where a box's centre stands at its range."""
+
+    def spots(boxes: FloatArray, ranges: FloatArray) -> list[Spot | None]:
+        out: list[Spot | None] = []
+        for b, r in zip(np.asarray(boxes).reshape(-1, 4), ranges, strict=True):
+            x = ((b[0] + b[2]) / 2 - 500) * r / 1000
+            out.append(None if r <= 0 else Spot(np.array([x, 0.0, r + camera_z_m]), float(r)))
+        return out
+
+    return spots
+
+
+SEEN = box(800, 500, 40, 100)
+"""A pedestrian 6 m to the side at 20 m, 1.8 m tall, from a camera at the world's origin."""
+
+
+@pytest.mark.parametrize(
+    ("second", "same_id"),
+    [
+        (box(951, 500, 60, 150), True),  # 6.7 m nearer (13.3 m): him, where he stood
+        (box(951, 500, 80, 250), False),  # as far, but 2.5 m tall at his range
+        (box(1071, 500, 60, 150), False),  # as tall at his range, but 1.6 m across
+    ],
+)
+def test_the_ground_round_keeps_an_id_that_iou_loses_at_2_hz(
+    second: list[float], same_id: bool
+) -> None:
+    """Half a second after a pedestrian is seen at 20 m, the vehicle has driven 6.7 m
+    towards him: his box is 150 px tall and 151 px on, it overlaps his track's neither
+    as it is nor buffered. Where the LiDAR puts both (the ground round) he has not moved:
+    same id. A box whose height at its range is another's, or one 1.6 m away, is someone
+    else; without the ground (a camera-only log) the new box is someone else."""
+    for with_ground in (True, False):
+        tracker = Tracker()
+        first_ground = ground_from(0.0) if with_ground else None
+        tracker.update(0, rgb(SEEN, range_m=20.0), NONE, ground=first_ground)
+        now = ground_from(6.7) if with_ground else None
+        out = tracker.update(500_000_000, rgb(second, range_m=13.3), NONE, ground=now)
+        expected = {1} if same_id and with_ground else {2}
+        assert ids(out) == expected, (with_ground, second)
+
+
+def test_the_ground_gate_grows_with_the_time_since_the_place_was_measured() -> None:
+    """1.2 m from where he was: a walk after 0.5 s (gate 0.5 + 1.5 x 0.5 = 1.25 m), someone
+    else after 0.2 s (0.8 m); a place older than ground_max_gap_s takes no part (IoU
+    rounds off: only the ground round can pair them)."""
+    moved = box(860, 500, 40, 100)  # 60 px at 20 m: 1.2 m across
+    cases = [(500_000_000, 1.0, True), (200_000_000, 1.0, False), (500_000_000, 0.4, False)]
+    for dt_ns, max_gap_s, same_id in cases:
+        config = TrackerConfig(ground_max_gap_s=max_gap_s, buffer=0.0, buffer_per_s=0.0)
+        tracker = Tracker(config)
+        tracker.update(0, rgb(SEEN, range_m=20.0), NONE, ground=ground_from(0.0))
+        out = tracker.update(dt_ns, rgb(moved, range_m=20.0), NONE, ground=ground_from(0.0))
+        assert (ids(out) == {1}) == same_id, (dt_ns, max_gap_s)
+
+
+def test_a_depth_box_the_ground_round_gives_a_track_makes_it_fused() -> None:
+    """The camera box the ground round gave a track takes the LiDAR box that overlaps it
+    (round 3 again, on the moved track), so the pair stays one FUSED track, not a camera
+    track beside a LiDAR one."""
+    tracker = Tracker()
+    pair = (rgb(SEEN, range_m=20.0), depth(SEEN, range_m=20.0))
+    tracker.update(0, *pair, ground=ground_from(0.0))
+    near = box(951, 500, 60, 150)
+    pair = (rgb(near, range_m=13.3), depth(near, range_m=13.3))
+    out = tracker.update(500_000_000, *pair, ground=ground_from(6.7))
+    assert ids(out) == {1} and list(out.source) == [BoxSource.FUSED]
 
 
 def test_the_mahalanobis_gate_refuses_a_box_of_the_wrong_size() -> None:

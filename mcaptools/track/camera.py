@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mcaptools.depth import focal_lengths
+from mcaptools.depth import focal_lengths, projection_matrix
 from mcaptools.errors import UsageError
 from mcaptools.fuse import FrameDetections
 from mcaptools.track.flow import BoxFlow, FlowConfig
@@ -24,7 +24,7 @@ from mcaptools.track.position3d import (
     VelocityEstimator,
     box_positions,
 )
-from mcaptools.track.tracker import Tracker, TrackerConfig
+from mcaptools.track.tracker import Ground, Spot, Tracker, TrackerConfig
 from mcaptools.types import (
     Boxes,
     BoxSource,
@@ -35,6 +35,10 @@ from mcaptools.types import (
     UInt8Array,
 )
 from mcaptools.units import NS_PER_S
+
+ScanView = tuple[Float32Array, FloatArray, CameraCalibration, int, FloatArray]
+"""A frame's scan as the camera sees it: the points (N, 3), LiDAR -> camera (4, 4), the
+calibration, the scan's stamp and world <- LiDAR (4, 4) at it."""
 
 
 @dataclass(frozen=True)
@@ -137,8 +141,11 @@ class CameraTracking:
         self.previous: UInt8Array | None = None
         self.velocities: dict[int, VelocityEstimator] = {}
 
-    def track(self, frame: CameraFrame, found: FrameDetections) -> Boxes:
-        """Predict, measure optical flow in each track's previous box, update (RGB, depth)."""
+    def track(
+        self, frame: CameraFrame, found: FrameDetections, scan: ScanView | None = None
+    ) -> Boxes:
+        """Predict, measure optical flow in each track's previous box, update (RGB, depth;
+        with the frame's scan, where its boxes stand in the world: the ground rounds)."""
         flow: dict[int, tuple[float, float]] = {}
         last = self.tracker.last_boxes()
         previous_stamp = self.tracker.stamp_ns
@@ -152,7 +159,37 @@ class CameraTracking:
                 )
                 flow = {i: (float(v[k, 0]), float(v[k, 1])) for k, i in enumerate(ids) if ok[k]}
         self.previous = frame.rgb
-        return self.tracker.update(frame.stamp_ns, found.rgb, found.depth, flow, found.weak_depth)
+        ground = None
+        if scan is not None:
+            _, lidar_to_camera, calib, _, world_from_lidar = scan
+            ground = self.ground(lidar_to_camera, calib, world_from_lidar)
+        return self.tracker.update(
+            frame.stamp_ns, found.rgb, found.depth, flow, found.weak_depth, ground
+        )
+
+    @staticmethod
+    def ground(
+        lidar_to_camera: FloatArray, calib: CameraCalibration, world_from_lidar: FloatArray
+    ) -> Ground:
+        """Where boxes of this frame stand: each box's centre taken back into the world at
+        its range (the z-depth the LiDAR gave it), through the projection the depth image
+        is made with."""
+        m = projection_matrix(lidar_to_camera, calib)
+        to_lidar = np.linalg.inv(m[:, :3])
+        rotation, shift = world_from_lidar[:3, :3], world_from_lidar[:3, 3]
+
+        def spots(boxes: FloatArray, ranges: FloatArray) -> list[Spot | None]:
+            out: list[Spot | None] = []
+            for box, range_m in zip(boxes.reshape(-1, 4), ranges, strict=True):
+                if not range_m > 0:
+                    out.append(None)
+                    continue
+                pixel = np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2, 1.0])
+                lidar = to_lidar @ (float(range_m) * pixel - m[:, 3])
+                out.append(Spot(rotation @ lidar + shift, float(range_m)))
+            return out
+
+        return spots
 
     def locate(
         self,

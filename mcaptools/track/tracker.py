@@ -35,7 +35,7 @@ current frame (`predicted_boxes()`), e.g. to search around them. With `track.flo
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -178,6 +178,12 @@ class TrackerConfig:
     lag (`track.lag.LaggedTracks`) does the same a frame the other way: a held camera box
     is taken down to the feet the LiDAR gave the track in the next frame (BENCHMARKS.md
     "The feet the LiDAR sees a frame later; optical flow gated")."""
+    feet_max_gap_s: float = 0.2
+    """...and only where the previous frame is at most this long ago (s): the filter's bottom
+    is where the feet were then, and half a second later (nuScenes keyframes, 2 Hz) the
+    pedestrian has walked out of it (simulated seeds 900-901 at 2 Hz, bundled SSDLite:
+    tracks 47 TP / 10 FP with the rule, 48 / 7 without; at 10 Hz 304 / 44 with it, 302 / 49
+    without; benchmarks/ablation.py)."""
     min_in_view: float = 0.5
     """A track box with less than this share of its area inside the image is not reported
     (`in_view`: the pedestrian has left the view, and a coasting estimate runs on past the
@@ -204,6 +210,24 @@ class TrackerConfig:
     0.3): tracks 19 TP / 18 FP -> 22 / 21, IDF1 0.103 -> 0.197, identity switches 10 -> 8;
     the 2 Hz simulated logs (seeds 100-101, day and night, 12 frames) 30 / 0 -> 29 / 1; 10 Hz
     and faster unchanged (2.5 x 0.1 s < 0.3). 0 (and `buffer` 0): the round off."""
+    ground_gate_m: float = 0.5
+    """The ground round (the last one, where the caller says where each box stands in the
+    world: `Ground`): a track and a box whose LiDAR clusters are at most this far apart (m),
+    plus `ground_walk_mps` times the seconds since the track's was measured, are the same
+    pedestrian, when their boxes' heights at their ranges agree (`ground_size_ratio`). Image
+    IoU is what frames far apart lose: at 2 Hz a pedestrian the vehicle drives towards grows
+    from 114 to 338 px tall in four keyframes (nuScenes scene-0523), a new id each, while
+    over the ground (the log's odometry) he has moved less than a metre. 0 (and
+    `ground_walk_mps` 0): off."""
+    ground_walk_mps: float = 1.5
+    """...plus this walking speed (m/s) times the time since the track's place was measured:
+    a brisk walk."""
+    ground_max_gap_s: float = 1.0
+    """A track whose place is older than this (s) takes no part in the ground round: two
+    nuScenes keyframes, one missed."""
+    ground_size_ratio: float = 1.5
+    """Most ratio of the box's height times its range to the track's (both the LiDAR's
+    ranges): the same pedestrian has the same height in metres."""
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
 
     def __post_init__(self) -> None:
@@ -225,6 +249,12 @@ class TrackerConfig:
             )
         if not self.buffer >= 0:
             raise UsageError(f"TrackerConfig.buffer must be >= 0, got {self.buffer}")
+        ground = (self.ground_gate_m, self.ground_walk_mps, self.ground_max_gap_s)
+        if not (min(ground) >= 0 and self.ground_size_ratio >= 1):
+            raise UsageError(
+                "TrackerConfig needs ground_gate_m, ground_walk_mps, ground_max_gap_s >= 0 and "
+                f"ground_size_ratio >= 1, got {ground} and {self.ground_size_ratio}"
+            )
         if not self.max_age_s >= 0:
             raise UsageError(f"TrackerConfig.max_age_s must be >= 0, got {self.max_age_s}")
         for name in ("min_hits", "min_rgb_hits", "tentative_max_age"):
@@ -365,6 +395,13 @@ class Track:
     """A depth box updated the track in the previous frame (its filter holds the feet)."""
     seen_ns: int = 0
     """The stamp of the latest frame a box updated the track in (its birth's at first)."""
+    spot: Spot | None = None
+    """Where the LiDAR last put the track (`Ground`), measured at `spot_ns`."""
+    spot_ns: int = 0
+    spot_height_px: float = 0.0
+    """The height of the box the spot was measured in."""
+    ranged: bool = False
+    """A box of the current frame with a LiDAR range updated the track."""
 
     def observe(self, box: FloatArray, source: BoxSource, score: float, range_m: float) -> None:
         """One box of the frame (the RGB one, if any, comes first; a depth box after it takes
@@ -381,6 +418,7 @@ class Track:
         self.seen_by = self.seen_by | {source}
         if range_m > 0:
             self.range_m = range_m
+            self.ranged = True
 
     @property
     def source(self) -> BoxSource:
@@ -393,16 +431,32 @@ class Track:
 
 
 @dataclass(frozen=True)
+class Spot:
+    """Where the LiDAR puts what stands in a box: its cluster's centroid in the world (m) and
+    its range (z-depth in the camera, m)."""
+
+    world_m: FloatArray
+    range_m: float
+
+
+Ground = Callable[[FloatArray, FloatArray], list[Spot | None]]
+"""Where each box (N, 4) xyxy of the frame at its range (N,) stands (None: no range, 0)."""
+
+
+@dataclass(frozen=True)
 class Round:
     """One association round of `Tracker.update`: the boxes of a pool still free, paired
-    with the tracks (every live one, or those no box has updated in this frame yet) on IoU
-    of boxes grown by `buffer` (`buffered`), at least `min_iou`."""
+    with the tracks no box of `source` has updated in this frame (`every_track`: also those
+    a box of the other sensor has; else only those no box has) on IoU of boxes grown by
+    `buffer` (`buffered`), at least `min_iou`, or on their places (`ground`)."""
 
     boxes: Literal["strong", "weak", "depth", "weak depth"]
     source: BoxSource
     every_track: bool
     min_iou: float
     buffer: float = 0.0
+    ground: bool = False
+    """Paired on their places in the world instead of IoU (`Tracker._associate_ground`)."""
 
 
 class Pool:
@@ -427,6 +481,8 @@ class Tracker:
         self._stamp_ns: int | None = None
         self._dt_s = 0.0
         """Seconds between the latest frame and the one before it."""
+        self._ground: Ground | None = None
+        """Where the latest frame's boxes stand (`update`'s `ground`)."""
 
     # --- the public calls, in frame order ---
 
@@ -455,14 +511,17 @@ class Tracker:
         depth: Boxes,
         flow: Mapping[int, tuple[float, float]] | None = None,
         weak_depth: Boxes | None = None,
+        ground: Ground | None = None,
     ) -> Boxes:
         """One camera frame: RGB and depth boxes (xyxy, score, range_m), optional optical
-        flow {track_id: (vx, vy) px/s} and weak depth boxes (the last round). Returns the confirmed
+        flow {track_id: (vx, vy) px/s}, weak depth boxes (the last round) and where the
+        frame's boxes stand in the world (`Ground`: the ground rounds). Returns the confirmed
         tracks' boxes (track_id, xyxy, score, source FUSED/RGB/DEPTH/PREDICTED, range_m)."""
         cfg = self.config
+        self._ground = ground
         self._predict(stamp_ns)
         for t in self._tracks:
-            t.seen_by = frozenset()
+            t.seen_by, t.ranged = frozenset(), False
         self._apply_flow(stamp_ns, flow or {})
 
         rgb = rgb.take(rgb.score >= cfg.low_score)
@@ -475,15 +534,22 @@ class Tracker:
         }
         for step in self.rounds():
             pool = pools[step.boxes]
-            tracks = (
-                self._tracks if step.every_track else [t for t in self._tracks if not t.seen_by]
-            )
-            left = self._associate(tracks, pool.left(), step.source, step.min_iou, step.buffer)
+            tracks = [
+                t
+                for t in self._tracks
+                if step.source not in t.seen_by and (step.every_track or not t.seen_by)
+            ]
+            if step.ground and ground is not None:
+                left = self._associate_ground(tracks, pool.left(), step.source, ground)
+            else:
+                left = self._associate(tracks, pool.left(), step.source, step.min_iou, step.buffer)
             pool.free = pool.free[left]
         free_rgb = Boxes.concat([pools["strong"].left(), pools["weak"].left()])
         free_depth = pools["depth"].left()
         used = self._birth_rgb(free_rgb, free_depth)
         self._birth(free_depth.take(np.delete(np.arange(len(free_depth)), used)), BoxSource.DEPTH)
+        if ground is not None:
+            self._measure_spots(ground)
 
         self._count_hits_and_misses()
         self._prune()
@@ -498,7 +564,11 @@ class Tracker:
         4. and 5. the strong RGB, then the depth boxes left with the tracks left, on IoU of
            both grown by the buffer (`buffer`, at least `buffer_per_s` x the seconds since
            the previous frame; 0: no rounds);
-        6. weak depth boxes (LiDAR clusters under the detection gate) with the tracks left,
+        6. to 8. where the frame has a `Ground`: the strong RGB boxes left with the tracks
+           left on their places in the world (`_associate_ground`); the depth boxes left
+           with the tracks those moved (every track no depth box took: round 3 again); the
+           depth boxes left with the tracks left, on their places;
+        9. weak depth boxes (LiDAR clusters under the detection gate) with the tracks left,
            IoU >= `low_score_min_iou`: they keep a track, never start one."""
         cfg = self.config
         rgb, dep = BoxSource.RGB, BoxSource.DEPTH
@@ -510,6 +580,10 @@ class Tracker:
         if buffer > 0:
             steps.append(Round("strong", rgb, False, cfg.min_iou, buffer))
             steps.append(Round("depth", dep, False, cfg.depth_min_iou, buffer))
+        if self._ground is not None and cfg.ground_gate_m + cfg.ground_walk_mps > 0:
+            steps.append(Round("strong", rgb, False, 0.0, ground=True))
+            steps.append(Round("depth", dep, True, cfg.depth_min_iou))
+            steps.append(Round("depth", dep, False, 0.0, ground=True))
         steps.append(Round("weak depth", dep, False, cfg.low_score_min_iou))
         return steps
 
@@ -557,12 +631,65 @@ class Tracker:
         matches, _, unmatched = linear_assignment(cost, 1.0 - min_iou)
         for i, j in matches:
             track = tracks[i]
-            feet = self.config.feet_from_lidar and track.lidar_before and not track.seen_by
+            feet = (
+                self.config.feet_from_lidar
+                and self._dt_s <= self.config.feet_max_gap_s
+                and track.lidar_before
+                and not track.seen_by
+            )
             track.observe(boxes.xyxy[j], source, float(boxes.score[j]), float(boxes.range_m[j]))
             if feet and source == BoxSource.RGB and track.observed_box is not None:
                 # predicted[i]: the filter's prior, the track not yet updated in this frame
                 track.observed_box = pair_box(track.observed_box, predicted[i])
         return unmatched
+
+    def _associate_ground(
+        self, tracks: list[Track], boxes: Boxes, source: BoxSource, ground: Ground
+    ) -> IntArray:
+        """Assign `boxes` to `tracks` on where the LiDAR puts both in the world: the tracks
+        whose place is at most `ground_max_gap_s` old, a box whose place is within
+        `ground_gate_m` + `ground_walk_mps` x that age of it and whose height times its
+        range is within `ground_size_ratio` of the track's (cost: the distance over that
+        gate); the unmatched box indices."""
+        cfg, now = self.config, self._stamp_ns or 0
+        tracks = [
+            t
+            for t in tracks
+            if t.spot is not None and (now - t.spot_ns) / NS_PER_S <= cfg.ground_max_gap_s
+        ]
+        if not tracks or not len(boxes):
+            return np.arange(len(boxes), dtype=np.int64)
+        spots = ground(boxes.xyxy, boxes.range_m)
+        heights = boxes.xyxy[:, 3] - boxes.xyxy[:, 1]
+        cost = np.full((len(tracks), len(boxes)), np.inf)
+        for i, t in enumerate(tracks):
+            assert t.spot is not None
+            gate_m = cfg.ground_gate_m + cfg.ground_walk_mps * (now - t.spot_ns) / NS_PER_S
+            size = max(t.spot_height_px * t.spot.range_m, 1e-9)
+            for j, spot in enumerate(spots):
+                if spot is None or gate_m <= 0:
+                    continue
+                ratio = heights[j] * spot.range_m / size
+                d_m = float(np.linalg.norm(spot.world_m - t.spot.world_m))
+                if d_m <= gate_m and 1 / cfg.ground_size_ratio <= ratio <= cfg.ground_size_ratio:
+                    cost[i, j] = d_m / gate_m
+        matches, _, unmatched = linear_assignment(cost, 1.0)
+        for i, j in matches:
+            score, range_m = float(boxes.score[j]), float(boxes.range_m[j])
+            tracks[i].observe(boxes.xyxy[j], source, score, range_m)
+        return unmatched
+
+    def _measure_spots(self, ground: Ground) -> None:
+        """Where the LiDAR puts each track a box with a range updated (or started) in this
+        frame."""
+        seen = [t for t in self._tracks if t.ranged and t.observed_box is not None]
+        if not seen:
+            return
+        boxes = np.array([t.observed_box for t in seen]).reshape(-1, 4)
+        ranges = np.array([t.range_m for t in seen])
+        for t, box, spot in zip(seen, boxes, ground(boxes, ranges), strict=True):
+            if spot is not None:
+                t.spot, t.spot_ns, t.spot_height_px = spot, self._stamp_ns or 0, box[3] - box[1]
 
     def _birth_rgb(self, rgb: Boxes, depth: Boxes) -> IntArray:
         """Starts tracks from the RGB boxes no track took, each with the free depth box it
@@ -606,6 +733,7 @@ class Tracker:
             track.observed_box = np.asarray(boxes.xyxy[j], np.float64)
             track.score = float(boxes.score[j])
             track.range_m = float(boxes.range_m[j])
+            track.ranged = track.range_m > 0
             track.born_confirmed = (
                 source == BoxSource.RGB and track.score >= self.config.confirm_score
             )
