@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import hashlib
+import math
 import platform
 import sys
 import tempfile
@@ -161,6 +162,7 @@ VARIANTS = (
         "repeats without range", "repeat_without_range False", tracker(repeat_without_range=False)
     ),
     Variant("feet from the LiDAR", "feet_from_lidar False", tracker(feet_from_lidar=False)),
+    Variant("feet only within 0.2 s", "feet_max_gap_s inf", tracker(feet_max_gap_s=math.inf)),
     Variant(
         "detection box reported", "report_detection_box False", tracker(report_detection_box=False)
     ),
