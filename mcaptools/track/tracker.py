@@ -217,8 +217,12 @@ class TrackerConfig:
     pedestrian, when their boxes' heights at their ranges agree (`ground_size_ratio`). Image
     IoU is what frames far apart lose: at 2 Hz a pedestrian the vehicle drives towards grows
     from 114 to 338 px tall in four keyframes (nuScenes scene-0523), a new id each, while
-    over the ground (the log's odometry) he has moved less than a metre. 0 (and
-    `ground_walk_mps` 0): off."""
+    over the ground (the log's odometry) he has moved less than a metre. Measured
+    (benchmarks/ablation.py; scene-0523 at IoU 0.3, simulated seeds 900-901 never tuned on):
+    scene-0523's tracks with the bundled SSDLite 22 TP / 21 FP, IDF1 0.197, 8 identity
+    switches without the rounds -> 22 / 26, 0.252, 2 with them; with the YOLOv8 of the
+    tests 47 / 21, 0.395, 12 -> 47 / 19, 0.483, 6; simulated 2 Hz tracks LAMR 48.6% -> 38.6%
+    (bundled), 11.2% -> 10.1% (YOLOv8), 10 Hz unchanged. 0 (and `ground_walk_mps` 0): off."""
     ground_walk_mps: float = 1.5
     """...plus this walking speed (m/s) times the time since the track's place was measured:
     a brisk walk."""
