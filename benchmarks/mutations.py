@@ -132,6 +132,13 @@ MUTATIONS = [
         "",
     ),
     Mutation(
+        "lag-feet-any-gap",
+        "tracking: a held camera box is taken down to the next frame's feet however much later",
+        "mcaptools/track/lag.py",
+        "                if gap_s <= self.feet_max_gap_s:\n",
+        "                if True:\n",
+    ),
+    Mutation(
         "depth-offset-plus-one",
         "fusion: depth boxes of the stacked image are moved up by o + 1 instead of o",
         "mcaptools/fuse.py",

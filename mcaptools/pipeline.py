@@ -242,7 +242,12 @@ class _Run:
             else {}
         )
         self.lagged: dict[str, LaggedTracks[_Written]] = {
-            c: LaggedTracks(config.track_lag, config.tracker.feet_from_lidar) for c in self.trackers
+            c: LaggedTracks(
+                config.track_lag,
+                config.tracker.feet_from_lidar,
+                config.tracker.feet_max_gap_s,
+            )
+            for c in self.trackers
         }
         """Each camera's tracked frames waiting `track_lag` frames to be written."""
         self.identities = PedestrianIds(list(self.trackers), config.cross_camera)

@@ -99,6 +99,19 @@ def test_a_camera_box_reaches_the_feet_the_lidar_saw_in_the_next_frame() -> None
         np.testing.assert_array_equal(out.xyxy[:, :3], before[:, :3])
 
 
+def test_the_next_frames_feet_are_not_taken_from_half_a_second_later() -> None:
+    """At 2 Hz the next frame is 0.5 s on, past `feet_max_gap_s` (0.2): the pedestrian has
+    walked out of the feet of then, and his camera box stays as it is; 0.1 s on it is taken
+    down to them."""
+    for gap_ns, bottom in ((100_000_000, 90.0), (500_000_000, 60.0)):
+        lagged: LaggedTracks[None] = LaggedTracks(2, feet_from_lidar=True, feet_max_gap_s=0.2)
+        knees = one(1, [10, 0, 30, 60], BoxSource.RGB)
+        lagged.push(HeldFrame(0, knees, Boxes.empty(), None))
+        feet = one(1, [11, 0, 31, 90], BoxSource.FUSED)
+        lagged.push(HeldFrame(gap_ns, feet, Boxes.empty(), None))
+        assert lagged.flush()[0].tracks.xyxy[0, 3] == bottom, gap_ns
+
+
 def test_a_tentative_box_reaches_the_next_feet_before_it_is_filled_in() -> None:
     """A weak camera box (tentative) in frame 0, the LiDAR's feet in frame 1 (still tentative),
     the track confirmed in frame 2: frame 0 reports it down to frame 1's feet."""

@@ -22,6 +22,7 @@ stopping at the knees. A lag of 0 holds no frame to take down.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Generic, TypeVar
@@ -31,6 +32,7 @@ import numpy as np
 from mcaptools.boxes import pair_box
 from mcaptools.errors import UsageError
 from mcaptools.types import Boxes, BoxSource
+from mcaptools.units import NS_PER_S
 
 P = TypeVar("P")
 
@@ -67,7 +69,10 @@ class LaggedTracks(Generic[P]):
     lag: int
     feet_from_lidar: bool = False
     """A held camera-only box taken down to the LiDAR's feet of the next frame (module
-    docstring)."""
+    docstring)..."""
+    feet_max_gap_s: float = math.inf
+    """...when the next frame is at most this many seconds later (`TrackerConfig.
+    feet_max_gap_s`: half a second on, the pedestrian has walked out of the feet of then)."""
     held: deque[HeldFrame[P]] = field(default_factory=deque)
     reported: set[int] = field(default_factory=set)
     """Track ids reported in some frame so far."""
@@ -88,7 +93,10 @@ class LaggedTracks(Generic[P]):
         self.held.append(frame)
         if self.feet_from_lidar:
             for k in range(len(self.held) - 2, -1, -1):
-                _feet_from_next(self.held[k], self.held[k + 1])
+                earlier, later = self.held[k], self.held[k + 1]
+                gap_s = (later.log_time_ns - earlier.log_time_ns) / NS_PER_S
+                if gap_s <= self.feet_max_gap_s:
+                    _feet_from_next(earlier, later)
         out = []
         while len(self.held) > self.lag:
             out.append(self.held.popleft())
