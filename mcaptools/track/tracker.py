@@ -179,11 +179,11 @@ class TrackerConfig:
     is taken down to the feet the LiDAR gave the track in the next frame (BENCHMARKS.md
     "The feet the LiDAR sees a frame later; optical flow gated")."""
     feet_max_gap_s: float = 0.2
-    """...and only where the previous frame is at most this long ago (s): the filter's bottom
-    is where the feet were then, and half a second later (nuScenes keyframes, 2 Hz) the
-    pedestrian has walked out of it (simulated seeds 900-901 at 2 Hz, bundled SSDLite:
-    tracks 47 TP / 10 FP with the rule, 48 / 7 without; at 10 Hz 304 / 44 with it, 302 / 49
-    without; benchmarks/ablation.py)."""
+    """...and only where the previous frame is at most this long ago (s; the lag's feet of
+    the next frame the same): the filter's bottom is where the feet were then, and half a
+    second later (nuScenes keyframes, 2 Hz) the pedestrian has walked out of it. Measured
+    (benchmarks/ablation.py, simulated seeds 900-901 at 2 Hz, bundled SSDLite): tracks 50 TP /
+    7 FP with the limit, 50 / 9 without; 10 Hz and scene-0523 unchanged."""
     min_in_view: float = 0.5
     """A track box with less than this share of its area inside the image is not reported
     (`in_view`: the pedestrian has left the view, and a coasting estimate runs on past the
