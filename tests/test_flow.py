@@ -223,3 +223,38 @@ def test_kitti_static_background_moves_with_the_ego_motion() -> None:
     )
     lane, trees = per_frame[-1], per_frame[0]
     assert abs(lane[1]) > abs(trees[1])
+
+
+def test_frames_further_apart_than_max_gap_s_are_not_compared() -> None:
+    """At 10 Hz a camera's tracks get the flow between its frames; at 2 Hz (nuScenes
+    keyframes, beyond `max_gap_s`) none is measured: a pedestrian moves past what the
+    pyramid follows."""
+    from mcaptools.fuse import FrameDetections
+    from mcaptools.track.camera import CameraTracking
+    from mcaptools.track.tracker import TrackerConfig
+    from mcaptools.types import Boxes, BoxSource, CameraFrame
+
+    image = np.zeros((120, 160, 3), np.uint8)
+    found = FrameDetections(
+        rgb=Boxes.create([[40.0, 20, 80, 100]], score=[0.9], source=[BoxSource.RGB]),
+        depth=Boxes.empty(),
+        fused=Boxes.empty(),
+    )
+    for gap_ns, compared in ((100_000_000, True), (500_000_000, False)):
+        tracking = CameraTracking(TrackerConfig(), FlowConfig())
+        calls: list[float] = []
+
+        def velocities(
+            prev: np.ndarray,
+            cur: np.ndarray,
+            boxes: np.ndarray,
+            dt_s: float,
+            calls: list[float] = calls,
+        ) -> tuple[np.ndarray, np.ndarray]:
+            calls.append(dt_s)
+            return np.zeros((len(boxes), 2)), np.ones(len(boxes), bool)
+
+        tracking.flow.velocities = velocities  # type: ignore[method-assign]
+        for stamp in (0, gap_ns):
+            tracking.track(CameraFrame("/cam", "cam", stamp, stamp, image), found)
+        assert (calls == [gap_ns / 1e9]) == compared, (gap_ns, calls)

@@ -152,7 +152,7 @@ class CameraTracking:
         same_size = self.previous is not None and self.previous.shape == frame.rgb.shape
         if self.previous is not None and same_size and last and previous_stamp is not None:
             dt_s = (frame.stamp_ns - previous_stamp) / NS_PER_S
-            if dt_s > 0:
+            if 0 < dt_s <= self.flow.config.max_gap_s:
                 ids = list(last)
                 v, ok = self.flow.velocities(
                     self.previous, frame.rgb, np.array([last[i] for i in ids]), dt_s

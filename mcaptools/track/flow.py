@@ -86,6 +86,15 @@ class FlowConfig:
     3% of them."""
     min_good_points: int = 3
     """Fewest good points for a box to have a velocity."""
+    max_gap_s: float = 0.2
+    """Frames further apart than this (s) are not compared (the tracker gets no flow): the
+    pyramid follows about 60 px between frames (`pyramid_levels`), and half a second apart
+    (nuScenes keyframes, 2 Hz) a pedestrian near a moving vehicle moves 100-300 px and turns,
+    his limbs in other places. Measured (benchmarks/ablation.py, scene-0523 at IoU 0.3):
+    flow at 2 Hz cost the YOLOv8 of the tests IDF1 0.573 -> 0.483 (identity switches 4 ->
+    6), the bundled SSDLite 2 false track boxes; on the simulated 2 Hz logs (seeds 900-901)
+    it helped the bundled SSDLite (tracks LAMR 43.1% -> 38.2%), whose rendered textures
+    move rigidly: the real logs decide. 10 Hz and faster: unchanged."""
 
     def __post_init__(self) -> None:
         if self.window_px < 3 or self.window_px % 2 == 0:
