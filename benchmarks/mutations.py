@@ -139,6 +139,13 @@ MUTATIONS = [
         "                if True:\n",
     ),
     Mutation(
+        "flow-any-gap",
+        "flow: frames however far apart are compared",
+        "mcaptools/track/camera.py",
+        "if 0 < dt_s <= self.flow.config.max_gap_s:",
+        "if dt_s > 0:",
+    ),
+    Mutation(
         "depth-offset-plus-one",
         "fusion: depth boxes of the stacked image are moved up by o + 1 instead of o",
         "mcaptools/fuse.py",
