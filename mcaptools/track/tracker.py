@@ -182,8 +182,9 @@ class TrackerConfig:
     """...and only where the previous frame is at most this long ago (s; the lag's feet of
     the next frame the same): the filter's bottom is where the feet were then, and half a
     second later (nuScenes keyframes, 2 Hz) the pedestrian has walked out of it. Measured
-    (benchmarks/ablation.py, simulated seeds 900-901 at 2 Hz, bundled SSDLite): tracks 50 TP /
-    7 FP with the limit, 50 / 9 without; 10 Hz and scene-0523 unchanged."""
+    (benchmarks/ablation.py, simulated seeds 900-901 at 2 Hz): tracks 49 TP / 7 FP with the
+    limit, 49 / 9 without (bundled SSDLite), 74 / 2 and 73 / 5 (the YOLOv8); 10 Hz and
+    scene-0523 unchanged."""
     min_in_view: float = 0.5
     """A track box with less than this share of its area inside the image is not reported
     (`in_view`: the pedestrian has left the view, and a coasting estimate runs on past the
@@ -219,10 +220,10 @@ class TrackerConfig:
     from 114 to 338 px tall in four keyframes (nuScenes scene-0523), a new id each, while
     over the ground (the log's odometry) he has moved less than a metre. Measured
     (benchmarks/ablation.py; scene-0523 at IoU 0.3, simulated seeds 900-901 never tuned on):
-    scene-0523's tracks with the bundled SSDLite 22 TP / 21 FP, IDF1 0.197, 8 identity
-    switches without the rounds -> 22 / 26, 0.252, 2 with them; with the YOLOv8 of the
-    tests 47 / 21, 0.395, 12 -> 47 / 19, 0.483, 6; simulated 2 Hz tracks LAMR 48.6% -> 38.6%
-    (bundled), 11.2% -> 10.1% (YOLOv8), 10 Hz unchanged. 0 (and `ground_walk_mps` 0): off."""
+    scene-0523's tracks with the bundled SSDLite 22 TP / 20 FP, IDF1 0.198, 8 identity
+    switches without the rounds -> 22 / 24, 0.256, 2 with them; with the YOLOv8 of the
+    tests 46 / 18, 0.503, 9 -> 46 / 18, 0.573, 4; simulated 2 Hz tracks LAMR 48.0% -> 43.1%
+    (bundled), 7.8% -> 7.2% (YOLOv8), 10 Hz unchanged. 0 (and `ground_walk_mps` 0): off."""
     ground_walk_mps: float = 1.5
     """...plus this walking speed (m/s) times the time since the track's place was measured:
     a brisk walk."""
