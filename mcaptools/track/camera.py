@@ -179,15 +179,12 @@ class CameraTracking:
         rotation, shift = world_from_lidar[:3, :3], world_from_lidar[:3, 3]
 
         def spots(boxes: FloatArray, ranges: FloatArray) -> list[Spot | None]:
-            out: list[Spot | None] = []
-            for box, range_m in zip(boxes.reshape(-1, 4), ranges, strict=True):
-                if not range_m > 0:
-                    out.append(None)
-                    continue
-                pixel = np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2, 1.0])
-                lidar = to_lidar @ (float(range_m) * pixel - m[:, 3])
-                out.append(Spot(rotation @ lidar + shift, float(range_m)))
-            return out
+            xyxy = np.asarray(boxes, np.float64).reshape(-1, 4)
+            r = np.asarray(ranges, np.float64).reshape(-1)
+            pixels = np.stack([xyxy[:, 0::2].mean(1), xyxy[:, 1::2].mean(1), np.ones(len(r))], 1)
+            lidar = (r[:, None] * pixels - m[:, 3]) @ to_lidar.T
+            world = lidar @ rotation.T + shift
+            return [Spot(w, float(d)) if d > 0 else None for w, d in zip(world, r, strict=True)]
 
         return spots
 

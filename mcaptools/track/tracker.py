@@ -213,7 +213,8 @@ class TrackerConfig:
     and faster unchanged (2.5 x 0.1 s < 0.3). 0 (and `buffer` 0): the round off."""
     ground_gate_m: float = 0.5
     """The ground round (the last one, where the caller says where each box stands in the
-    world: `Ground`): a track and a box whose LiDAR clusters are at most this far apart (m),
+    world: `Ground`): a track and a box whose places (each box's centre at its LiDAR range,
+    through the log's odometry) are at most this far apart (m),
     plus `ground_walk_mps` times the seconds since the track's was measured, are the same
     pedestrian, when their boxes' heights at their ranges agree (`ground_size_ratio`). Image
     IoU is what frames far apart lose: at 2 Hz a pedestrian the vehicle drives towards grows
@@ -437,8 +438,8 @@ class Track:
 
 @dataclass(frozen=True)
 class Spot:
-    """Where the LiDAR puts what stands in a box: its cluster's centroid in the world (m) and
-    its range (z-depth in the camera, m)."""
+    """Where what stands in a box is: the box's centre taken back to its LiDAR range, in the
+    world (m), and that range (z-depth in the camera, m)."""
 
     world_m: FloatArray
     range_m: float
