@@ -2,13 +2,15 @@
 sequence and on simulated logs of seeds no rule was tuned on, at 10 Hz and at 2 Hz.
 
     python benchmarks/ablation.py [--detector ssdlite|yolo-fall|PATH] [--person-class N]
-        [--score-calibration auto|none|FILE] [--seeds 900 901] [--frames 60] [--only NAME ...]
+        [--score-calibration auto|none|FILE] [--first-seed 900] [--seeds 2] [--frames 60]
+        [--only NAME ...]
 
 Data: nuScenes scene-0523 (../shared/data/nuscenes-scene-0523, converted as a user would with
 `mcaptools convert nuscenes`; 40 keyframes at 2 Hz, 6 cameras; scored at IoU 0.3 with its
 ignore regions, as its loose projected 3D boxes call for) and simulated day and night logs of
-`--seeds` (`mcaptools simulate`; `--frames` frames at 10 Hz and the same 6 s at 2 Hz; IoU 0.5).
-The seeds default to 900 and 901: the rules were tuned on 100-101 and calibrated on 300-303.
+`--seeds` seeds from `--first-seed` on (`mcaptools simulate`; `--frames` frames at 10 Hz and
+the same 6 s at 2 Hz; IoU 0.5). The seeds default to 900 and 901: the rules were tuned on
+100-101 and calibrated on 300-303.
 
 Each variant is the default `ped-annotate` with one rule off (`VARIANTS`: how each is switched
 off), scored on its tracks channel (`mcaptools eval --channel tracks`): true and false boxes,
@@ -28,7 +30,6 @@ import argparse
 import contextlib
 import hashlib
 import math
-import platform
 import sys
 import tempfile
 import time
@@ -41,7 +42,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from paper_table import DATA, SEQUENCE_DIR, YOLO_FALL, fetch_yolo_fall
+from machine import machine_line
+from paper_table import DATA, SEQUENCE_DIR, YOLO_FALL, fetch_yolo_fall, simulated_logs
 
 from mcaptools.detect import Detector, DetectorConfig
 from mcaptools.detect.loader import load_detector
@@ -239,26 +241,13 @@ def run_group(
     return Scores(_overall(results), idf1, switches, _overall(detections))
 
 
-def simulated(work: Path, seeds: list[int], frames: int, rate_hz: float) -> list[Path]:
-    from mcaptools.sim import SimConfig, write_simulated_log
-
-    out = []
-    n = max(round(frames * rate_hz / 10.0), 2)
-    for seed in seeds:
-        for lighting in ("day", "night"):
-            path = work / f"sim_{lighting}_{seed}_{rate_hz:g}hz.mcap"
-            config = SimConfig(seed=seed, frames=n, lighting=lighting, rate_hz=rate_hz)
-            write_simulated_log(path, config)
-            out.append(path)
-    return out
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--detector", default="ssdlite")
     parser.add_argument("--person-class", type=int)
     parser.add_argument("--score-calibration", default="auto")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[900, 901])
+    parser.add_argument("--first-seed", type=int, default=900)
+    parser.add_argument("--seeds", type=int, default=2, help="simulated seeds per lighting")
     parser.add_argument("--frames", type=int, default=60)
     parser.add_argument("--only", nargs="*", help="variant names to run (besides the first rows)")
     args = parser.parse_args()
@@ -272,10 +261,10 @@ def main() -> None:
 
     chosen = [v for v in VARIANTS if not args.only or v.name in args.only]
     with tempfile.TemporaryDirectory(prefix="ablation-") as tmp:
-        groups = datasets(Path(tmp), args.seeds, args.frames)
+        groups = datasets(Path(tmp), args.first_seed, args.seeds, args.frames)
         variants = (CAMERA, DEFAULT, *chosen)
         rows, by_variant = table_rows(variants, groups, detector, base, Path(tmp))
-    print(f"Detector {args.detector}; {time.strftime('%Y-%m-%d')}, {cpu_name()}.\n")
+    print(f"{machine_line()}; detector {args.detector}.\n")
     print(table_head(groups))
     print("\n".join(rows))
     print("\nThe default run's scores against their precision, by source:\n")
@@ -288,7 +277,7 @@ Groups = dict[str, tuple[list[Path], float]]
 """Name -> (logs, IoU they are scored at)."""
 
 
-def datasets(work: Path, seeds: list[int], frames: int) -> Groups:
+def datasets(work: Path, first_seed: int, seeds: int, frames: int) -> Groups:
     groups: Groups = {}
     if (DATA / SEQUENCE_DIR).exists():
         from mcaptools.convert.nuscenes import convert_nuscenes
@@ -297,9 +286,14 @@ def datasets(work: Path, seeds: list[int], frames: int) -> Groups:
         groups["scene-0523 (2 Hz, IoU 0.3)"] = ([work / "scene-0523.mcap"], REAL_IOU)
     else:
         log(f"{DATA / SEQUENCE_DIR} absent: simulated logs only")
-    names = ", ".join(map(str, seeds))
+    names = ", ".join(map(str, range(first_seed, first_seed + seeds)))
     for rate in (10.0, 2.0):
-        groups[f"simulated {names}, {rate:g} Hz"] = (simulated(work, seeds, frames, rate), SIM_IOU)
+        n = max(round(frames * rate / 10.0), 2)  # the same seconds at each rate
+        logs = simulated_logs(work, seeds, n, rate, first_seed)
+        groups[f"simulated {names}, {rate:g} Hz"] = (
+            [path for seed_logs in zip(*logs.values(), strict=True) for path in seed_logs],
+            SIM_IOU,
+        )
     return groups
 
 
@@ -350,15 +344,6 @@ def table_head(groups: Groups) -> str:
         f"{name}: TP / FP{', IDF1, switches' if 'scene' in name else ''}, LAMR" for name in groups
     ]
     return "| rule off | " + " | ".join(heads) + " |\n|---|" + "---|" * len(groups)
-
-
-def cpu_name() -> str:
-    cpuinfo = Path("/proc/cpuinfo")
-    if cpuinfo.exists():
-        for line in cpuinfo.read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    return platform.machine()
 
 
 if __name__ == "__main__":

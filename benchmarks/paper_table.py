@@ -231,15 +231,16 @@ def lidar_seen(
 
 
 def simulated_logs(
-    work: Path, seeds: int, frames: int, rate_hz: float = 10.0
+    work: Path, seeds: int, frames: int, rate_hz: float = 10.0, first_seed: int = FIRST_SEED
 ) -> dict[str, list[Path]]:
+    """`seeds` simulated logs per lighting from `first_seed` on, `frames` frames at `rate_hz`."""
     from mcaptools.sim import SimConfig, write_simulated_log
 
     out: dict[str, list[Path]] = {}
     for lighting in LIGHTINGS:
         out[lighting] = []
-        for seed in range(FIRST_SEED, FIRST_SEED + seeds):
-            path = work / f"sim_{lighting}_{seed}.mcap"
+        for seed in range(first_seed, first_seed + seeds):
+            path = work / f"sim_{lighting}_{seed}_{rate_hz:g}hz.mcap"
             start = time.perf_counter()
             config = SimConfig(seed=seed, frames=frames, lighting=lighting, rate_hz=rate_hz)  # type: ignore[arg-type]
             write_simulated_log(path, config)
