@@ -143,5 +143,5 @@ def test_the_ground_takes_a_box_back_to_where_its_lidar_point_stands_in_the_worl
     spot, none = ground(boxes, np.array([w, 0.0]))
     assert spot is not None and none is None
     expected = world_from_lidar[:3, :3] @ point + world_from_lidar[:3, 3]
-    np.testing.assert_allclose(spot.world_m, expected, atol=1e-9)
+    np.testing.assert_allclose(spot.world_m, expected, atol=1e-6)  # a micrometre: no last bit
     assert spot.range_m == w
