@@ -25,7 +25,8 @@ import numpy as np
 
 from mcaptools import depth
 from mcaptools.boxes import clip_to_image, iou_matrix, nms
-from mcaptools.detect import Detector
+from mcaptools.detect import Detector, Views, detect_views
+from mcaptools.detect.band import band_canvases, band_layout, from_band
 from mcaptools.detect.guided import (
     GuidedConfig,
     Judgement,
@@ -162,9 +163,16 @@ def detect_both(
     detector: Detector, rgb: UInt8Array, x_s: Float32Array, config: FusionConfig
 ) -> tuple[Boxes, Boxes]:
     """RGB and depth boxes of one frame from ONE detector call (camera pixels, scores)."""
+    return detect_views(detector, both_views(rgb, x_s, config))
+
+
+def both_views(
+    rgb: UInt8Array, x_s: Float32Array, config: FusionConfig
+) -> Views[tuple[Boxes, Boxes]]:
+    """`detect_both` as steps (`detect.Views`)."""
     h, w = rgb.shape[:2]
     images, owners = _views(rgb, depth_view(x_s, config), config)
-    results = detector.detect(images)
+    results = yield images
     parts: dict[str, list[Boxes]] = {"rgb": [], "depth": []}
     for (what, tile), boxes in zip(owners, results, strict=True):
         if what == "stacked":
@@ -190,22 +198,48 @@ def detect_guided(
     guided: GuidedConfig,
     x_s: Float32Array | None = None,
     focal_px: tuple[float, float] | None = None,
+    band: tuple[int, int] | None = None,
 ) -> Judgement:
-    """Guided detection of one frame from ONE detector call over the whole image, its tiles
-    (those `GuidedConfig.tiles` keeps; `x_s` the frame's depth image) and a crop around each
-    proposal tall enough for the camera, up to `GuidedConfig.max_crops` (`proposals`: the
-    LiDAR's boxes in camera pixels, scored by shape). Camera boxes too wide for a pedestrian
-    at their range (`lidar_sized`; `focal_px` the camera's (fx, fy)) neither count nor
-    confirm; too tall ones have their tops taken down."""
+    """Guided detection of one frame from ONE detector call (`guided_views`)."""
+    views = guided_views(rgb, proposals, config, guided, x_s, focal_px, band, detector.input_size)
+    return detect_views(detector, views)
+
+
+def guided_views(
+    rgb: UInt8Array,
+    proposals: Boxes,
+    config: FusionConfig,
+    guided: GuidedConfig,
+    x_s: Float32Array | None,
+    focal_px: tuple[float, float] | None,
+    band: tuple[int, int] | None,
+    input_size: tuple[int, int],
+) -> Views[Judgement]:
+    """Guided detection of one frame, as steps (`detect.Views`): the whole image, its tiles
+    (those `GuidedConfig.tiles` keeps; `x_s` the frame's depth image) or its band (tiles
+    band: `band` its rows, `detect.band`), and a crop around each proposal tall enough for
+    the camera, up to `GuidedConfig.max_crops` (`proposals`: the LiDAR's boxes in camera
+    pixels, scored by shape). Camera boxes too wide for a pedestrian at their range
+    (`lidar_sized`; `focal_px` the camera's (fx, fy)) neither count nor confirm; too tall
+    ones have their tops taken down."""
     h, w = rgb.shape[:2]
-    tiles = tiles_to_see(config.tile.tiles_for(w, h), proposals, x_s, guided.tiles)
+    layout = None
+    if guided.tiles == "band" and band is not None:
+        layout = band_layout(w, h, band, input_size, guided.band)
+    tiles = (
+        []
+        if layout is not None
+        else tiles_to_see(config.tile.tiles_for(w, h), proposals, x_s, guided.tiles)
+    )
     crops = crops_for(proposals, rgb, guided)
-    images = [rgb, *(crop(rgb, t) for t in tiles), *(c.image for c in crops)]
-    results = detector.detect(images)
-    whole, in_tiles, in_crops = results[0], results[1 : 1 + len(tiles)], results[1 + len(tiles) :]
-    parts = [whole] + [
-        from_tile(b, t, w, h, config.tile.edge_px) for t, b in zip(tiles, in_tiles, strict=True)
-    ]
+    views = [crop(rgb, t) for t in tiles] + (band_canvases(rgb, layout) if layout else [])
+    results = yield [rgb, *views, *(c.image for c in crops)]
+    whole, in_views, in_crops = results[0], results[1 : 1 + len(views)], results[1 + len(views) :]
+    edge = config.tile.edge_px
+    in_tiles = in_views[: len(tiles)]
+    parts = [whole] + [from_tile(b, t, w, h, edge) for t, b in zip(tiles, in_tiles, strict=True)]
+    if layout is not None:
+        parts.append(from_band(in_views[len(tiles) :], layout, w, h, edge))
     camera = lidar_sized(merge(parts, config.tile.merge_iou), x_s, focal_px, config)
     crop_boxes = [
         lidar_sized(from_crop(b, c.window), x_s, focal_px, config)

@@ -22,7 +22,8 @@ import numpy as np
 
 from mcaptools import depth, interrupt
 from mcaptools.annotations import AnnotationChannels
-from mcaptools.detect import NO_DETECTOR, Detector, DetectorConfig, loader
+from mcaptools.detect import NO_DETECTOR, Detector, DetectorConfig, Views, detect_together, loader
+from mcaptools.detect.band import band_rows, ground_height_m, near_range_m, whole_scale
 from mcaptools.detect.geometric import (
     Cluster,
     GeometricConfig,
@@ -37,15 +38,15 @@ from mcaptools.detect.guided import (
     shape_score,
     widened,
 )
-from mcaptools.detect.tiling import detect_tiled
+from mcaptools.detect.tiling import tiled_views
 from mcaptools.errors import InputError, UsageError
 from mcaptools.fuse import (
     FrameDetections,
     FusionConfig,
-    detect_both,
-    detect_guided,
+    both_views,
     frame_detections,
     guided_detections,
+    guided_views,
     lidar_sized,
     resolved_depth_detector,
 )
@@ -269,6 +270,8 @@ class _Run:
         self.range_config: depth.RangeImageConfig | None = None
         self._clusters: tuple[tuple[str, int, int], list[Cluster], list[float]] | None = None
         """The last scan's clusters and shape scores (`scored_clusters`)."""
+        self._ground: tuple[tuple[str, int, int], float | None] | None = None
+        """The last scan's ground height under the LiDAR (`band`)."""
         for camera in sensors.cameras:
             report.cameras[camera] = CameraStats()
 
@@ -320,16 +323,35 @@ class _Run:
                 self.rig.add_transforms(decoded)
             return self.matcher.advance(message.log_time_ns)
 
-    def process(self, pair: SyncedPair[Frame]) -> None:
-        """One resolved camera frame, as the method goes: depth, detect, track, write (its
-        tracks once `track_lag` newer frames could confirm more of them: `track.lag`)."""
-        frame, scan = pair.camera, pair.scan
-        view = self.view(pair)
-        x_s = self.depth_image(frame, scan, view) if view is not None else None
-        if self.detector is None or not isinstance(frame, CameraFrame):
-            return
-        with self.stages("detect"):
-            found = self.detect(frame, x_s, scan, view)
+    def process(self, pairs: list[SyncedPair[Frame]]) -> None:
+        """Camera frames resolved together, as the method goes: depth; detect, the frames
+        paired with one scan (a synchronized camera group) in ONE detector call; track;
+        write (each frame's tracks once `track_lag` newer frames could confirm more of them:
+        `track.lag`)."""
+        for group in scan_groups(pairs):
+            detecting = []
+            for pair in group:
+                frame, scan = pair.camera, pair.scan
+                view = self.view(pair)
+                x_s = self.depth_image(frame, scan, view) if view is not None else None
+                if self.detector is not None and isinstance(frame, CameraFrame):
+                    detecting.append((frame, scan, view, self.detect(frame, x_s, scan, view)))
+            if not detecting:
+                continue
+            assert self.detector is not None
+            with self.stages("detect"):
+                found = detect_together(self.detector, [steps for *_, steps in detecting])
+            for (frame, scan, view, _), boxes in zip(detecting, found, strict=True):
+                self.tracked(frame, boxes, scan, view)
+
+    def tracked(
+        self,
+        frame: CameraFrame,
+        found: FrameDetections,
+        scan: LidarScan | None,
+        view: CameraView | None,
+    ) -> None:
+        """A detected frame tracked, and written when its lag allows."""
         tracked = self.track(frame, found, scan, view)
         height, width = frame.rgb.shape[:2]
         # what the writing needs of the frame: not its pixels, held for `track_lag` frames
@@ -425,14 +447,15 @@ class _Run:
         x_s: Float32Array | None,
         scan: LidarScan | None,
         view: CameraView | None,
-    ) -> FrameDetections:
-        """RGB and depth boxes of one frame, from one detector call, and their fusion."""
+    ) -> Views[FrameDetections]:
+        """RGB and depth boxes of one frame, from one detector call, and their fusion, as
+        steps (`detect.Views`: the frames of a camera group share the call)."""
         assert self.detector is not None
         fusion = self.fusion
         camera_only = fusion.fusion == "rgb" or x_s is None
         focal_px = depth.focal_lengths(view.calibration) if view is not None else None
         if not camera_only and fusion.depth_detector == "image" and x_s is not None:
-            rgb, depth_boxes = detect_both(self.detector, frame.rgb, x_s, fusion)
+            rgb, depth_boxes = yield from both_views(frame.rgb, x_s, fusion)
         elif (
             not camera_only
             and fusion.depth_detector == "guided"
@@ -440,12 +463,14 @@ class _Run:
             and view is not None
         ):
             proposals = self.proposals(scan, view)
-            judged = detect_guided(
-                self.detector, frame.rgb, proposals, fusion, self.guided, x_s, focal_px
+            band = self.band(frame, scan, view) if self.guided.tiles == "band" else None
+            size = self.detector.input_size
+            judged = yield from guided_views(
+                frame.rgb, proposals, fusion, self.guided, x_s, focal_px, band, size
             )
             return guided_detections(calibrated(judged, self.lidar_calibration), x_s, fusion)
         else:
-            (rgb,) = detect_tiled(self.detector, [frame.rgb], fusion.tile)
+            (rgb,) = yield from tiled_views([frame.rgb], fusion.tile)
             rgb = rgb.with_columns(source=BoxSource.RGB)
             depth_boxes = Boxes.empty()
             if not camera_only and scan is not None and view is not None:
@@ -473,6 +498,24 @@ class _Run:
         score_of = {id(c): s for c, s in zip(clusters, scores, strict=True)}
         boxes = boxes.with_columns(score=[score_of[id(c)] for c in seen])
         return widened(boxes, view.calibration, self.guided.min_width_m)
+
+    def band(self, frame: CameraFrame, scan: LidarScan, view: CameraView) -> tuple[int, int] | None:
+        """The rows of the frame where a pedestrian too small for the detector's whole-image
+        view can stand (`detect.band`), or None (no ground under the LiDAR in this scan)."""
+        assert self.detector is not None
+        key = (scan.topic, scan.stamp_ns, scan.log_time_ns)
+        up = self.rig.up(scan.frame_id)
+        if self._ground is None or self._ground[0] != key:
+            self._ground = (key, ground_height_m(scan.points, up))
+        ground_m = self._ground[1]
+        if ground_m is None:
+            return None
+        height, width = frame.rgb.shape[:2]
+        scale = whole_scale(width, height, self.detector.input_size)
+        fy = depth.focal_lengths(view.calibration)[1]
+        cfg = self.guided.band
+        near_m = near_range_m(fy, scale, cfg)
+        return band_rows(view.lidar_to_camera, view.calibration, up, ground_m, near_m, cfg)
 
     def scored_clusters(self, scan: LidarScan, up: FloatArray) -> tuple[list[Cluster], list[float]]:
         """The scan's clusters and their shape scores, computed once per scan (every camera
@@ -649,16 +692,33 @@ def _stream_through(run: _Run, progress: ProgressFn | None, total: int) -> None:
         with stages("write"):
             writer.copy(item)
         pairs = run.route(item, decoded) if isinstance(item, RawMessage) else []
-        for pair in pairs:
-            run.process(pair)
+        run.process(pairs)
         done += len(pairs)
         if pairs and progress is not None:
             progress(done, total)
         with stages("write"):
             writer.flush_before(run.watermark())
-    for pair in run.matcher.finish():
-        run.process(pair)
-        done += 1
+    last = run.matcher.finish()
+    run.process(last)
+    done += len(last)
     run.flush_held()
     if progress is not None:
         progress(done, total)
+
+
+def scan_groups(pairs: list[SyncedPair[Frame]]) -> list[list[SyncedPair[Frame]]]:
+    """The pairs in runs of those paired with one scan (each camera once; a frame with no
+    scan alone), their order kept."""
+    groups: list[list[SyncedPair[Frame]]] = []
+    for pair in pairs:
+        last = groups[-1] if groups else None
+        if (
+            last is not None
+            and pair.scan is not None
+            and last[-1].scan is pair.scan
+            and all(p.camera.topic != pair.camera.topic for p in last)
+        ):
+            last.append(pair)
+        else:
+            groups.append([pair])
+    return groups

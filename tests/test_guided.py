@@ -393,14 +393,16 @@ def test_tiles_to_see_skips_tiles_without_lidar_returns_when_seen() -> None:
 
 
 def test_guided_tiles_must_be_known() -> None:
-    with pytest.raises(UsageError, match=r"GuidedConfig\.tiles must be auto, all, seen or"):
+    with pytest.raises(
+        UsageError, match=r"GuidedConfig\.tiles must be auto, all, seen, proposed or band"
+    ):
         GuidedConfig(tiles="some")  # type: ignore[arg-type]
 
 
 def test_auto_tiles_are_set_for_the_detector_and_no_crops_by_default() -> None:
     bundled, own = GuidedConfig().resolved(bundled=True), GuidedConfig().resolved(bundled=False)
     assert (bundled.tiles, bundled.max_crops) == ("proposed", 0)
-    assert (own.tiles, own.max_crops) == ("all", 0)  # a YOLO sees every tile
+    assert (own.tiles, own.max_crops) == ("band", 0)  # a YOLO sees the band
     chosen = GuidedConfig(tiles="seen", max_crops=2)
     assert chosen.resolved(bundled=True) == chosen  # what the user chose stays
     # an unresolved auto never reaches the views: a run always resolves it first

@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -215,6 +216,27 @@ def test_every_camera_against_the_same_lidar(tmp_path: Path) -> None:
         src, tmp_path / "one.mcap", PipelineConfig(detector="none", cameras=("/camera/left/image",))
     )
     assert list(only.cameras) == ["/camera/left/image"]
+
+
+def test_the_cameras_paired_with_one_scan_share_one_detector_call(tmp_path: Path) -> None:
+    """Three cameras against one LiDAR: one detector call per scan, over every camera's
+    views (the group's frames batched as one frame's views are), and the same boxes as a
+    call per frame gives."""
+    cameras = ("front", "left", "right")
+    src = write_log(tmp_path / "in.mcap", cameras=cameras, blob=(20, 18, 30, 40))
+    config = PipelineConfig(fusion=FusionConfig(fusion="naive", depth_detector="image"))
+    det = BlobDetector()
+    report = annotate_log(src, tmp_path / "out.mcap", config, detector=det)
+    assert report.frames == 15
+    assert len(det.calls) == 5, "one call per scan"
+    assert all(call == [(2 * H, W)] * len(cameras) for call in det.calls)
+    one = BlobDetector()
+    for camera in cameras:
+        alone = replace(config, cameras=(f"/camera/{camera}/image",))
+        out = tmp_path / f"{camera}.mcap"
+        annotate_log(src, out, alone, detector=one)
+        topic = f"/camera/{camera}/image/pedestrians/detections"
+        assert messages(out, topic) == messages(tmp_path / "out.mcap", topic)
 
 
 def test_a_point_lands_on_its_pixel_through_a_lidar_mounted_on_a_mount(tmp_path: Path) -> None:

@@ -43,6 +43,7 @@ class GuidedTilesChoice(str, Enum):
     all = "all"
     seen = "seen"
     proposed = "proposed"
+    band = "band"
 
 
 class OutputEncodingChoice(str, Enum):
@@ -133,8 +134,11 @@ GuidedTilesOpt = Annotated[
     typer.Option(
         help="With guided detection, which tiles the detector sees beside the whole image: "
         "proposed (tiles a LiDAR proposal overlaps; ~1.6x faster than all on KITTI-size "
-        "frames: BENCHMARKS.md), seen (tiles holding any LiDAR return), all; auto: proposed "
-        "for the bundled detector, all for a model of your own (measured best for each).",
+        "frames: BENCHMARKS.md), seen (tiles holding any LiDAR return), all, or band (no "
+        "tile: the rows where a pedestrian too small for the whole image can stand, packed "
+        "into 1-2 views of the model's input; 3 views a nuScenes frame instead of 9, the "
+        "same recall within 0.02); auto: proposed for the bundled detector, band for a "
+        "model of your own.",
     ),
 ]
 

@@ -8,11 +8,13 @@ One `detect` call is one batched forward pass.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Generator, Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, TypeVar
 
 from mcaptools.types import Boxes, UInt8Array
+
+T = TypeVar("T")
 
 NO_DETECTOR = "none"
 """`--detector none`: no detection stage (depth images only)."""
@@ -45,3 +47,33 @@ class Detector(Protocol):
     def detect(self, images: Sequence[UInt8Array]) -> list[Boxes]:
         """One batched forward pass over (H_i, W_i, 3) uint8 RGB images."""
         ...
+
+
+Views = Generator[list[UInt8Array], list[Boxes], T]
+"""A frame's detection written as steps: it yields the images of its one detector call, is
+sent their boxes (one Boxes an image, in order), and returns what it makes of them. Written
+so, the frames of one synchronized camera group go through the network together
+(`detect_together`), as one frame's views do."""
+
+
+def detect_views(detector: Detector, views: Views[T]) -> T:
+    """One frame's steps run on `detector` (one call)."""
+    (result,) = detect_together(detector, [views])
+    return result
+
+
+def detect_together(detector: Detector, views: Sequence[Views[T]]) -> list[T]:
+    """Several frames' steps from ONE `detector.detect` call over all their images."""
+    wanted = [next(v) for v in views]
+    found = detector.detect([image for images in wanted for image in images])
+    results = []
+    start = 0
+    for steps, images in zip(views, wanted, strict=True):
+        try:
+            steps.send(found[start : start + len(images)])
+        except StopIteration as done:
+            results.append(done.value)
+        else:
+            raise RuntimeError("a frame's detection asked for a second detector call")
+        start += len(images)
+    return results

@@ -49,6 +49,7 @@ import numpy.typing as npt
 
 from mcaptools.boxes import either_right, iou_matrix, nms, pair_box
 from mcaptools.depth import focal_lengths
+from mcaptools.detect.band import BandConfig
 from mcaptools.detect.calibration import ScoreCalibration
 from mcaptools.detect.geometric import Cluster, GeometricConfig, horizontal_basis, membership
 from mcaptools.detect.tiling import Tile
@@ -63,7 +64,7 @@ from mcaptools.types import (
 )
 
 Contrast = Literal["none", "clahe", "stretch"]
-TileChoice = Literal["auto", "all", "seen", "proposed"]
+TileChoice = Literal["auto", "all", "seen", "proposed", "band"]
 CLAHE_CLIP = 3.0
 """CLAHE's clip limit on the crop's luma (OpenCV's default is 40, far too strong for 8x8
 tiles of a small crop; 2-4 is the usual range)."""
@@ -141,11 +142,17 @@ class GuidedConfig:
     tiles: TileChoice = "auto"
     """Which of the frame's tiles the camera sees beside the whole image and the crops: all;
     seen (a tile with a LiDAR return in it or a proposal; tiles the LiDAR does not cover at
-    all are skipped); proposed (only tiles a proposal overlaps); auto (`resolved`): proposed
-    for the bundled SSDLite (measured, BENCHMARKS.md issue 11: as accurate as all on the
-    paper-table logs and the samples, 1.6 views a KITTI raw frame instead of 6), all for a
-    model of your own (the YOLOv8 of issue 10 finds far pedestrians the LiDAR does not
-    propose: proposed tiles cost it 3 LAMR points)."""
+    all are skipped); proposed (only tiles a proposal overlaps); band (no tile: the band
+    where a pedestrian too small for the whole-image view can stand, packed into one view,
+    `detect.band`; every tile in a frame with no band: no scan or calibration, or a band
+    that gains nothing at the model's input size); auto (`resolved`): proposed for the
+    bundled SSDLite (measured, BENCHMARKS.md issue 11: as accurate as all on the paper-table
+    logs and the samples, 1.6 views a KITTI raw frame instead of 6), band for a model of
+    your own (the YOLOv8 of the tests finds far pedestrians the LiDAR does not propose:
+    proposed tiles cost it 0.23 recall on nuScenes scene-0523, where the band costs it
+    BAND_COST; BENCHMARKS.md "Six cameras")."""
+    band: BandConfig = field(default_factory=BandConfig)
+    """What makes a pedestrian small, and how the band is packed (tiles band)."""
 
     def __post_init__(self) -> None:
         for name in ("crop_min_height_px", "crop_context"):
@@ -160,9 +167,9 @@ class GuidedConfig:
                 raise UsageError(
                     f"GuidedConfig.{name} must be in [0, 1], got {getattr(self, name)}"
                 )
-        if self.tiles not in ("auto", "all", "seen", "proposed"):
+        if self.tiles not in ("auto", "all", "seen", "proposed", "band"):
             raise UsageError(
-                f"GuidedConfig.tiles must be auto, all, seen or proposed, got {self.tiles!r}"
+                f"GuidedConfig.tiles must be auto, all, seen, proposed or band, got {self.tiles!r}"
             )
         if self.contrast not in ("none", "clahe", "stretch"):
             raise UsageError(
@@ -178,7 +185,7 @@ class GuidedConfig:
         or a model of your own."""
         if self.tiles != "auto":
             return self
-        return replace(self, tiles="proposed" if bundled else "all")
+        return replace(self, tiles="proposed" if bundled else "band")
 
 
 # -- the LiDAR's judgement ----------------------------------------------------------------
@@ -484,12 +491,13 @@ def fused_boxes(judgement: Judgement) -> Boxes:
 def tiles_to_see(
     tiles: Sequence[Tile], proposals: Boxes, x_s: Float32Array | None, choice: TileChoice
 ) -> list[Tile]:
-    """The tiles the camera is shown (`GuidedConfig.tiles`): all; those overlapping a
-    proposal (proposed); those or the ones holding a LiDAR return, x_s > 0 (seen; all of
-    them where there is no depth image to say)."""
+    """The tiles the camera is shown (`GuidedConfig.tiles`): all (band: a frame that has no
+    band sees every tile); those overlapping a proposal (proposed); those or the ones
+    holding a LiDAR return, x_s > 0 (seen; all of them where there is no depth image to
+    say)."""
     if choice == "auto":
         raise UsageError("tiles_to_see needs GuidedConfig.resolved (tiles is auto)")
-    if choice == "all" or (choice == "seen" and x_s is None):
+    if choice in ("all", "band") or (choice == "seen" and x_s is None):
         return list(tiles)
     b = proposals.xyxy
     kept = []

@@ -17,7 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from mcaptools.boxes import nms
-from mcaptools.detect import Detector
+from mcaptools.detect import Detector, Views, detect_views
 from mcaptools.errors import UsageError
 from mcaptools.types import Boxes, FloatArray, UInt8Array
 
@@ -70,7 +70,7 @@ class TileConfig:
         return [] if side is None else tile_grid(width, height, side, self.overlap)
 
 
-def _starts(length: int, side: int, overlap: float) -> list[int]:
+def tile_starts(length: int, side: int, overlap: float) -> list[int]:
     """Evenly spaced tile starts covering [0, length] with at least `overlap` shared."""
     if side >= length:
         return [0]
@@ -83,8 +83,8 @@ def tile_grid(width: int, height: int, side: int, overlap: float) -> list[Tile]:
     """Square tiles of `side` (clipped to the image) covering the whole image."""
     return [
         (x, y, min(x + side, width), min(y + side, height))
-        for y in _starts(height, side, overlap)
-        for x in _starts(width, side, overlap)
+        for y in tile_starts(height, side, overlap)
+        for x in tile_starts(width, side, overlap)
     ]
 
 
@@ -108,6 +108,11 @@ def detect_tiled(
     detector: Detector, images: Sequence[UInt8Array], config: TileConfig
 ) -> list[Boxes]:
     """Boxes of each image from ONE `detector.detect` call over every image and its tiles."""
+    return detect_views(detector, tiled_views(images, config))
+
+
+def tiled_views(images: Sequence[UInt8Array], config: TileConfig) -> Views[list[Boxes]]:
+    """`detect_tiled` as steps (`detect.Views`)."""
     crops: list[UInt8Array] = []
     owners: list[tuple[int, Tile | None]] = []  # image index, tile (None = the whole image)
     for i, image in enumerate(images):
@@ -117,7 +122,7 @@ def detect_tiled(
         for tile in config.tiles_for(w, h):
             crops.append(crop(image, tile))
             owners.append((i, tile))
-    results = detector.detect(crops)
+    results = yield crops
     per_image: list[list[Boxes]] = [[] for _ in images]
     for (i, where), boxes in zip(owners, results, strict=True):
         if where is None:
