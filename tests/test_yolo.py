@@ -16,6 +16,7 @@ import json
 import os
 import sys
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +32,7 @@ from mcaptools.detect.yolo import (
     Layout,
     Letterbox,
     OnnxRunner,
+    PixelFormat,
     YoloDetector,
     letterbox,
     letterbox_geometry,
@@ -397,10 +399,14 @@ def test_no_names_needs_person_class(tmp_path: Path) -> None:
     config = DetectorConfig(device="cpu")
     with pytest.raises(UsageError, match=r"m\.torchscript: .*names no classes.*--person-class"):
         load_detector(str(path), config)
-    detector = as_yolo(load_detector(str(path), config, person_class=PERSON))
+    # nor does it say it is a YOLOv5, and 16 rows are not 3 per grid cell: it is named
+    with pytest.raises(UsageError, match=r"m\.torchscript: output .*--model-layout yolov5 or"):
+        load_detector(str(path), config, person_class=PERSON)
+    named = replace(config, model_layout="yolov5")
+    detector = as_yolo(load_detector(str(path), named, person_class=PERSON))
     assert detector.input_size == (640, 640)  # no size in the metadata: the default
     with pytest.raises(UsageError, match=r"--person-class 3 is not a class.*3 classes"):
-        load_detector(str(path), config, person_class=3)
+        load_detector(str(path), named, person_class=3)
 
 
 def test_person_class_outside_the_names(models: dict[str, Path]) -> None:
@@ -441,9 +447,9 @@ class CountingRunner:
         self.batches: list[int] = []
         self.fixed_batch: int | None = runner.fixed_batch
 
-    def __call__(self, canvases: UInt8Array) -> Any:
+    def __call__(self, canvases: UInt8Array, pixels: PixelFormat) -> Any:
         self.batches.append(len(canvases))
-        return self.runner(canvases)
+        return self.runner(canvases, pixels)
 
 
 BATCH_IMAGES: list[tuple[tuple[int, int], tuple[int, int, int, int]]] = [

@@ -62,6 +62,13 @@ class StackChoice(str, Enum):
     batch = "batch"
 
 
+class ModelLayoutChoice(str, Enum):
+    auto = "auto"
+    yolov5 = "yolov5"
+    yolov8 = "yolov8"
+    yolox = "yolox"
+
+
 class DepthDetectorChoice(str, Enum):
     auto = "auto"
     image = "image"
@@ -75,8 +82,9 @@ DetectorOpt = Annotated[
         "--detector",
         metavar="NAME|PATH",
         help="ssdlite: the bundled SSDLite-MobileNetV2 person detector; none: no detection "
-        "(depth images only); or a path to your own weights: YOLOv5 TorchScript (.torchscript) "
-        "or YOLOv5/YOLOv8 ONNX (.onnx, on onnxruntime).",
+        "(depth images only); or a path to your own weights: a YOLOv5/YOLOv8 TorchScript "
+        "(.torchscript), or a YOLOv5, YOLOv8 or YOLOX ONNX export (.onnx, on onnxruntime), "
+        "its layout recognised from the graph (see --model-layout).",
     ),
 ]
 DeviceOpt = Annotated[
@@ -113,8 +121,17 @@ PersonClassOpt = Annotated[
     int | None,
     typer.Option(
         metavar="INDEX",
-        help="Class index of people in your YOLO model. Default: the class named person "
-        "in the model's metadata.",
+        help="Class index of people in your model file. Default: the class named person "
+        "in the model's metadata (YOLOX exports name none: COCO-trained ones have person at "
+        "0).",
+    ),
+]
+ModelLayoutOpt = Annotated[
+    ModelLayoutChoice,
+    typer.Option(
+        help="How your model file's outputs are read: auto: recognised from the graph (its "
+        "outputs' shapes and names, its metadata), and refused where that is not for sure; "
+        "or the family: yolov5, yolov8, yolox (Megvii's export, raw or decoded).",
     ),
 ]
 TileOpt = Annotated[
@@ -276,6 +293,7 @@ def pipeline_config(
     min_score: MinScoreOpt = 0.3,
     score_calibration: ScoreCalibrationOpt = "auto",
     person_class: PersonClassOpt = None,
+    model_layout: ModelLayoutOpt = ModelLayoutChoice.auto,
     tile: TileOpt = "auto",
     fusion: FusionOpt = FusionChoice.kalman,
     stack: StackOpt = StackChoice.vertical,
@@ -297,6 +315,7 @@ def pipeline_config(
             device=device.value,
             calibration=score_calibration,
             engine=engine.value,
+            model_layout=model_layout.value,
         ),
         person_class=person_class,
         fusion=FusionConfig(

@@ -19,6 +19,8 @@ from mcaptools.cli.options import (
     EngineChoice,
     EngineOpt,
     MinScoreOpt,
+    ModelLayoutChoice,
+    ModelLayoutOpt,
     PersonClassOpt,
     ScoreCalibrationOpt,
     TileOpt,
@@ -208,6 +210,7 @@ def detect(
     device: DeviceOpt = Device.auto,
     engine: EngineOpt = EngineChoice.auto,
     person_class: PersonClassOpt = None,
+    model_layout: ModelLayoutOpt = ModelLayoutChoice.auto,
     score_calibration: ScoreCalibrationOpt = "auto",
     as_json: Annotated[
         bool,
@@ -224,7 +227,11 @@ def detect(
     from mcaptools.detect.images import detect_image_files
 
     config = DetectorConfig(
-        min_score=min_score, device=device.value, calibration=score_calibration, engine=engine.value
+        min_score=min_score,
+        device=device.value,
+        calibration=score_calibration,
+        engine=engine.value,
+        model_layout=model_layout.value,
     )
     found = guarded(
         lambda: detect_image_files(images, detector, config, tile_config(tile), person_class)
@@ -258,6 +265,7 @@ def calibrate(
     device: DeviceOpt = Device.auto,
     engine: EngineOpt = EngineChoice.auto,
     person_class: PersonClassOpt = None,
+    model_layout: ModelLayoutOpt = ModelLayoutChoice.auto,
 ) -> None:
     from mcaptools.calibrate import calibrate_detector
     from mcaptools.detect import DetectorConfig
@@ -268,7 +276,10 @@ def calibrate(
     config = PipelineConfig(
         detector=detector,
         detector_config=DetectorConfig(
-            min_score=min_score, device=device.value, engine=engine.value
+            min_score=min_score,
+            device=device.value,
+            engine=engine.value,
+            model_layout=model_layout.value,
         ),
         person_class=person_class,
         fusion=FusionConfig(tile=tile_config(tile)),

@@ -26,13 +26,16 @@ class DetectorConfig:
     bundled detector's own; for a model file, `MODEL.calibration.json` beside it, else raw),
     none (raw scores), or the path of a calibration file. `engine`: what runs the bundled
     detector (`detect/runtime.py`): auto (onnxruntime on CPU, torch on CUDA), torch or
-    onnxruntime; a model file runs on the engine its format needs."""
+    onnxruntime; a model file runs on the engine its format needs. `model_layout`: how a
+    model file's outputs are read (`loader.MODEL_LAYOUTS`): auto (recognised from the graph,
+    refused where not for sure: `yolo.py`) or the family named."""
 
     min_score: float = 0.3
     nms_iou: float = 0.6
     device: str = "auto"
     calibration: str = "auto"
     engine: str = "auto"
+    model_layout: str = "auto"
 
 
 class Detector(Protocol):

@@ -14,13 +14,16 @@ BUNDLED_CALIBRATION = Path(__file__).parent / "weights" / f"ssdlite_person{SUFFI
 """The bundled detector's score calibration (`mcaptools calibrate`, see the file's fitted_on)."""
 ONNX_SUFFIXES = (".onnx",)
 TORCHSCRIPT_SUFFIXES = (".torchscript", ".pt", ".pth")
+MODEL_LAYOUTS = ("auto", "yolov5", "yolov8", "yolox")
+"""`--model-layout`: auto (recognised from the graph) or a family (`yolo.py`)."""
 
 
 def load_detector(spec: str, config: DetectorConfig, person_class: int | None = None) -> Detector:
-    """`ssdlite` (the bundled detector), or a YOLO model file: .onnx (YOLOv5/YOLOv8, on
-    onnxruntime) or .torchscript/.pt/.pth (a TorchScript export). `person_class` picks the
-    person class of a YOLO model whose metadata does not name one. Its scores are calibrated
-    as `config.calibration` says (`calibration_for`)."""
+    """`ssdlite` (the bundled detector), or a model file: .onnx (a YOLOv5, YOLOv8 or YOLOX
+    export, on onnxruntime) or .torchscript/.pt/.pth (a YOLOv5 or YOLOv8 TorchScript export),
+    read as `config.model_layout` says. `person_class` picks the
+    person class of a model whose metadata does not name one. Its scores are calibrated as
+    `config.calibration` says (`calibration_for`)."""
     calibration = calibration_for(spec, config.calibration)
     detector = _load(spec, config, person_class)
     return detector if calibration is None else CalibratedDetector(detector, calibration)
@@ -50,11 +53,20 @@ def uncalibrated_warning(spec: str, choice: str) -> str | None:
 
 
 def _load(spec: str, config: DetectorConfig, person_class: int | None) -> Detector:
+    if config.model_layout not in MODEL_LAYOUTS:
+        raise UsageError(
+            f"--model-layout {config.model_layout}: use one of {', '.join(MODEL_LAYOUTS)}"
+        )
     if spec == BUNDLED:
         if person_class is not None:
             raise UsageError(
                 f"--person-class {person_class}: only for --detector PATH (YOLO weights); "
                 f"the bundled {BUNDLED} detector has one class, person; drop --person-class"
+            )
+        if config.model_layout != "auto":
+            raise UsageError(
+                f"--model-layout {config.model_layout}: only for --detector PATH (a model "
+                f"file); the bundled {BUNDLED} detector is read as it is; drop --model-layout"
             )
         from mcaptools.detect.ssdlite import SSDLiteDetector
 
