@@ -1,5 +1,6 @@
-"""Model files beside YOLOv5/YOLOv8 (`--detector PATH`): YOLOX ONNX exports, and the refusal
-of a layout that is not recognised for sure.
+"""Model files beside YOLOv5/YOLOv8 (`--detector PATH`): YOLOX, RT-DETR (and D-FINE, which
+exports the same signature) and RF-DETR ONNX exports, and the refusal of a layout that is not
+recognised for sure.
 
 Their real weights cannot be fetched here, so each test builds a small ONNX graph with the
 signature the family's exporter writes (input and output names, shapes, dtypes), whose outputs
@@ -20,6 +21,7 @@ import pytest
 from typer.testing import CliRunner
 
 from mcaptools.detect import DetectorConfig
+from mcaptools.detect.detr import DetrDetector, Family, signature_family
 from mcaptools.detect.loader import load_detector
 from mcaptools.detect.yolo import (
     GraphNames,
@@ -37,7 +39,7 @@ pytest.importorskip("onnxruntime")
 from onnx import TensorProto, helper, numpy_helper  # noqa: E402
 
 OPSET, IR_VERSION = 17, 8
-F32 = TensorProto.FLOAT
+F32, I64 = TensorProto.FLOAT, TensorProto.INT64
 CPU = DetectorConfig(device="cpu")
 MIN_SCORE = CPU.min_score
 RED, BLUE = (255, 0, 0), (0, 0, 255)
@@ -283,6 +285,172 @@ def test_yolox_boxes_read_as_offsets_or_pixels_or_refused() -> None:
         yolox_grid(scattered, SMALL, "m.onnx")
 
 
+# --- RT-DETR / D-FINE -----------------------------------------------------------------------
+
+QUERIES = 300
+# (normalised x_min, y_min, x_max, y_max, score, label) of the planted queries
+RT_PERSON = (0.1, 0.2, 0.3, 0.9, 0.7, PERSON)
+RT_CAR = (0.5, 0.5, 0.8, 0.7, 0.9, CAR)
+RT_WEAK = (0.6, 0.1, 0.7, 0.4, 0.2, PERSON)  # below the score floor
+RT_PROBED = (0.4, 0.3, 0.5, 0.8, 0.0, PERSON)  # score = 0.8 * mean of channel 0
+RT_GAIN = 0.8
+
+
+def rtdetr_graph(path: Path, input_size: tuple[int, int]) -> Path:
+    """The signature of lyuwenyu's RT-DETR export (D-FINE's alike): `images` (N, 3, H, W) and
+    `orig_target_sizes` (N, 2) int64 -> `labels` (N, Q) int64, `boxes` (N, Q, 4) xyxy scaled
+    to the sizes, `scores` (N, Q)."""
+    width, height = input_size
+    planted = np.zeros((QUERIES, 6))
+    planted[:4] = [RT_PERSON, RT_CAR, RT_WEAK, RT_PROBED]
+    gain = np.zeros((1, QUERIES), np.float32)
+    gain[0, 3] = RT_GAIN
+    stat, consts = channel_mean("images", [-1, 1])
+    nodes = [
+        *stat,
+        helper.make_node("Mul", ["gain", "stat"], ["probe"]),
+        helper.make_node("Add", ["scores0", "probe"], ["scores"]),
+        helper.make_node("Cast", ["orig_target_sizes"], ["sizes"], to=F32),
+        helper.make_node("Tile", ["sizes", "twice"], ["sizes4"]),
+        helper.make_node("Unsqueeze", ["sizes4", "query_axis"], ["scale"]),
+        helper.make_node("Mul", ["boxes0", "scale"], ["boxes"]),
+        helper.make_node("Shape", ["orig_target_sizes"], ["batch"], end=1),
+        helper.make_node("Concat", ["batch", "queries"], ["labels_shape"], axis=0),
+        helper.make_node("Expand", ["labels0", "labels_shape"], ["labels"]),
+    ]
+    inputs = [
+        helper.make_tensor_value_info("images", F32, ["N", 3, height, width]),
+        helper.make_tensor_value_info("orig_target_sizes", I64, ["N", 2]),
+    ]
+    outputs = [
+        helper.make_tensor_value_info("labels", I64, ["N", QUERIES]),
+        helper.make_tensor_value_info("boxes", F32, ["N", QUERIES, 4]),
+        helper.make_tensor_value_info("scores", F32, ["N", QUERIES]),
+    ]
+    return save(
+        path,
+        nodes,
+        inputs,
+        outputs,
+        boxes0=planted[None, :, :4].astype(np.float32),
+        scores0=planted[None, :, 4].astype(np.float32),
+        labels0=planted[None, :, 5].astype(np.int64),
+        gain=gain,
+        twice=np.array([1, 2]),
+        query_axis=np.array([1]),
+        queries=np.array([QUERIES]),
+        **consts,
+    )
+
+
+def in_pixels(box: tuple[float, ...], width: int, height: int) -> np.ndarray:
+    return np.array(box[:4]) * [width, height, width, height]
+
+
+@pytest.mark.parametrize("input_size", [(640, 640), (640, 384)], ids=["640x640", "640x384"])
+def test_rtdetr_boxes_come_back_in_image_pixels(
+    tmp_path: Path, input_size: tuple[int, int]
+) -> None:
+    """Two images of other sizes in one pass: each image's boxes in its own pixels (resized
+    without keeping the aspect), the person's only, at the graph's scores."""
+    path = rtdetr_graph(tmp_path / "rtdetr_r18vd.onnx", input_size)
+    detector = load_detector(str(path), CPU, person_class=PERSON)
+    assert isinstance(detector, DetrDetector) and detector.family is Family.RTDETR
+    assert detector.input_size == input_size
+    red, blue = detector.detect([one_colour(1280, 720, RED), one_colour(500, 900, BLUE)])
+    # red: channel 0 (R, in [0, 1]) is 1, the probed person scores 0.8; blue: 0, not found
+    np.testing.assert_allclose(red.score, [RT_GAIN, RT_PERSON[4]], atol=1e-4)
+    np.testing.assert_allclose(
+        red.xyxy, [in_pixels(RT_PROBED, 1280, 720), in_pixels(RT_PERSON, 1280, 720)], atol=1e-3
+    )
+    np.testing.assert_allclose(blue.score, [RT_PERSON[4]], atol=1e-4)
+    np.testing.assert_allclose(blue.xyxy, [in_pixels(RT_PERSON, 500, 900)], atol=1e-3)
+
+
+# --- RF-DETR --------------------------------------------------------------------------------
+
+RF_INPUT = 384
+"""RF-DETR Nano's resolution."""
+RF_CLASSES = 91
+COCO_PERSON, COCO_CAR = 1, 3
+RED_NORMALISED = (1.0 - 0.485) / 0.229
+"""Channel 0 of a red image, normalised with ImageNet's mean and std, as RF-DETR takes it."""
+# (normalised cx, cy, w, h) and person logit of the planted queries
+RF_PERSON = ((0.2, 0.5, 0.1, 0.6), 1.5)
+RF_CAR = ((0.6, 0.6, 0.3, 0.2), -5.0)  # car logit 4
+RF_PROBED = ((0.7, 0.3, 0.1, 0.4), 2.0)  # logit 2 on a red image fed as RF-DETR takes it
+RF_PROBE_SLOPE = 5.0 / (RED_NORMALISED - 1.0)
+"""Logit per unit of the probed mean: 2 at RED_NORMALISED, -3 at 1.0 (not normalised)."""
+
+
+def sigmoid(x: float) -> float:
+    return 1.0 / (1.0 + math.exp(-x))
+
+
+def rfdetr_graph(path: Path) -> Path:
+    """The signature of roboflow's RF-DETR export: `input` (1, 3, R, R) -> `dets` (1, Q, 4)
+    normalised cx, cy, w, h and `labels` (1, Q, 91) logits."""
+    dets = np.zeros((1, QUERIES, 4), np.float32)
+    logits = np.full((1, QUERIES, RF_CLASSES), -10.0, np.float32)
+    gain = np.zeros_like(logits)
+    for q, (box, logit) in enumerate((RF_PERSON, RF_CAR, RF_PROBED)):
+        dets[0, q] = box
+        logits[0, q, COCO_PERSON] = logit
+    logits[0, 1, COCO_CAR] = 4.0
+    logits[0, 2, COCO_PERSON] = RF_PROBED[1] - RF_PROBE_SLOPE * RED_NORMALISED
+    gain[0, 2, COCO_PERSON] = RF_PROBE_SLOPE
+    stat, consts = channel_mean("input", [-1, 1, 1])
+    nodes = [
+        *stat,
+        helper.make_node("Mul", ["gain", "stat"], ["probe"]),
+        helper.make_node("Add", ["logits", "probe"], ["labels"]),
+        helper.make_node("Identity", ["dets0"], ["dets"]),
+    ]
+    inputs = [helper.make_tensor_value_info("input", F32, [1, 3, RF_INPUT, RF_INPUT])]
+    outputs = [
+        helper.make_tensor_value_info("dets", F32, [1, QUERIES, 4]),
+        helper.make_tensor_value_info("labels", F32, [1, QUERIES, RF_CLASSES]),
+    ]
+    return save(path, nodes, inputs, outputs, dets0=dets, logits=logits, gain=gain, **consts)
+
+
+def cxcywh_in_pixels(box: tuple[float, ...], width: int, height: int) -> np.ndarray:
+    cx, cy, w, h = box
+    corners = np.array([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2])
+    return corners * [width, height, width, height]
+
+
+def test_rfdetr_boxes_come_back_in_image_pixels(tmp_path: Path) -> None:
+    """Fixed batch 1 (as RF-DETR exports): two images in two passes; ImageNet-normalised RGB
+    is what gives the probed person its logit of 2."""
+    detector = load_detector(str(rfdetr_graph(tmp_path / "rf-detr-nano.onnx")), CPU, COCO_PERSON)
+    assert isinstance(detector, DetrDetector) and detector.family is Family.RFDETR
+    assert detector.input_size == (RF_INPUT, RF_INPUT) and detector.runner.fixed_batch == 1
+    red, blue = detector.detect([one_colour(1280, 720, RED), one_colour(640, 480, BLUE)])
+    # the probed logit is 4 x a float32 mean over 147456 values: good to 1e-4, not the last bit
+    np.testing.assert_allclose(red.score, [sigmoid(2.0), sigmoid(1.5)], atol=1e-3)
+    expected = [cxcywh_in_pixels(box, 1280, 720) for box, _ in (RF_PROBED, RF_PERSON)]
+    np.testing.assert_allclose(red.xyxy, expected, atol=1e-3)
+    np.testing.assert_allclose(blue.score, [sigmoid(1.5)], atol=1e-5)
+    np.testing.assert_allclose(blue.xyxy, [cxcywh_in_pixels(RF_PERSON[0], 640, 480)], atol=1e-3)
+
+
+@pytest.mark.parametrize(
+    ("graph", "expected"),
+    [
+        (GraphNames(("images", "orig_target_sizes"), ("labels", "boxes", "scores")), Family.RTDETR),
+        (GraphNames(("orig_target_sizes", "images"), ("scores", "labels", "boxes")), Family.RTDETR),
+        (GraphNames(("input",), ("dets", "labels")), Family.RFDETR),
+        (GraphNames(("input",), ("dets", "labels", "masks")), Family.RFDETR),
+        (GraphNames(("images",), ("labels", "boxes", "scores")), None),  # no sizes input
+        (GraphNames(("input",), ("dets",)), None),
+        (GraphNames(("images",), ("output",)), None),
+    ],
+)
+def test_detr_signatures_by_their_names(graph: GraphNames, expected: Family | None) -> None:
+    assert signature_family(graph) is expected
+
+
 # --- refused --------------------------------------------------------------------------------
 
 
@@ -314,6 +482,31 @@ REFUSED: list[tuple[str, Any, dict[str, Any], str]] = [
         lambda tmp: yolox_graph(tmp / "m.onnx", np.zeros((2000, 85)), input_size=SMALL),
         {"person_class": PERSON, "model_layout": "yolox"},
         r"m\.onnx: output of shape \[1, 2000, 85\]: 2000 rows, not one per grid cell",
+    ),
+    (
+        "rtdetr named, yolo graph",
+        lambda tmp: noise_graph(tmp / "m.onnx", ("images", "output")),
+        {"person_class": PERSON, "model_layout": "rtdetr"},
+        r"m\.onnx: --model-layout rtdetr reads an export with inputs \['images', "
+        r"'orig_target_sizes'\] and outputs \['labels', 'boxes', 'scores'\]",
+    ),
+    (
+        "rtdetr, no person class",
+        lambda tmp: rtdetr_graph(tmp / "m.onnx", (640, 640)),
+        {},
+        r"m\.onnx: an RT-DETR/D-FINE export .* pass --person-class INDEX \(0 for one trained",
+    ),
+    (
+        "rfdetr, no person class",
+        lambda tmp: rfdetr_graph(tmp / "m.onnx"),
+        {},
+        r"m\.onnx: an RF-DETR export .* pass --person-class INDEX \(1 for one trained",
+    ),
+    (
+        "rfdetr, person class past its logits",
+        lambda tmp: rfdetr_graph(tmp / "m.onnx"),
+        {"person_class": 91},
+        r"m\.onnx: --person-class 91 is not a class \(its labels output has 91 classes",
     ),
 ]
 

@@ -67,6 +67,8 @@ class ModelLayoutChoice(str, Enum):
     yolov5 = "yolov5"
     yolov8 = "yolov8"
     yolox = "yolox"
+    rtdetr = "rtdetr"
+    rfdetr = "rfdetr"
 
 
 class DepthDetectorChoice(str, Enum):
@@ -83,8 +85,8 @@ DetectorOpt = Annotated[
         metavar="NAME|PATH",
         help="ssdlite: the bundled SSDLite-MobileNetV2 person detector; none: no detection "
         "(depth images only); or a path to your own weights: a YOLOv5/YOLOv8 TorchScript "
-        "(.torchscript), or a YOLOv5, YOLOv8 or YOLOX ONNX export (.onnx, on onnxruntime), "
-        "its layout recognised from the graph (see --model-layout).",
+        "(.torchscript), or a YOLOv5, YOLOv8, YOLOX, RT-DETR, D-FINE or RF-DETR ONNX export "
+        "(.onnx, on onnxruntime), its layout recognised from the graph (see --model-layout).",
     ),
 ]
 DeviceOpt = Annotated[
@@ -122,8 +124,8 @@ PersonClassOpt = Annotated[
     typer.Option(
         metavar="INDEX",
         help="Class index of people in your model file. Default: the class named person "
-        "in the model's metadata (YOLOX exports name none: COCO-trained ones have person at "
-        "0).",
+        "in the model's metadata (YOLOX and DETR exports name none: COCO-trained ones have "
+        "person at 0, RF-DETR's at 1).",
     ),
 ]
 ModelLayoutOpt = Annotated[
@@ -131,7 +133,8 @@ ModelLayoutOpt = Annotated[
     typer.Option(
         help="How your model file's outputs are read: auto: recognised from the graph (its "
         "outputs' shapes and names, its metadata), and refused where that is not for sure; "
-        "or the family: yolov5, yolov8, yolox (Megvii's export, raw or decoded).",
+        "or the family: yolov5, yolov8, yolox (Megvii's export, raw or decoded), rtdetr "
+        "(RT-DETR and D-FINE: labels, boxes, scores), rfdetr (RF-DETR: dets, labels).",
     ),
 ]
 TileOpt = Annotated[

@@ -28,7 +28,7 @@ class DetectorConfig:
     detector (`detect/runtime.py`): auto (onnxruntime on CPU, torch on CUDA), torch or
     onnxruntime; a model file runs on the engine its format needs. `model_layout`: how a
     model file's outputs are read (`loader.MODEL_LAYOUTS`): auto (recognised from the graph,
-    refused where not for sure: `yolo.py`) or the family named."""
+    refused where not for sure: `yolo.py`, `detr.py`) or the family named."""
 
     min_score: float = 0.3
     nms_iou: float = 0.6

@@ -14,14 +14,15 @@ BUNDLED_CALIBRATION = Path(__file__).parent / "weights" / f"ssdlite_person{SUFFI
 """The bundled detector's score calibration (`mcaptools calibrate`, see the file's fitted_on)."""
 ONNX_SUFFIXES = (".onnx",)
 TORCHSCRIPT_SUFFIXES = (".torchscript", ".pt", ".pth")
-MODEL_LAYOUTS = ("auto", "yolov5", "yolov8", "yolox")
-"""`--model-layout`: auto (recognised from the graph) or a family (`yolo.py`)."""
+MODEL_LAYOUTS = ("auto", "yolov5", "yolov8", "yolox", "rtdetr", "rfdetr")
+"""`--model-layout`: auto (recognised from the graph) or a family: the YOLOs' in `yolo.py`,
+the DETRs' (rtdetr: RT-DETR, D-FINE; rfdetr: RF-DETR) in `detr.py`."""
 
 
 def load_detector(spec: str, config: DetectorConfig, person_class: int | None = None) -> Detector:
-    """`ssdlite` (the bundled detector), or a model file: .onnx (a YOLOv5, YOLOv8 or YOLOX
-    export, on onnxruntime) or .torchscript/.pt/.pth (a YOLOv5 or YOLOv8 TorchScript export),
-    read as `config.model_layout` says. `person_class` picks the
+    """`ssdlite` (the bundled detector), or a model file: .onnx (a YOLOv5, YOLOv8, YOLOX,
+    RT-DETR, D-FINE or RF-DETR export, on onnxruntime) or .torchscript/.pt/.pth (a YOLOv5 or
+    YOLOv8 TorchScript export), read as `config.model_layout` says. `person_class` picks the
     person class of a model whose metadata does not name one. Its scores are calibrated as
     `config.calibration` says (`calibration_for`)."""
     calibration = calibration_for(spec, config.calibration)
@@ -77,12 +78,27 @@ def _load(spec: str, config: DetectorConfig, person_class: int | None) -> Detect
     if suffix not in ONNX_SUFFIXES + TORCHSCRIPT_SUFFIXES:
         raise UsageError(
             f"--detector {spec}: neither {BUNDLED!r} nor a model file ({known}); "
-            f"pass {BUNDLED} or the path of a YOLO export"
+            f"pass {BUNDLED} or the path of a YOLO or DETR-family export"
         )
     if not path.is_file():
         raise UsageError(f"--detector {spec}: no such file; check the path of the model")
     from mcaptools.detect import yolo
 
     if suffix in ONNX_SUFFIXES:
-        return yolo.load_onnx_yolo(path, config, person_class)
+        return _load_onnx(path, config, person_class)
     return yolo.load_torchscript_yolo(path, config, person_class)
+
+
+def _load_onnx(path: Path, config: DetectorConfig, person_class: int | None) -> Detector:
+    """An ONNX export: a DETR family's where its graph has one's signature (or
+    `--model-layout` names one), else a YOLO's."""
+    from mcaptools.detect import detr, yolo
+    from mcaptools.detect.runtime import onnx_session
+
+    opened = onnx_session(
+        path, config.device, str(path), "; give a YOLO or DETR-family ONNX export"
+    )
+    family = detr.onnx_family(opened[0], config.model_layout, str(path))
+    if family is not None:
+        return detr.load_onnx_detr(path, opened, family, config, person_class)
+    return yolo.load_onnx_yolo(path, config, person_class, opened)

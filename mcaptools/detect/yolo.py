@@ -1,5 +1,5 @@
 """Your own YOLO weights (`--detector PATH`): YOLOv5 and YOLOv8 (TorchScript or ONNX), YOLOX
-(ONNX).
+(ONNX). The DETR family's ONNX exports are read by `detr.py`.
 
 One `detect` call: letterbox every image into the model input (aspect kept, grey padding),
 one forward pass over the batch, decode, keep the boxes whose best class is the person class,
@@ -740,7 +740,7 @@ def load_onnx_yolo(
     (`runtime.onnx_session`: the same threads and options as the bundled detector's), or on
     the session and its exception types `opened` already."""
     session, errors = opened or onnx_session(
-        path, config.device, str(path), "; give a YOLOv5, YOLOv8 or YOLOX ONNX export"
+        path, config.device, str(path), "; give a YOLO or DETR-family ONNX export"
     )
     metadata = dict(session.get_modelmeta().custom_metadata_map)
     fixed = fixed_size(session.get_inputs()[0].shape)
