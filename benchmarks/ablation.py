@@ -181,6 +181,11 @@ VARIANTS = (
         "cross_camera.max_distance_m 0",
         lambda c: replace(c, cross_camera=replace(c.cross_camera, max_distance_m=0.0)),
     ),
+    Variant(
+        "tiles chosen (band; proposed for the bundled)",
+        "guided tiles all",
+        lambda c: replace(c, guided=replace(c.guided, tiles="all")),
+    ),
     Variant("LiDAR width check", "max_width_m 0", fusion(max_width_m=0.0)),
     Variant("LiDAR height cut", "max_height_m 0", fusion(max_height_m=0.0)),
     Variant(

@@ -26,7 +26,7 @@ import numpy as np
 from mcaptools import depth
 from mcaptools.boxes import clip_to_image, iou_matrix, nms
 from mcaptools.detect import Detector, Views, detect_views
-from mcaptools.detect.band import band_canvases, band_layout, from_band
+from mcaptools.detect.band import band_canvases, band_layout, from_band, whole_from_band
 from mcaptools.detect.guided import (
     GuidedConfig,
     Judgement,
@@ -232,14 +232,20 @@ def guided_views(
         else tiles_to_see(config.tile.tiles_for(w, h), proposals, x_s, guided.tiles)
     )
     crops = crops_for(proposals, rgb, guided)
-    views = [crop(rgb, t) for t in tiles] + (band_canvases(rgb, layout) if layout else [])
-    results = yield [rgb, *views, *(c.image for c in crops)]
-    whole, in_views, in_crops = results[0], results[1 : 1 + len(views)], results[1 + len(views) :]
-    edge = config.tile.edge_px
-    in_tiles = in_views[: len(tiles)]
-    parts = [whole] + [from_tile(b, t, w, h, edge) for t, b in zip(tiles, in_tiles, strict=True)]
     if layout is not None:
-        parts.append(from_band(in_views[len(tiles) :], layout, w, h, edge))
+        # the whole image heads the band's first canvas: no view of its own
+        canvases = band_canvases(rgb, layout)
+        results = yield [*canvases, *(c.image for c in crops)]
+        in_band, in_crops = results[: len(canvases)], results[len(canvases) :]
+        parts = [whole_from_band(in_band, layout, w, h)]
+        parts.append(from_band(in_band, layout, w, h, config.tile.edge_px))
+    else:
+        results = yield [rgb, *(crop(rgb, t) for t in tiles), *(c.image for c in crops)]
+        in_tiles, in_crops = results[1 : 1 + len(tiles)], results[1 + len(tiles) :]
+        parts = [results[0]]
+        parts += [
+            from_tile(b, t, w, h, config.tile.edge_px) for t, b in zip(tiles, in_tiles, strict=True)
+        ]
     camera = lidar_sized(merge(parts, config.tile.merge_iou), x_s, focal_px, config)
     crop_boxes = [
         lidar_sized(from_crop(b, c.window), x_s, focal_px, config)

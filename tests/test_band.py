@@ -17,6 +17,7 @@ from mcaptools.detect.band import (
     from_band,
     ground_height_m,
     near_range_m,
+    whole_from_band,
 )
 from mcaptools.types import Boxes, CameraCalibration, UInt8Array
 
@@ -104,17 +105,24 @@ def test_the_strips_cover_the_band_and_fit_the_canvases() -> None:
         assert end - start >= cfg.overlap * side - 1  # neighbours overlap
     assert all((y0, y1) == (400, 660) for _, y0, _, y1 in layout.strips)
     strip_h = round(260 * layout.scale)
+    assert layout.whole_rows == 360  # the whole image heads the first canvas
     for k in range(layout.canvases):
         rows = sorted(r for c, r in layout.places if c == k)
-        assert rows[-1] + strip_h <= 640
+        if not rows:
+            continue  # the first canvas may hold the whole image alone
+        assert rows[-1] + strip_h <= 640 and (k > 0 or rows[0] >= 360)
         assert all(b - a >= strip_h for a, b in itertools.pairwise(rows))
 
 
 def test_no_layout_where_the_band_gains_nothing() -> None:
-    # the whole image's height as the band, in one canvas: it fits only at the whole
-    # image's own scale; in two canvases, its halves are seen at 0.7x (1.75x the whole's)
-    assert band_layout(WIDTH, HEIGHT, (0, HEIGHT), (640, 640), BandConfig(canvases=1)) is None
-    halves = band_layout(WIDTH, HEIGHT, (0, HEIGHT), (640, 640), BandConfig(canvases=2))
+    # the whole image's height as the band: with the whole image heading the first canvas,
+    # two canvases do not hold it at 1.5x the whole image's scale; without, one canvas
+    # does not either, and two hold its halves at 0.7x (1.75x the whole's)
+    assert band_layout(WIDTH, HEIGHT, (0, HEIGHT), (640, 640), BandConfig(canvases=2)) is None
+    one = BandConfig(canvases=1)
+    assert band_layout(WIDTH, HEIGHT, (0, HEIGHT), (640, 640), one, with_whole=False) is None
+    two = BandConfig(canvases=2)
+    halves = band_layout(WIDTH, HEIGHT, (0, HEIGHT), (640, 640), two, with_whole=False)
     assert halves is not None and len(halves.strips) == 2 and halves.scale >= 0.6
 
 
@@ -152,8 +160,35 @@ def test_boxes_cut_by_the_band_or_a_strip_are_dropped() -> None:
     found = from_band(detect_all(band_canvases(image, layout)), layout, WIDTH, HEIGHT, 2.0)
     assert len(found) == 0
     # a box across two stacked strips of a canvas is no box of the image
-    first, second = sorted(r for c, r in layout.places if c == 0)[:2]
+    k, second = next(
+        (k, r) for k, r in layout.places if sum(c == k for c, _ in layout.places) >= 2 and r > 0
+    )
     across = Boxes.create(np.array([[10.0, second - 20.0, 40.0, second + 20.0]]), np.array([0.9]))
-    empty = [Boxes.empty()] * layout.canvases
-    assert len(from_band([across, *empty[1:]], layout, WIDTH, HEIGHT, 2.0)) == 0
-    assert first == 0
+    found_in = [across if c == k else Boxes.empty() for c in range(layout.canvases)]
+    assert len(from_band(found_in, layout, WIDTH, HEIGHT, 2.0)) == 0
+
+
+def test_the_whole_image_heads_the_first_canvas() -> None:
+    """The whole image at its letterbox scale on the first canvas's top rows, where the
+    letterbox padded with grey; the strips below it; each comes back to its own boxes."""
+    image = np.zeros((HEIGHT, WIDTH, 3), np.uint8)
+    near = (300, 200, 420, 800)  # a near pedestrian, taller than the band
+    small = (1000, 470, 1030, 540)  # a small one in the band
+    for x0, y0, x1, y1 in (near, small):
+        image[y0:y1, x0:x1] = 255
+    layout = band_layout(WIDTH, HEIGHT, (420, 600), (640, 640), BandConfig())
+    assert layout is not None and layout.whole_scale == pytest.approx(0.4)
+    assert layout.whole_rows == 360 and min(r for k, r in layout.places if k == 0) > 360
+    found = detect_all(band_canvases(image, layout))
+    whole = whole_from_band(found, layout, WIDTH, HEIGHT)
+    # the whole image sees both; every box of the strips lies below its rows
+    assert len(whole) == 2
+    for want in (near, small):
+        assert np.abs(whole.xyxy - np.array(want)).max(axis=1).min() <= 1.5 / 0.4
+    in_band = from_band(found, layout, WIDTH, HEIGHT, 2.0)
+    assert len(in_band) >= 1 and np.all(
+        np.abs(in_band.xyxy - np.array(small)) <= 1.5 / layout.scale
+    )
+    # without the whole image, the strips start at the top of the first canvas
+    alone = band_layout(WIDTH, HEIGHT, (420, 600), (640, 640), BandConfig(), with_whole=False)
+    assert alone is not None and alone.whole_scale is None and (0, 0) in alone.places

@@ -55,8 +55,11 @@ class BandConfig:
     """Least share of a strip shared with its neighbour."""
     gap_px: int = 4
     """Grey rows between two strips in a canvas."""
-    canvases: int = 2
-    """Most views of the model's input the band is packed into."""
+    canvases: int = 3
+    """Most views of the model's input a frame is shown, the whole image's included (it
+    heads the first; the strips fill the rest): 3 on nuScenes frames (the band at 1.19x;
+    in 2 views it fits at 0.97x only, and the YOLOv8 of the tests found 47 of the 53 true
+    boxes every tile gives instead of 52)."""
     max_scale: float = 1.25
     """The strips are never enlarged more than this (1.25: the YOLOv8 of the tests found
     52 of the 53 pedestrians every tile gives on nuScenes scene-0523; at 1.0, 48)."""
@@ -80,17 +83,20 @@ class BandConfig:
 class BandLayout:
     """The band's strips (tiles of the image, each the band's full height), the canvas each
     lies in and the canvas row it starts at, all at `scale`, in canvases of `canvas`
-    (width, height)."""
+    (width, height); with `whole_scale`, the whole image at that scale heads the first
+    canvas (its rows 0..`whole_rows`), where a letterbox would have padded it with grey."""
 
     strips: tuple[Tile, ...]
     places: tuple[tuple[int, int], ...]
     """(canvas index, row) of each strip."""
     scale: float
     canvas: tuple[int, int]
+    whole_scale: float | None = None
+    whole_rows: int = 0
 
     @property
     def canvases(self) -> int:
-        return 1 + max(k for k, _ in self.places)
+        return 1 + max([k for k, _ in self.places] or [0])
 
 
 def whole_scale(width: int, height: int, input_size: tuple[int, int]) -> float:
@@ -153,45 +159,87 @@ def band_rows(
 
 
 def band_layout(
-    width: int, height: int, rows: tuple[int, int], input_size: tuple[int, int], cfg: BandConfig
+    width: int,
+    height: int,
+    rows: tuple[int, int],
+    input_size: tuple[int, int],
+    cfg: BandConfig,
+    with_whole: bool = True,
 ) -> BandLayout | None:
     """The strips of the band `rows` of a `width` x `height` image stacked into at most
-    `canvases` canvases of `input_size`, at the largest scale (<= `max_scale`) at which they
-    fit; None when that scale is not `min_gain` times the whole image's (then the band
-    gains nothing)."""
+    `canvases` canvases of `input_size` (the first headed by the whole image, `with_whole`),
+    at the largest scale (<= `max_scale`) at which they fit; None when that scale is not
+    `min_gain` times the whole image's (then the band gains nothing)."""
     in_w, in_h = input_size
     top, bottom = rows
-    floor = cfg.min_gain * whole_scale(width, height, input_size)
+    whole = whole_scale(width, height, input_size)
+    whole_rows = min(in_h, math.ceil(height * whole)) if with_whole else 0
     scale = cfg.max_scale
-    while scale >= floor:
+    while scale >= cfg.min_gain * whole:
         side = min(width, math.floor(in_w / scale))
         starts = tile_starts(width, side, cfg.overlap)
         strip_h = math.ceil((bottom - top) * scale)
-        per_canvas = (in_h + cfg.gap_px) // (strip_h + cfg.gap_px) if strip_h <= in_h else 0
-        if per_canvas > 0 and math.ceil(len(starts) / per_canvas) <= cfg.canvases:
+        places = _pack(len(starts), strip_h, in_h, whole_rows, cfg)
+        if places is not None:
             strips = tuple((x, top, min(x + side, width), bottom) for x in starts)
-            places = tuple(
-                (k // per_canvas, (k % per_canvas) * (strip_h + cfg.gap_px))
-                for k in range(len(starts))
-            )
-            return BandLayout(strips, places, scale, input_size)
+            if not with_whole:
+                return BandLayout(strips, places, scale, input_size)
+            return BandLayout(strips, places, scale, input_size, whole, whole_rows)
         scale *= 0.95
     return None
 
 
+def _pack(
+    n: int, strip_h: int, in_h: int, whole_rows: int, cfg: BandConfig
+) -> tuple[tuple[int, int], ...] | None:
+    """(canvas, row) of `n` strips `strip_h` tall, stacked top-down `gap_px` apart in at
+    most `canvases` canvases `in_h` tall, the first starting below `whole_rows`; None when
+    they do not fit."""
+    places = []
+    canvas, row = 0, whole_rows + cfg.gap_px if whole_rows else 0
+    for _ in range(n):
+        if row + strip_h > in_h:
+            canvas, row = canvas + 1, 0
+        if canvas >= cfg.canvases or strip_h > in_h:
+            return None
+        places.append((canvas, row))
+        row += strip_h + cfg.gap_px
+    return tuple(places)
+
+
 def band_canvases(image: UInt8Array, layout: BandLayout) -> list[UInt8Array]:
-    """The canvases the detector sees: the strips of `image`, resized by `layout.scale`,
-    stacked at their places on grey."""
+    """The canvases the detector sees: the whole image (`whole_scale`) and the strips of
+    `image`, resized by `layout.scale`, at their places on grey."""
     in_w, in_h = layout.canvas
     canvases = [np.full((in_h, in_w, 3), GREY, np.uint8) for _ in range(layout.canvases)]
-    for (x0, y0, x1, y1), (k, row) in zip(layout.strips, layout.places, strict=True):
-        w = min(in_w, round((x1 - x0) * layout.scale))
-        h = min(in_h - row, round((y1 - y0) * layout.scale))
+    pieces = [
+        (strip, place, layout.scale)
+        for strip, place in zip(layout.strips, layout.places, strict=True)
+    ]
+    if layout.whole_scale is not None:
+        h, w = image.shape[:2]
+        pieces.insert(0, ((0, 0, w, h), (0, 0), layout.whole_scale))
+    for (x0, y0, x1, y1), (k, row), scale in pieces:
+        w = min(in_w, round((x1 - x0) * scale))
+        h = min(in_h - row, round((y1 - y0) * scale))
         strip = image[y0:y1, x0:x1]
         if (w, h) != (x1 - x0, y1 - y0):
             strip = np.asarray(cv2.resize(strip, (w, h), interpolation=cv2.INTER_AREA), np.uint8)
         canvases[k][row : row + h, :w] = strip
     return canvases
+
+
+def whole_from_band(found: list[Boxes], layout: BandLayout, width: int, height: int) -> Boxes:
+    """The boxes of the whole image heading the first canvas, in the image's pixels (those
+    reaching below its rows belong to no image and are dropped)."""
+    if layout.whole_scale is None or not found:
+        return Boxes.empty()
+    boxes = found[0]
+    inside = boxes.xyxy[:, 3] <= layout.whole_rows + 1
+    xyxy = boxes.xyxy[inside] / layout.whole_scale
+    xyxy[:, 0::2] = np.clip(xyxy[:, 0::2], 0, width)
+    xyxy[:, 1::2] = np.clip(xyxy[:, 1::2], 0, height)
+    return Boxes.create(xyxy, boxes.score[inside])
 
 
 def from_band(
