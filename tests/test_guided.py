@@ -402,7 +402,7 @@ def test_guided_tiles_must_be_known() -> None:
 def test_auto_tiles_are_set_for_the_detector_and_no_crops_by_default() -> None:
     bundled, own = GuidedConfig().resolved(bundled=True), GuidedConfig().resolved(bundled=False)
     assert (bundled.tiles, bundled.max_crops) == ("proposed", 0)
-    assert (own.tiles, own.max_crops) == ("band", 0)  # a YOLO sees the band
+    assert (own.tiles, own.max_crops) == ("band", 0)  # a model of your own sees the band
     chosen = GuidedConfig(tiles="seen", max_crops=2)
     assert chosen.resolved(bundled=True) == chosen  # what the user chose stays
     # an unresolved auto never reaches the views: a run always resolves it first

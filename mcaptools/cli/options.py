@@ -155,10 +155,10 @@ GuidedTilesOpt = Annotated[
         help="With guided detection, which tiles the detector sees beside the whole image: "
         "proposed (tiles a LiDAR proposal overlaps; ~1.6x faster than all on KITTI-size "
         "frames: BENCHMARKS.md), seen (tiles holding any LiDAR return), all, or band (no "
-        "tile: the rows where a pedestrian too small for the whole image can stand, packed "
-        "into 1-2 views of the model's input; 3 views a nuScenes frame instead of 9, the "
-        "same recall within 0.02); auto: proposed for the bundled detector, band for a "
-        "model of your own.",
+        "tile: the rows where a pedestrian too small for the whole image can stand, cut "
+        "into strips packed with the whole image into at most 3 views of the model's "
+        "input); auto: proposed for the bundled detector, band for a model of your own "
+        "(measured best for each: BENCHMARKS.md, Six cameras).",
     ),
 ]
 

@@ -143,15 +143,16 @@ class GuidedConfig:
     """Which of the frame's tiles the camera sees beside the whole image and the crops: all;
     seen (a tile with a LiDAR return in it or a proposal; tiles the LiDAR does not cover at
     all are skipped); proposed (only tiles a proposal overlaps); band (no tile: the band
-    where a pedestrian too small for the whole-image view can stand, packed into 1-2 views,
-    `detect.band`; every tile in a frame with no band: no scan or calibration, or a band
-    that gains nothing at the model's input size); auto (`resolved`): proposed for the
-    bundled SSDLite (measured, BENCHMARKS.md issue 11: as accurate as all on the paper-table
-    logs and the samples, 1.6 views a KITTI raw frame instead of 6), band for a model of
-    your own (the YOLOv8 of the tests finds far pedestrians the LiDAR does not propose:
-    proposed tiles cost it 0.23 recall on nuScenes scene-0523, where the band costs it
-    0.013 (52 of the 53 true boxes every tile gives) in 3 views a frame instead of 9;
-    BENCHMARKS.md "Six cameras")."""
+    where a pedestrian too small for the whole-image view can stand, packed with the whole
+    image into at most 3 views, `detect.band`; every tile in a frame with no band: no scan
+    or calibration, or a band that gains nothing at the model's input size); auto
+    (`resolved`, measured: BENCHMARKS.md "Six cameras"): band for a model of your own (the
+    YOLOv8 of the tests, on nuScenes scene-0523: 52 of the 53 true boxes every tile gives,
+    in 3 views a frame instead of 9; tracks 50 true / 16 false against 46 / 18; lower LAMR
+    on the simulated logs at 10 and 2 Hz), proposed for the bundled SSDLite (1.6 views a
+    KITTI raw frame; its 300 px input holds the band of a KITTI-size frame at 0.6x only,
+    where its tiles see it at 0.8x: on the day sample log the band's tracks found 19 of 43
+    against 23, though on scene-0523 they were 23 true / 14 false against 22 / 24)."""
     band: BandConfig = field(default_factory=BandConfig)
     """What makes a pedestrian small, and how the band is packed (tiles band)."""
 
