@@ -56,6 +56,9 @@ AnyFloatArray = npt.NDArray[np.floating[Any]]
 ONNX_PATH = WEIGHTS_PATH.with_suffix(".onnx")
 """The network as an ONNX graph for onnxruntime; its tensors lie in WEIGHTS_PATH (external
 data: offsets into the safetensors file), except the nine stride-2 kernels the exporter padded."""
+INT8_ONNX_PATH = WEIGHTS_PATH.with_name(f"{WEIGHTS_PATH.stem}.int8.onnx")
+"""The ONNX graph quantized to int8 (tools/quantize_ssdlite.py) for `--engine onnxruntime-int8`;
+it holds its own tensors."""
 
 ANCHORS_KEY = "anchors"
 """The graph's anchors in the weights file, beside "<TF scope>/weights" and "/biases"."""
