@@ -73,6 +73,40 @@ def test_bad_input_exits_2_with_one_line(
     assert sorted(p.name for p in tmp_path.iterdir()) == (["in.mcap"] if src.exists() else [])
 
 
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--detector", "yolo.onnx"], "only for the bundled detector (--detector ssdlite)"),
+        (["--device", "cuda"], "the int8 graph runs on CPU only; use --device cpu"),
+    ],
+)
+def test_the_int8_engine_refuses_what_it_cannot_run_in_one_line(
+    tmp_path: Path, args: list[str], message: str
+) -> None:
+    src = write_log(tmp_path / "in.mcap", frames=2)
+    (tmp_path / "yolo.onnx").write_bytes(b"a model of your own")
+    result = runner.invoke(
+        annotate_app,
+        [str(src), str(tmp_path / "out.mcap"), "--engine", "onnxruntime-int8", *args],
+        catch_exceptions=False,
+    )
+    assert result.exit_code == 2, result.output
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: --engine onnxruntime-int8")
+    assert message in lines[0]
+    assert not (tmp_path / "out.mcap").exists()
+
+
+def test_the_int8_engine_annotates(tmp_path: Path) -> None:
+    src = write_log(tmp_path / "in.mcap", frames=2)
+    out = tmp_path / "out.mcap"
+    result = runner.invoke(
+        annotate_app, [str(src), str(out), "--quiet", "--engine", "onnxruntime-int8"]
+    )
+    assert result.exit_code == 0, result.output
+    assert out.exists()
+
+
 def test_truncated_log_gives_frames_before_the_break_and_exit_3(tmp_path: Path) -> None:
     src = write_log(tmp_path / "in.mcap", frames=30, use_summary=False, chunk_size=1 << 14)
     data = src.read_bytes()

@@ -4,7 +4,9 @@ The ONNX graph (weights/ssdlite_person.onnx) is exported from the torch network
 (tools/export_ssdlite_onnx.py) and its tensors are the weights file's own bytes. On real images
 (the committed samples' camera frames, whole and tiled as the pipeline sees them; the photos
 where ../shared/data is present) the two engines' boxes and scores agree within 1e-4, before
-NMS (every anchor) and after.
+NMS (every anchor) and after. The int8 graph (weights/ssdlite_person.int8.onnx,
+tools/quantize_ssdlite.py) is that network's weights quantized, and finds the pedestrians
+FP32 is sure of in the same places.
 """
 
 from __future__ import annotations
@@ -141,10 +143,25 @@ def test_auto_is_onnxruntime_on_cpu_and_torch_on_cuda() -> None:
     assert runtime.resolve_engine("auto", "cpu") == "onnxruntime"
     assert runtime.resolve_engine("auto", "cuda") == "torch"
     assert runtime.resolve_engine("torch", "cpu") == "torch"
+    assert runtime.resolve_engine("onnxruntime-int8", "cpu") == "onnxruntime-int8"
     with pytest.raises(UsageError, match="--engine torch"):
         runtime.resolve_engine("onnxruntime", "cuda")
-    with pytest.raises(UsageError, match="--engine nope: use one of auto, torch, onnxruntime"):
+    with pytest.raises(UsageError, match="CPU only"):
+        runtime.resolve_engine("onnxruntime-int8", "cuda")
+    with pytest.raises(
+        UsageError, match="--engine nope: use one of auto, torch, onnxruntime, onnxruntime-int8"
+    ):
         runtime.resolve_engine("nope", "cpu")
+
+
+def test_int8_runs_on_cpu_whatever_cuda_there_is(monkeypatch: pytest.MonkeyPatch) -> None:
+    """auto is CPU for it even where CUDA is; cuda is refused even where there is none."""
+    for available in (True, False):
+        monkeypatch.setattr(runtime, "cuda_available", lambda a=available: a)
+        assert runtime.resolve_device("auto", "onnxruntime-int8") == "cpu"
+        assert runtime.resolve_device("cpu", "onnxruntime-int8") == "cpu"
+        with pytest.raises(UsageError, match=r"--engine onnxruntime-int8 --device cuda: .*CPU"):
+            runtime.resolve_device("cuda", "onnxruntime-int8")
 
 
 def test_auto_falls_back_to_torch_without_onnxruntime(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -202,3 +219,92 @@ def test_a_broken_graph_says_what_failed(tmp_path: Path) -> None:
     bad.write_bytes(b"not a graph")
     with pytest.raises(UsageError, match="test: onnxruntime cannot load it"):
         runtime.onnx_session(bad, "cpu", "test")
+
+
+# --- the int8 graph ------------------------------------------------------------------------
+
+INT8_SURE = 0.4
+"""The FP32 boxes the int8 graph must find too: those FP32 scores at least this."""
+INT8_MIN_SCORE = 0.1
+"""The int8 detector's score floor here: its scores run lower than FP32's (0.05 less on
+average, BENCHMARKS.md "Int8"), so FP32's boxes just over --min-score may fall under it."""
+INT8_BOX_TOLERANCE_PX = 5.0
+INT8_SCORE_TOLERANCE = 0.25
+
+
+def initializers(model: onnx.ModelProto) -> dict[str, np.ndarray]:
+    return {t.name: onnx.numpy_helper.to_array(t) for t in model.graph.initializer}
+
+
+def conv_weights(model: onnx.ModelProto) -> dict[str, np.ndarray]:
+    """Each Conv's weights by node name, dequantized where a DequantizeLinear gives them."""
+    values = initializers(model)
+    dequantize = {n.output[0]: n for n in model.graph.node if n.op_type == "DequantizeLinear"}
+    out = {}
+    for node in model.graph.node:
+        if node.op_type != "Conv":
+            continue
+        source = dequantize.get(node.input[1])
+        if source is None:
+            out[node.name] = values[node.input[1]]
+            continue
+        q, scale, zero = (values[name] for name in source.input)
+        assert q.dtype == np.int8 and not zero.any(), "symmetric int8 weights"
+        assert scale.shape == (q.shape[0],), "one scale per output channel"
+        out[node.name] = q.astype(np.float32) * scale[:, None, None, None]
+    return out
+
+
+def test_the_int8_graph_is_the_networks_weights_quantized() -> None:
+    """QuantizeLinear/DequantizeLinear around every Conv but the predictors', each weight
+    within half a step of its scale of the FP32 graph's, the settings recorded."""
+    fp32 = onnx.load(str(ssdlite.ONNX_PATH))
+    int8 = onnx.load(str(ssdlite.INT8_ONNX_PATH))
+    ops = [n.op_type for n in int8.graph.node]
+    assert ops.count("QuantizeLinear") > 80 and ops.count("DequantizeLinear") > 160
+    assert not [t for t in int8.graph.initializer if t.data_location == onnx.TensorProto.EXTERNAL]
+    quantized, weights = 0, conv_weights(int8)
+    assert len(weights) == 88
+    for name, want in conv_weights(fp32).items():
+        got = weights[name]
+        step = np.abs(want).reshape(len(want), -1).max(1) / 127
+        error = np.abs(got - want).reshape(len(want), -1).max(1)
+        assert (error <= step / 2 + 1e-7).all()
+        quantized += int(error.any())
+    assert quantized >= 70  # all but the 12 float predictors (and any all-zero kernel)
+    record = json.loads({p.key: p.value for p in int8.metadata_props}["mcaptools.quantization"])
+    assert record["per_channel"] and not record["reduce_range"] and record["float_predictors"]
+    assert "sample_logs/day_foxglove.mcap" in record["calibrated_on"]
+    assert ssdlite.INT8_ONNX_PATH.stat().st_size < 5_000_000
+
+
+@pytest.fixture(scope="module")
+def int8() -> ssdlite.SSDLiteDetector:
+    config = DetectorConfig(min_score=INT8_MIN_SCORE, device="cpu", engine="onnxruntime-int8")
+    return ssdlite.SSDLiteDetector(config)
+
+
+def test_int8_finds_the_pedestrians_fp32_is_sure_of(
+    engines: dict[str, ssdlite.SSDLiteDetector], int8: ssdlite.SSDLiteDetector
+) -> None:
+    """The samples' frames (every other one) and their tiles: every FP32 box scored at least
+    INT8_SURE has an int8 box within INT8_BOX_TOLERANCE_PX (each coordinate) and
+    INT8_SCORE_TOLERANCE in score."""
+    images = views(sample_frames("day_foxglove.mcap", 16)[1::2])  # every other frame
+    images += views(sample_frames("night_ros2.mcap", 16)[1::2])
+    sure = 0
+    for want, got in zip(engines["onnxruntime"].detect(images), int8.detect(images), strict=True):
+        for box, score in zip(want.xyxy, want.score, strict=True):
+            if score < INT8_SURE:
+                continue
+            sure += 1
+            near = np.abs(got.xyxy - box).max(1) <= INT8_BOX_TOLERANCE_PX
+            assert near.any(), f"FP32's box {box.round(1)} ({score:.2f}) not found in int8"
+            assert np.abs(got.score[near] - score).min() <= INT8_SCORE_TOLERANCE
+    assert sure >= 12, "too few pedestrians to compare"
+
+
+def test_int8_is_deterministic(int8: ssdlite.SSDLiteDetector) -> None:
+    images = sample_frames("night_ros2.mcap", 1)
+    for a, b in zip(int8.raw(images), int8.raw(images), strict=True):
+        np.testing.assert_array_equal(a, b)

@@ -36,6 +36,7 @@ class EngineChoice(str, Enum):
     auto = "auto"
     torch = "torch"
     onnxruntime = "onnxruntime"
+    onnxruntime_int8 = "onnxruntime-int8"
 
 
 class GuidedTilesChoice(str, Enum):
@@ -86,8 +87,10 @@ EngineOpt = Annotated[
     EngineChoice,
     typer.Option(
         help="What runs the bundled detector: onnxruntime (FP32, the same boxes as torch, "
-        "~2x faster on CPU), torch, or auto (onnxruntime on CPU, torch on CUDA). A model file "
-        "of your own runs on what its format needs (.onnx: onnxruntime, TorchScript: torch)."
+        "~2x faster on CPU), torch, auto (onnxruntime on CPU, torch on CUDA), or "
+        "onnxruntime-int8 (its int8 graph, CPU only: faster than onnxruntime, at a cost in "
+        'recall, BENCHMARKS.md "Int8"). A model file of your own runs on what its format '
+        "needs (.onnx: onnxruntime, TorchScript: torch)."
     ),
 ]
 MinScoreOpt = Annotated[

@@ -25,8 +25,9 @@ class DetectorConfig:
     `calibration`: how raw scores become calibrated ones (`detect/calibration.py`): auto (the
     bundled detector's own; for a model file, `MODEL.calibration.json` beside it, else raw),
     none (raw scores), or the path of a calibration file. `engine`: what runs the bundled
-    detector (`detect/runtime.py`): auto (onnxruntime on CPU, torch on CUDA), torch or
-    onnxruntime; a model file runs on the engine its format needs."""
+    detector (`detect/runtime.py`): auto (onnxruntime on CPU, torch on CUDA), torch,
+    onnxruntime, or onnxruntime-int8 (its int8 graph, CPU only); a model file runs on the
+    engine its format needs (and refuses onnxruntime-int8)."""
 
     min_score: float = 0.3
     nms_iou: float = 0.6

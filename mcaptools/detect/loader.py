@@ -6,6 +6,7 @@ from pathlib import Path
 
 from mcaptools.detect import Detector, DetectorConfig
 from mcaptools.detect.calibration import SUFFIX, CalibratedDetector, ScoreCalibration
+from mcaptools.detect.runtime import INT8
 from mcaptools.errors import UsageError
 
 BUNDLED = "ssdlite"
@@ -59,6 +60,11 @@ def _load(spec: str, config: DetectorConfig, person_class: int | None) -> Detect
         from mcaptools.detect.ssdlite import SSDLiteDetector
 
         return SSDLiteDetector(config)
+    if config.engine == INT8:
+        raise UsageError(
+            f"--engine {INT8}: only for the bundled detector (--detector {BUNDLED}); "
+            f"--detector {spec} runs on what its format needs: drop --engine"
+        )
     path = Path(spec)
     suffix = path.suffix.lower()
     known = ", ".join(ONNX_SUFFIXES + TORCHSCRIPT_SUFFIXES)

@@ -29,10 +29,13 @@ if TYPE_CHECKING:
     import torch
 
 DEVICES = ("auto", "cpu", "cuda")
-ENGINES = ("auto", "torch", "onnxruntime")
-"""`--engine`: auto = onnxruntime on CPU (measured ~2x faster than eager torch there, same
-boxes), torch on CUDA (onnxruntime has no measured CUDA path here)."""
-Engine = Literal["torch", "onnxruntime"]
+INT8: Literal["onnxruntime-int8"] = "onnxruntime-int8"
+"""The bundled detector's int8 graph on onnxruntime, CPU only: faster than FP32, at a cost in
+recall (BENCHMARKS.md, "Int8"), so never what auto picks."""
+ENGINES = ("auto", "torch", "onnxruntime", INT8)
+"""`--engine`: auto = onnxruntime (FP32) on CPU (measured ~2x faster than eager torch there,
+same boxes), torch on CUDA (onnxruntime has no measured CUDA path here); `INT8` on request."""
+Engine = Literal["torch", "onnxruntime", "onnxruntime-int8"]
 
 GRAPH_OPTIMIZATION_LEVEL = "ORT_ENABLE_ALL"
 """The onnxruntime graph optimisations a session gets (a `GraphOptimizationLevel` name): all
@@ -101,11 +104,17 @@ def cuda_available() -> bool:
     return bool(torch.cuda.is_available())
 
 
-def resolve_device(spec: str) -> Literal["cpu", "cuda"]:
-    """auto: CUDA when available, else CPU; cuda: fails with what to do when there is none."""
+def resolve_device(spec: str, engine: str = "auto") -> Literal["cpu", "cuda"]:
+    """auto: CUDA when available, else CPU; cuda: fails with what to do when there is none.
+    The int8 engine runs on CPU only: auto is CPU for it, cuda refused."""
     if spec not in DEVICES:
         raise UsageError(f"--device {spec}: use one of {', '.join(DEVICES)}")
-    if spec == "cpu":
+    if engine == INT8 and spec == "cuda":
+        raise UsageError(
+            f"--engine {INT8} --device cuda: the int8 graph runs on CPU only; use --device "
+            "cpu (or auto), or --engine torch (or auto) for CUDA"
+        )
+    if spec == "cpu" or engine == INT8:
         return "cpu"
     if cuda_available():
         return "cuda"
@@ -127,11 +136,17 @@ def torch_device(spec: str) -> torch.device:
 
 def resolve_engine(spec: str, device: Literal["cpu", "cuda"]) -> Engine:
     """`--engine` for a resolved device: auto is onnxruntime on CPU (torch when onnxruntime is
-    not installed), torch on CUDA."""
+    not installed), torch on CUDA; the int8 graph on CPU only (`resolve_device` with the
+    engine picks CPU for it)."""
     if spec not in ENGINES:
         raise UsageError(f"--engine {spec}: use one of {', '.join(ENGINES)}")
     if spec == "torch":
         return "torch"
+    if spec == INT8:
+        if device == "cuda":
+            raise UsageError(f"--engine {INT8}: runs on CPU only; use --device cpu")
+        import_onnxruntime(f"--engine {INT8}", ", or use --engine torch")
+        return INT8
     if spec == "onnxruntime":
         if device == "cuda":
             raise UsageError(

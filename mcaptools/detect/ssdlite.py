@@ -21,9 +21,10 @@ weights that `tools/convert_ssdlite.py` reads out of that graph. Every step foll
 The network runs on an engine (`--engine`, `mcaptools.detect.runtime`): onnxruntime (the
 default on CPU) on weights/ssdlite_person.onnx, or torch on `ssdlite_torch.SSDLiteNet`, the
 source of truth the ONNX graph is exported from (tools/export_ssdlite_onnx.py; both read their
-tensors from the same weights/ssdlite_person.safetensors). Pre- and post-processing are NumPy,
-the same for both engines. This module imports neither torch nor onnxruntime; only
-`mcaptools.detect` imports it, lazily.
+tensors from the same weights/ssdlite_person.safetensors), or, on request, onnxruntime on
+weights/ssdlite_person.int8.onnx, that graph quantized to int8 (tools/quantize_ssdlite.py).
+Pre- and post-processing are NumPy, the same for every engine. This module imports neither
+torch nor onnxruntime; only `mcaptools.detect` imports it, lazily.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ import numpy.typing as npt
 
 from mcaptools.detect import DetectorConfig
 from mcaptools.detect.runtime import (
+    INT8,
     Engine,
     OnnxEngine,
     resolve_device,
@@ -435,18 +437,19 @@ class SSDLiteDetector:
 
     def __init__(self, config: DetectorConfig | None = None, weights: Path = WEIGHTS_PATH) -> None:
         """`weights`: the safetensors file; onnxruntime runs the ONNX graph beside it (same
-        name, .onnx), whose tensors are read from it."""
+        name, .onnx), whose tensors are read from it, or the int8 graph (.int8.onnx)."""
         self.config = config or DetectorConfig()
         if not weights.is_file():
             raise UsageError(
                 f"SSDLite weights not found at {weights}; reinstall mcaptools, or regenerate "
                 "them with tools/convert_ssdlite.py"
             )
-        device = resolve_device(self.config.device)
+        device = resolve_device(self.config.device, self.config.engine)
         self.engine: Engine = resolve_engine(self.config.engine, device)
         self.network: Network
-        if self.engine == "onnxruntime":
-            onnx = weights.with_suffix(".onnx")
+        if self.engine in ("onnxruntime", INT8):
+            suffix = ".int8.onnx" if self.engine == INT8 else ".onnx"
+            onnx = weights.with_name(weights.stem + suffix)
             what = f"the bundled detector's ONNX graph {onnx.name}"
             self.network = OnnxEngine(onnx, device, what)
         else:
