@@ -256,12 +256,12 @@ def conv_weights(model: onnx.ModelProto) -> dict[str, np.ndarray]:
 
 
 def test_the_int8_graph_is_the_networks_weights_quantized() -> None:
-    """QuantizeLinear/DequantizeLinear around every Conv but the predictors', each weight
-    within half a step of its scale of the FP32 graph's, the settings recorded."""
+    """QuantizeLinear/DequantizeLinear around every Conv, each weight within half a step of
+    its scale of the FP32 graph's, the settings recorded."""
     fp32 = onnx.load(str(ssdlite.ONNX_PATH))
     int8 = onnx.load(str(ssdlite.INT8_ONNX_PATH))
     ops = [n.op_type for n in int8.graph.node]
-    assert ops.count("QuantizeLinear") > 80 and ops.count("DequantizeLinear") > 160
+    assert ops.count("QuantizeLinear") > 100 and ops.count("DequantizeLinear") > 200
     assert not [t for t in int8.graph.initializer if t.data_location == onnx.TensorProto.EXTERNAL]
     quantized, weights = 0, conv_weights(int8)
     assert len(weights) == 88
@@ -271,9 +271,9 @@ def test_the_int8_graph_is_the_networks_weights_quantized() -> None:
         error = np.abs(got - want).reshape(len(want), -1).max(1)
         assert (error <= step / 2 + 1e-7).all()
         quantized += int(error.any())
-    assert quantized >= 70  # all but the 12 float predictors (and any all-zero kernel)
+    assert quantized == len(weights)
     record = json.loads({p.key: p.value for p in int8.metadata_props}["mcaptools.quantization"])
-    assert record["per_channel"] and not record["reduce_range"] and record["float_predictors"]
+    assert record["per_channel"] and not record["reduce_range"] and record["mean_range"]
     assert "sample_logs/day_foxglove.mcap" in record["calibrated_on"]
     assert ssdlite.INT8_ONNX_PATH.stat().st_size < 5_000_000
 

@@ -13,22 +13,26 @@ whole image and its auto tiles (`TileConfig()`, 5 squares of the image height), 
 each preprocessed by `SSDLiteDetector.preprocess` (the graph's resize, [-1, 1]).
 
 The settings (`Settings`), onnxruntime's static quantization, chosen by measurement on
-held-out simulated frames (`python benchmarks/int8.py --settings`, BENCHMARKS.md "Int8"): QDQ
-format; activations uint8 with a zero point; weights int8, symmetric, one scale per output
-channel (with one scale per tensor the scores move 3x as far from FP32's and the boxes
-double: the depthwise kernels' channels differ too much for one scale); full 8-bit ranges
-(`reduce_range`, 7-bit weights, which onnxruntime suggests for CPUs without VNNI, where its
-uint8 x int8 kernels may saturate, loses more than half of FP32's boxes); each activation's
-range the mean over the views of each view's minimum and maximum (`CalibMovingAverage` with
-every view in one pass) rather than the extremes over all views, which keep fewer of FP32's
-boxes. Every op onnxruntime can quantize is (Conv, Add; the ReLU6 clips fold into the
-ranges) but the twelve predictors, the heads' last 1x1 convolutions, and the reshapes and
-concatenations after them: quantized, the logits come out on a grid (scores 0.30, 0.35,
-0.40, 0.45 ...), float32 they stay continuous for `--min-score` and the score calibration, for
-~1% of the graph's arithmetic. onnxruntime's quantization pre-processing (`quant_pre_process`)
-leaves this graph as it is, so it is not run.
+held-out simulated frames (`python benchmarks/int8.py --settings`, BENCHMARKS.md "Int8"):
 
-The result holds all its tensors (3.9 MB; the int8 weights cannot point into the float32
+- QDQ format; activations uint8 with a zero point; weights int8, symmetric.
+- One weight scale per output channel: with one per tensor the scores move 4x as far from
+  FP32's and the boxes double (the depthwise kernels' channels differ too much for one scale).
+- Full 8-bit ranges: `reduce_range` (7-bit weights, which onnxruntime suggests for CPUs
+  without VNNI, where its uint8 x int8 kernels may saturate) loses more than half of FP32's
+  boxes.
+- An activation's range is the mean over the views of each view's minimum and maximum
+  (`CalibMovingAverage`, every view in one pass), not the extremes over all views (which
+  keep fewer of FP32's boxes).
+- Every op onnxruntime can quantize is quantized (Conv, Add, Reshape, Transpose, Concat; the
+  ReLU6 clips fold into the ranges), the predictors (the heads' last 1x1 convolutions) too,
+  so the logits come out on a grid (the held-out frames' boxes have about half as many
+  distinct scores); kept float32 (`float_predictors`) they cost a quarter more time and
+  gained no recall on any set.
+- onnxruntime's quantization pre-processing (`quant_pre_process`) leaves this graph as it is,
+  so it is not run.
+
+The result holds all its tensors (3.6 MB; the int8 weights cannot point into the float32
 safetensors file as the FP32 graph's do) and records the settings and the calibration in its
 metadata ("mcaptools.quantization"). The same bytes on every run on one machine; another
 CPU may round the calibration's float32 ranges, and so the scales, in their last bits.
@@ -79,7 +83,7 @@ class Settings:
     per_channel: bool = True
     reduce_range: bool = False
     mean_range: bool = True
-    float_predictors: bool = True
+    float_predictors: bool = False
 
 
 SETTINGS = Settings()
