@@ -26,9 +26,9 @@ held-out simulated frames (`python benchmarks/int8.py --settings`, BENCHMARKS.md
   keep fewer of FP32's boxes).
 - Every op onnxruntime can quantize is quantized (Conv, Add, Reshape, Transpose, Concat; the
   ReLU6 clips fold into the ranges), the predictors (the heads' last 1x1 convolutions) too,
-  so the logits come out on a grid (the held-out frames' boxes have about half as many
-  distinct scores); kept float32 (`float_predictors`) they cost a quarter more time and
-  gained no recall on any set.
+  so the logits come out on a grid (the held-out frames' 39 boxes have 15 distinct scores);
+  kept float32 (`float_predictors`) they cost 7-32% more time (four runs) and gained no
+  recall on any set.
 - onnxruntime's quantization pre-processing (`quant_pre_process`) leaves this graph as it is,
   so it is not run.
 
