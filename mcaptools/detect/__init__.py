@@ -27,9 +27,10 @@ class DetectorConfig:
     `calibration`: how raw scores become calibrated ones (`detect/calibration.py`): auto (the
     bundled detector's own; for a model file, `MODEL.calibration.json` beside it, else raw),
     none (raw scores), or the path of a calibration file. `engine`: what runs the bundled
-    detector (`detect/runtime.py`): auto (onnxruntime on CPU, torch on CUDA), torch or
-    onnxruntime; a model file runs on the engine its format needs. `model_layout`: how a
-    model file's outputs are read (`loader.MODEL_LAYOUTS`): auto (recognised from the graph,
+    detector (`detect/runtime.py`): auto (onnxruntime on CPU, torch on CUDA), torch,
+    onnxruntime, or onnxruntime-int8 (its int8 graph, CPU only); a model file runs on the
+    engine its format needs (and refuses onnxruntime-int8). `model_layout`: how a model
+    file's outputs are read (`loader.MODEL_LAYOUTS`): auto (recognised from the graph,
     refused where not for sure: `yolo.py`, `detr.py`) or the family named."""
 
     min_score: float = 0.3
