@@ -309,6 +309,26 @@ def test_batch_equals_one_at_a_time(detector: ssdlite.SSDLiteDetector) -> None:
             np.testing.assert_allclose(b[i], s[0], atol=1e-4, rtol=1e-4)
 
 
+def test_a_call_of_many_views_runs_in_passes_of_the_cpu_batch(
+    detector: ssdlite.SSDLiteDetector, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A camera group's call (more views than `CPU_BATCH`) runs in passes of at most that
+    many on a CPU, with the boxes of each view as one pass over all of them gives."""
+    photo = read_rgb("photos/bus.jpg")
+    images = [photo, photo[:, ::-1].copy()] * 5  # 10 views > CPU_BATCH
+    passes: list[int] = []
+    run = detector.network.run
+    monkeypatch.setattr(detector.network, "run", lambda b: passes.append(len(b)) or run(b))
+    chunked = detector.detect(images)
+    assert detector.batch == ssdlite.CPU_BATCH and passes == [8, 2]
+    monkeypatch.setattr(detector, "batch", None)
+    whole = detector.detect(images)
+    assert passes[2:] == [10]
+    for a, b in zip(chunked, whole, strict=True):
+        assert len(a) == len(b) > 0
+        np.testing.assert_allclose(a.xyxy, b.xyxy, atol=1e-2)
+
+
 def test_boxes_lie_in_the_image(detector: ssdlite.SSDLiteDetector) -> None:
     rng = np.random.default_rng(3)
     image = rng.integers(0, 256, (120, 500, 3), np.uint8)

@@ -426,6 +426,13 @@ class TorchNetwork:
             return [o.cpu().numpy() for o in outputs]
 
 
+CPU_BATCH = 8
+"""Views one forward pass takes on a CPU: a call's views (a camera group's: up to 24 on a
+nuScenes keyframe) run in passes of this many. Measured (AMD EPYC, 2 cores, onnxruntime FP32,
+24 views of 600x600): 0.29 s in passes of 4-8, 0.31-0.36 s in 12, 0.35-0.41 s in one of 24
+(larger batches lose the caches). On CUDA every view of a call goes in one pass."""
+
+
 class SSDLiteDetector:
     """The bundled person detector (implements `mcaptools.detect.Detector`).
 
@@ -445,6 +452,8 @@ class SSDLiteDetector:
                 "them with tools/convert_ssdlite.py"
             )
         device = resolve_device(self.config.device, self.config.engine)
+        self.batch = None if device == "cuda" else CPU_BATCH
+        """Views a forward pass takes at most (None: all of a call's)."""
         self.engine: Engine = resolve_engine(self.config.engine, device)
         self.network: Network
         if self.engine in ("onnxruntime", INT8):
@@ -477,7 +486,8 @@ class SSDLiteDetector:
         return decode(encodings, self.anchors), sigmoid(logits[..., 1])
 
     def detect(self, images: Sequence[UInt8Array]) -> list[Boxes]:
-        """One batched forward pass; per image, boxes in its pixels with score >= min_score."""
+        """Batched forward passes (one, or passes of `CPU_BATCH` on a CPU); per image, boxes
+        in its pixels with score >= min_score."""
         if len(images) == 0:
             return []
         for img in images:
@@ -485,11 +495,16 @@ class SSDLiteDetector:
                 raise UsageError(
                     f"SSDLite takes (H, W, 3) uint8 RGB images, got {img.dtype} {img.shape}"
                 )
-        boxes, scores = self.raw(images)
-        return [
-            self.postprocess(b, s, img.shape[1], img.shape[0])
-            for b, s, img in zip(boxes, scores, images, strict=True)
-        ]
+        step = self.batch or len(images)
+        out = []
+        for start in range(0, len(images), step):
+            chunk = images[start : start + step]
+            boxes, scores = self.raw(chunk)
+            out += [
+                self.postprocess(b, s, img.shape[1], img.shape[0])
+                for b, s, img in zip(boxes, scores, chunk, strict=True)
+            ]
+        return out
 
     def postprocess(
         self, boxes: Float32Array, scores: Float32Array, width: int, height: int
