@@ -151,3 +151,30 @@ def test_guided_detection_neither_keeps_nor_is_confirmed_by_a_box_too_wide() -> 
     assert len(judged.pairs) == 0
     unmeasured = detect_guided(BlobDetector(), rgb, car_proposal, config, guided, x_s)
     assert len(unmeasured.rgb) == 2 and len(unmeasured.pairs) == 1
+
+
+class _Big(BlobDetector):
+    input_size = (640, 640)  # a model of your own's
+
+
+def test_a_model_of_your_own_sees_the_whole_image_and_the_band_in_its_own_views() -> None:
+    """tiles band: the frame's one call holds the band's canvases (the whole image heading
+    the first) at the model's input size, not the image and its tiles; a near pedestrian and
+    a small one come back at their pixels."""
+    rgb = np.zeros((900, 1600, 3), np.uint8)
+    near, small = (300, 200, 420, 800), (1000, 470, 1030, 540)
+    for x0, y0, x1, y1 in (near, small):
+        rgb[y0:y1, x0:x1] = 255
+    detector = _Big()
+    config, guided = FusionConfig(), GuidedConfig(tiles="band")
+    judged = detect_guided(detector, rgb, Boxes.empty(), config, guided, band=(420, 600))
+    (call,) = detector.calls
+    assert 2 <= len(call) <= guided.band.canvases and set(call) == {(640, 640)}
+    found = judged.rgb.xyxy
+    for want in (near, small):
+        assert np.abs(found - np.array(want)).max(axis=1).min() <= 4.0
+    # without a band (no scan under the frame) the frame's tiles are shown instead
+    plain = _Big()
+    detect_guided(plain, rgb, Boxes.empty(), config, guided)
+    (call,) = plain.calls
+    assert call[0] == (900, 1600) and len(call) == 1 + len(config.tile.tiles_for(1600, 900))
