@@ -55,11 +55,11 @@ from mcaptools.detect import Detector, DetectorConfig
 from mcaptools.detect.loader import load_detector
 from mcaptools.detect.runtime import INT8, OnnxEngine
 from mcaptools.detect.ssdlite import SSDLiteDetector
-from mcaptools.detect.tiling import TileConfig, crop
+from mcaptools.detect.tiling import TileConfig, with_tiles
 from mcaptools.eval.matching import Counts
 from mcaptools.eval.report import EvalConfig, _overall, evaluate_log
 from mcaptools.fuse import FusionConfig
-from mcaptools.io.read import LogReader, RawMessage
+from mcaptools.io.read import decoded
 from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.types import Boxes, CameraFrame, Float32Array, UInt8Array
 
@@ -89,19 +89,12 @@ class DataSet:
 
 
 def camera_frames(path: Path) -> Iterator[UInt8Array]:
-    reader = LogReader(path)
-    reader.survey()
-    for item in reader.stream():
-        if isinstance(item, RawMessage):
-            decoded = reader.decode(item)
-            if isinstance(decoded, CameraFrame):
-                yield decoded.rgb
+    return (m.rgb for m in decoded(path) if isinstance(m, CameraFrame))
 
 
 def views(rgb: UInt8Array) -> list[UInt8Array]:
     """The image and its auto tiles, as the pipeline shows them to the detector."""
-    h, w = rgb.shape[:2]
-    return [rgb, *(crop(rgb, t) for t in TileConfig().tiles_for(w, h))]
+    return with_tiles(rgb, TileConfig())
 
 
 def bundled(engine: str, min_score: float = 0.3) -> SSDLiteDetector:

@@ -11,6 +11,7 @@ FP32 is sure of in the same places.
 
 from __future__ import annotations
 
+import itertools
 import json
 import struct
 import sys
@@ -21,9 +22,9 @@ import onnx
 import pytest
 
 from mcaptools.detect import DetectorConfig, runtime, ssdlite
-from mcaptools.detect.tiling import TileConfig, crop
+from mcaptools.detect.tiling import TileConfig, with_tiles
 from mcaptools.errors import UsageError
-from mcaptools.io.read import LogReader, RawMessage
+from mcaptools.io.read import decoded
 from mcaptools.types import CameraFrame, UInt8Array
 from tests.conftest import REPO, shared_data
 
@@ -35,28 +36,15 @@ FRAMES_PER_LOG = 2
 
 def sample_frames(name: str, count: int) -> list[UInt8Array]:
     """The first `count` camera frames of a committed sample log, decoded as the pipeline does."""
-    reader = LogReader(SAMPLES / name)
-    reader.survey()
-    frames: list[UInt8Array] = []
-    for item in reader.stream():
-        if not isinstance(item, RawMessage):
-            continue
-        decoded = reader.decode(item)
-        if isinstance(decoded, CameraFrame):
-            frames.append(decoded.rgb)
-            if len(frames) == count:
-                break
-    assert len(frames) == count
-    return frames
+    frames = (m.rgb for m in decoded(SAMPLES / name) if isinstance(m, CameraFrame))
+    first = list(itertools.islice(frames, count))
+    assert len(first) == count
+    return first
 
 
 def views(frames: list[UInt8Array]) -> list[UInt8Array]:
     """Each frame and its auto tiles: what the detector is given per frame."""
-    out = []
-    for rgb in frames:
-        h, w = rgb.shape[:2]
-        out += [rgb, *(crop(rgb, t) for t in TileConfig().tiles_for(w, h))]
-    return out
+    return [view for rgb in frames for view in with_tiles(rgb, TileConfig())]
 
 
 @pytest.fixture(scope="module")

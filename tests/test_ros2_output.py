@@ -200,20 +200,16 @@ def test_our_own_types_are_what_their_text_says() -> None:
 def test_both_encodings_carry_the_same_cubes(night: dict[str, Path]) -> None:
     """The scene decoders (`mcaptools export --format rerun` reads them) give the same cubes
     from foxglove.SceneUpdate and from visualization_msgs/MarkerArray."""
-    from mcaptools.io.read import LogReader, RawMessage
+    from mcaptools.io.read import decoded
     from mcaptools.types import SceneMessage
 
     def cubes(path: Path) -> list[tuple[int, str, list[float], str]]:
-        reader = LogReader(path)
-        reader.survey()
         out = []
-        for item in reader.stream():
-            if isinstance(item, RawMessage):
-                decoded = reader.decode(item)
-                if isinstance(decoded, SceneMessage):
-                    for c in decoded.cubes:
-                        track = c.entity_id.rsplit("#", 1)[-1]
-                        out.append((decoded.stamp_ns, track, [*c.centre, *c.size], c.label))
+        for message in decoded(path):
+            if isinstance(message, SceneMessage):
+                for c in message.cubes:
+                    track = c.entity_id.rsplit("#", 1)[-1]
+                    out.append((message.stamp_ns, track, [*c.centre, *c.size], c.label))
         return out
 
     ros2, protobuf = cubes(night["auto"]), cubes(night["protobuf"])

@@ -61,9 +61,9 @@ from onnxruntime.quantization import (
 
 from mcaptools.detect import DetectorConfig
 from mcaptools.detect.ssdlite import INT8_ONNX_PATH, ONNX_PATH, SSDLiteDetector
-from mcaptools.detect.tiling import TileConfig, crop
-from mcaptools.io.read import LogReader, RawMessage
-from mcaptools.types import CameraFrame, Float32Array, UInt8Array
+from mcaptools.detect.tiling import TileConfig, with_tiles
+from mcaptools.io.read import decoded
+from mcaptools.types import CameraFrame, Float32Array
 
 REPO = Path(__file__).resolve().parents[1]
 CALIBRATION_LOGS = ("sample_logs/day_foxglove.mcap", "sample_logs/night_ros2.mcap")
@@ -106,29 +106,16 @@ def predictor_nodes(model: onnx.ModelProto) -> list[str]:
     ]
 
 
-def camera_frames(path: Path) -> list[UInt8Array]:
-    """Every camera frame of a log, decoded as the pipeline decodes it, in log order."""
-    reader = LogReader(path)
-    reader.survey()
-    frames = []
-    for item in reader.stream():
-        if isinstance(item, RawMessage):
-            decoded = reader.decode(item)
-            if isinstance(decoded, CameraFrame):
-                frames.append(decoded.rgb)
-    return frames
-
-
 def calibration_views(logs: list[Path]) -> list[Float32Array]:
     """Each frame of `logs` and its auto tiles, each a (1, 3, 300, 300) network input."""
     detector = SSDLiteDetector(DetectorConfig(device="cpu", engine="onnxruntime"))
     tiles = TileConfig()
     views = []
     for path in logs:
-        for rgb in camera_frames(path):
-            h, w = rgb.shape[:2]
-            for view in (rgb, *(crop(rgb, t) for t in tiles.tiles_for(w, h))):
-                views.append(detector.preprocess([view]).copy())
+        for frame in decoded(path):
+            if isinstance(frame, CameraFrame):
+                for view in with_tiles(frame.rgb, tiles):
+                    views.append(detector.preprocess([view]).copy())
     return views
 
 

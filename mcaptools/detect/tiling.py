@@ -133,6 +133,12 @@ def tiled_views(images: Sequence[UInt8Array], config: TileConfig) -> Views[list[
     return [merge(parts, config.merge_iou) for parts in per_image]
 
 
+def with_tiles(image: UInt8Array, config: TileConfig) -> list[UInt8Array]:
+    """The image and its tiles, as `detect_tiled` shows them to the detector."""
+    h, w = image.shape[:2]
+    return [image, *(crop(image, tile) for tile in config.tiles_for(w, h))]
+
+
 def crop(image: UInt8Array, tile: Tile) -> UInt8Array:
     x0, y0, x1, y1 = tile
     return image[y0:y1, x0:x1]

@@ -693,6 +693,18 @@ class LogReader:
         self.decode_reasons.setdefault(topic, str(err).removeprefix(f"{topic} at ")[:200])
 
 
+def decoded(path: Path) -> Iterator[Decoded]:
+    """Every message of the log at `path` that decodes, as the pipeline decodes it, in log
+    order (for tools and tests that read a log's frames or scenes)."""
+    reader = LogReader(path)
+    reader.survey()
+    for item in reader.stream():
+        if isinstance(item, RawMessage):
+            message = reader.decode(item)
+            if message is not None:
+                yield message
+
+
 def _with_static(t: Transform, static: bool) -> Transform:
     if t.static == static:
         return t
