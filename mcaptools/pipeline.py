@@ -209,6 +209,17 @@ class _Stages:
             yield item
 
 
+@dataclass
+class _ScanMemo:
+    """What the run works out once per scan, for every camera paired with it: its clusters
+    and their shape scores (`scored_clusters`), the ground's height under the LiDAR (`band`;
+    in a 1-tuple: None is a scan with no ground found)."""
+
+    key: tuple[str, int, int]
+    clusters: tuple[list[Cluster], list[float]] | None = None
+    ground: tuple[float | None] | None = None
+
+
 class _Run:
     """One run: the reader, the rig, the matcher, a tracker per camera, the channels."""
 
@@ -268,10 +279,8 @@ class _Run:
         )
         """The LiDAR-only DEPTH boxes' shape-score calibration (guided detection only)."""
         self.range_config: depth.RangeImageConfig | None = None
-        self._clusters: tuple[tuple[str, int, int], list[Cluster], list[float]] | None = None
-        """The last scan's clusters and shape scores (`scored_clusters`)."""
-        self._ground: tuple[tuple[str, int, int], float | None] | None = None
-        """The last scan's ground height under the LiDAR (`band`)."""
+        self._scan_memo: _ScanMemo | None = None
+        """What was worked out of the last scan (`scan_memo`)."""
         for camera in sensors.cameras:
             report.cameras[camera] = CameraStats()
 
@@ -503,11 +512,11 @@ class _Run:
         """The rows of the frame where a pedestrian too small for the detector's whole-image
         view can stand (`detect.band`), or None (no ground under the LiDAR in this scan)."""
         assert self.detector is not None
-        key = (scan.topic, scan.stamp_ns, scan.log_time_ns)
         up = self.rig.up(scan.frame_id)
-        if self._ground is None or self._ground[0] != key:
-            self._ground = (key, ground_height_m(scan.points, up))
-        ground_m = self._ground[1]
+        memo = self.scan_memo(scan)
+        if memo.ground is None:
+            memo.ground = (ground_height_m(scan.points, up),)
+        (ground_m,) = memo.ground
         if ground_m is None:
             return None
         height, width = frame.rgb.shape[:2]
@@ -520,16 +529,23 @@ class _Run:
     def scored_clusters(self, scan: LidarScan, up: FloatArray) -> tuple[list[Cluster], list[float]]:
         """The scan's clusters and their shape scores, computed once per scan (every camera
         paired with it proposes from the same clusters)."""
-        key = (scan.topic, scan.stamp_ns, scan.log_time_ns)
-        if self._clusters is None or self._clusters[0] != key:
+        memo = self.scan_memo(scan)
+        if memo.clusters is None:
             geometric = self.config.geometric
             clusters = geometric_clusters(scan.points, up, geometric)
             unit = np.asarray(up, np.float64) / np.linalg.norm(up)
             scores = [
                 shape_score(scan.points, c, unit, geometric, self.guided).score for c in clusters
             ]
-            self._clusters = (key, clusters, scores)
-        return self._clusters[1], self._clusters[2]
+            memo.clusters = (clusters, scores)
+        return memo.clusters
+
+    def scan_memo(self, scan: LidarScan) -> _ScanMemo:
+        """The memo of `scan`: a new one when the scan is not the last one's."""
+        key = (scan.topic, scan.stamp_ns, scan.log_time_ns)
+        if self._scan_memo is None or self._scan_memo.key != key:
+            self._scan_memo = _ScanMemo(key)
+        return self._scan_memo
 
     def track(
         self,

@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from mcaptools.boxes import clip_to_image
 from mcaptools.depth import projection_matrix
 from mcaptools.detect.geometric import horizontal_basis
 from mcaptools.detect.tiling import Tile, from_tile, tile_starts
@@ -236,9 +237,7 @@ def whole_from_band(found: list[Boxes], layout: BandLayout, width: int, height: 
         return Boxes.empty()
     boxes = found[0]
     inside = boxes.xyxy[:, 3] <= layout.whole_rows + 1
-    xyxy = boxes.xyxy[inside] / layout.whole_scale
-    xyxy[:, 0::2] = np.clip(xyxy[:, 0::2], 0, width)
-    xyxy[:, 1::2] = np.clip(xyxy[:, 1::2], 0, height)
+    xyxy = clip_to_image(boxes.xyxy[inside] / layout.whole_scale, width, height)
     return Boxes.create(xyxy, boxes.score[inside])
 
 
@@ -258,11 +257,8 @@ def from_band(
         inside &= xyxy[:, 0] < (x1 - x0) * s
         if not inside.any():
             continue
-        local = xyxy[inside].copy()
-        local[:, 1::2] -= row
-        local /= s
-        local[:, 0::2] = np.clip(local[:, 0::2], 0, x1 - x0)
-        local[:, 1::2] = np.clip(local[:, 1::2], 0, y1 - y0)
+        local = (xyxy[inside] - np.array([0.0, row, 0.0, row])) / s
+        local = clip_to_image(local, x1 - x0, y1 - y0)
         parts.append(
             from_tile(Boxes.create(local, found[k].score[inside]), strip, width, height, edge_px)
         )
