@@ -294,6 +294,26 @@ def test_legacy_resize_samples_without_half_pixel_offset() -> None:
     np.testing.assert_array_equal(down[0, :, 0], ramp[0, ::2])
 
 
+@pytest.mark.parametrize(
+    "shape", [(900, 1600), (600, 600), (375, 1242), (300, 300), (901, 1599), (90, 160), (1, 1)]
+)
+def test_resize_like_graph_is_tf_bilinear_bit_for_bit(shape: tuple[int, int]) -> None:
+    """Every output pixel is TF's legacy bilinear of its four taps, in float32 and in TF's
+    order (along x, then y), whichever rows and shortcuts the fast path takes: whole-number
+    scales (1600 x 900 and 600 x 600 to 300), fractional ones, and the identity."""
+    image = np.random.default_rng(shape[0] * 7 + shape[1]).integers(0, 256, (*shape, 3), np.uint8)
+    y0, y1, wy = ssdlite.legacy_resize_taps(shape[0], 300)
+    x0, x1, wx = ssdlite.legacy_resize_taps(shape[1], 300)
+    f = image.astype(np.float32)
+    wx3 = wx[None, :, None]
+    top = f[y0][:, x0] + (f[y0][:, x1] - f[y0][:, x0]) * wx3
+    bottom = f[y1][:, x0] + (f[y1][:, x1] - f[y1][:, x0]) * wx3
+    expected = top + (bottom - top) * wy[:, None, None]
+    out = ssdlite.resize_like_graph(image, 300)
+    assert out.dtype == np.float32
+    np.testing.assert_array_equal(out.view(np.uint32), expected.view(np.uint32))
+
+
 # --- the detector and its weights --------------------------------------------------------
 
 

@@ -313,17 +313,28 @@ def resize_like_graph(image: UInt8Array, side: int) -> Float32Array:
     """(H, W, 3) uint8 -> (side, side, 3) float32, as the graph's Preprocessor resizes: along
     x on the two source rows, then along y (each step a float32 subtract, multiply, add).
 
-    Every source row is interpolated along x first (the same values TF computes for the rows
-    it uses), then the two rows of each output row are gathered: contiguous `take`s, ~6x
-    faster than gathering pixel by pixel."""
+    Only the source rows some output row uses (at most 2 x side) are interpolated along x,
+    the same values TF computes for them; then the two rows of each output row are gathered
+    (contiguous `take`s, ~6x faster than gathering pixel by pixel). Where every tap along an
+    axis falls on a pixel (a whole-number scale), that axis is a plain gather: its weights
+    are 0, and a + (b - a) * 0 is a, bit for bit."""
     y0, y1, wy = legacy_resize_taps(image.shape[0], side)
     x0, x1, wx = legacy_resize_taps(image.shape[1], side)
-    left = np.take(image, x0, axis=1).astype(np.float32)
-    along_x = np.take(image, x1, axis=1).astype(np.float32)
-    along_x -= left
-    along_x *= wx[None, :, None]
-    along_x += left
-    top, bottom = np.take(along_x, y0, axis=0), np.take(along_x, y1, axis=0)
+    rows, at = np.unique(np.concatenate([y0, y1]), return_inverse=True)
+    y0, y1 = at[:side], at[side:]
+    used = image if rows.size == image.shape[0] else np.take(image, rows, axis=0)
+    left = np.take(used, x0, axis=1).astype(np.float32)
+    if np.array_equal(x0, x1):
+        along_x = left
+    else:
+        along_x = np.take(used, x1, axis=1).astype(np.float32)
+        along_x -= left
+        along_x *= wx[None, :, None]
+        along_x += left
+    top = np.take(along_x, y0, axis=0)
+    if np.array_equal(y0, y1):
+        return top
+    bottom = np.take(along_x, y1, axis=0)
     bottom -= top
     bottom *= wy[:, None, None]
     bottom += top
