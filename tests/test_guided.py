@@ -376,11 +376,35 @@ def test_a_narrow_proposal_is_widened_to_a_person_s_width_at_its_range() -> None
 TILES = [(0, 0, 375, 375), (289, 0, 664, 375), (578, 0, 953, 375), (867, 0, 1242, 375)]
 
 
-def test_tiles_to_see_keeps_the_tiles_a_proposal_overlaps() -> None:
-    proposal = Boxes.create([[600.0, 150.0, 640.0, 260.0]], [0.9])  # in tiles 1 and 2
+def test_a_proposal_no_tile_holds_whole_is_seen_in_every_tile_it_overlaps() -> None:
+    # in tiles 1 and 2, within the margin of the inner border of each
+    proposal = Boxes.create([[600.0, 150.0, 640.0, 260.0]], [0.9])
     assert tiles_to_see(TILES, proposal, None, "proposed") == TILES[1:3]
     assert tiles_to_see(TILES, Boxes.empty(), None, "proposed") == []
     assert tiles_to_see(TILES, Boxes.empty(), None, "all") == TILES
+
+
+# 1600 x 900 in 600 px tiles, as nuScenes frames are cut: two rows of four
+GRID = [(x, y, x + 600, y + 600) for y in (0, 300) for x in (0, 333, 667, 1000)]
+
+
+def test_covering_tiles_show_each_proposal_whole_in_the_fewest_tiles() -> None:
+    # in the overlap of all four left tiles (x 333-600, y 300-600): one tile holds both
+    two = Boxes.create([[400.0, 330.0, 440.0, 450.0], [480.0, 340.0, 520.0, 460.0]], [0.9, 0.9])
+    assert tiles_to_see(GRID, two, None, "proposed") == [GRID[0]]
+    # one at each end of the image: a tile each, in the tiles' order
+    ends = Boxes.create([[1500.0, 700.0, 1540.0, 850.0], [20.0, 20.0, 60.0, 150.0]], [0.9, 0.9])
+    assert tiles_to_see(GRID, ends, None, "proposed") == [GRID[0], GRID[7]]
+    # 10 px from tile 0's inner right border (600), within its margin: held by tile 1
+    near_edge = Boxes.create([[550.0, 100.0, 590.0, 200.0]], [0.9])
+    assert tiles_to_see(GRID, near_edge, None, "proposed") == [GRID[1]]
+    # the image's own edge is no inner border: a box touching it is held
+    at_edge = Boxes.create([[0.0, 0.0, 40.0, 120.0]], [0.9])
+    assert tiles_to_see(GRID, at_edge, None, "proposed") == [GRID[0]]
+    # taller than a tile: every tile it overlaps, and a tile that holds another one too
+    tall = Boxes.create([[100.0, 50.0, 160.0, 880.0], [200.0, 100.0, 240.0, 220.0]], [0.9, 0.9])
+    assert tiles_to_see(GRID, tall, None, "proposed") == [GRID[0], GRID[4]]
+    assert tiles_to_see(GRID, Boxes.empty(), None, "proposed") == []
 
 
 def test_tiles_to_see_skips_tiles_without_lidar_returns_when_seen() -> None:

@@ -156,9 +156,10 @@ GuidedTilesOpt = Annotated[
     GuidedTilesChoice,
     typer.Option(
         help="With guided detection, which tiles the detector sees beside the whole image: "
-        "proposed (tiles a LiDAR proposal overlaps; ~1.6x faster than all on KITTI-size "
-        "frames: BENCHMARKS.md), seen (tiles holding any LiDAR return), all, or band (no "
-        "tile: the rows where a pedestrian too small for the whole image can stand, cut "
+        "proposed (the fewest tiles that hold every LiDAR proposal whole; 1.45 views a "
+        "KITTI-size frame, 2 a nuScenes one: BENCHMARKS.md), seen (those and the tiles "
+        "holding any LiDAR return), all, or band (no tile: the rows where a pedestrian too "
+        "small for the whole image can stand, cut "
         "into strips packed with the whole image into at most 3 views of the model's "
         "input); auto: proposed for the bundled detector, band for a model of your own "
         "(measured best for each: BENCHMARKS.md, Six cameras).",

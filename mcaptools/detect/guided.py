@@ -141,15 +141,18 @@ class GuidedConfig:
     membership is 1: the other memberships judge it)."""
     tiles: TileChoice = "auto"
     """Which of the frame's tiles the camera sees beside the whole image and the crops: all;
-    seen (a tile with a LiDAR return in it or a proposal; tiles the LiDAR does not cover at
-    all are skipped); proposed (only tiles a proposal overlaps); band (no tile: the band
+    seen (a tile with a LiDAR return in it, or one proposed would show; tiles the LiDAR does
+    not cover at all are skipped); proposed (the fewest tiles that hold every proposal whole,
+    `covering_tiles`: on nuScenes scene-0523, 234 tiles for 240 images where the tiles a
+    proposal overlaps were 687, for 39.2 camera images/s against 26.8, the same detections'
+    recall and tracks 21 true / 21 false against 22 / 24); band (no tile: the band
     where a pedestrian too small for the whole-image view can stand, packed with the whole
     image into at most 3 views, `detect.band`; every tile in a frame with no band: no scan
     or calibration, or a band that gains nothing at the model's input size); auto
     (`resolved`, measured: BENCHMARKS.md "Six cameras"): band for a model of your own (the
     YOLOv8 of the tests, on nuScenes scene-0523: 52 of the 53 true boxes every tile gives,
     in 3 views a frame instead of 9; tracks 50 true / 16 false against 46 / 18; lower LAMR
-    on the simulated logs at 10 and 2 Hz), proposed for the bundled SSDLite (1.6 views a
+    on the simulated logs at 10 and 2 Hz), proposed for the bundled SSDLite (1.45 views a
     KITTI raw frame; its 300 px input holds the band of a KITTI-size frame at 0.6x only,
     where its tiles see it at 0.8x: on the day sample log the band's tracks found 19 of 43
     against 23, though on scene-0523 they were 23 true / 14 false against 22 / 24)."""
@@ -494,18 +497,55 @@ def tiles_to_see(
     tiles: Sequence[Tile], proposals: Boxes, x_s: Float32Array | None, choice: TileChoice
 ) -> list[Tile]:
     """The tiles the camera is shown (`GuidedConfig.tiles`): all (band: a frame that has no
-    band sees every tile); those overlapping a proposal (proposed); those or the ones
-    holding a LiDAR return, x_s > 0 (seen; all of them where there is no depth image to
-    say)."""
+    band sees every tile); the fewest that hold every proposal whole (proposed,
+    `covering_tiles`); those and the ones holding a LiDAR return, x_s > 0 (seen; all of them
+    where there is no depth image to say). In the tiles' order."""
     if choice == "auto":
         raise UsageError("tiles_to_see needs GuidedConfig.resolved (tiles is auto)")
     if choice in ("all", "band") or (choice == "seen" and x_s is None):
         return list(tiles)
-    b = proposals.xyxy
-    kept = []
-    for x0, y0, x1, y1 in tiles:
-        proposed = bool(((b[:, 0] < x1) & (b[:, 2] > x0) & (b[:, 1] < y1) & (b[:, 3] > y0)).any())
-        seen = x_s is not None and choice == "seen" and bool((x_s[y0:y1, x0:x1] > 0).any())
-        if proposed or seen:
-            kept.append((x0, y0, x1, y1))
-    return kept
+    kept = set(covering_tiles(tiles, proposals.xyxy))
+    if choice == "seen" and x_s is not None:
+        kept |= {(x0, y0, x1, y1) for x0, y0, x1, y1 in tiles if (x_s[y0:y1, x0:x1] > 0).any()}
+    return [t for t in tiles if t in kept]
+
+
+COVER_MARGIN_PX = 64.0
+"""How far inside a tile's inner borders (those not on the image's edge) a proposal must lie
+for the tile to hold it whole: the detector's box of the person may reach past the
+proposal's, and a box cut by an inner border is dropped (`tiling.from_tile`). Measured on
+nuScenes scene-0523 and simulated seeds 900-901 (BENCHMARKS.md "Six cameras"): 16 px lost
+one more true track box on each than 64 px (234 tiles for 240 images against 224)."""
+
+
+def covering_tiles(tiles: Sequence[Tile], boxes: FloatArray) -> list[Tile]:
+    """The fewest tiles (greedy set cover, in tile order on ties) such that each proposal box
+    (K, 4) lies whole in one of them, `COVER_MARGIN_PX` inside its inner borders; a
+    proposal no tile holds whole (wider or taller than a tile) is seen in every tile it
+    overlaps. In the tiles' order."""
+    if len(tiles) == 0 or len(boxes) == 0:
+        return []
+    t = np.asarray(tiles, np.float64)
+    right, bottom = t[:, 2].max(), t[:, 3].max()
+    m = COVER_MARGIN_PX
+    lo_x = np.where(t[:, 0] > 0, t[:, 0] + m, -np.inf)
+    lo_y = np.where(t[:, 1] > 0, t[:, 1] + m, -np.inf)
+    hi_x = np.where(t[:, 2] < right, t[:, 2] - m, np.inf)
+    hi_y = np.where(t[:, 3] < bottom, t[:, 3] - m, np.inf)
+    b = boxes[:, None, :]
+    holds = (b[..., 0] >= lo_x) & (b[..., 1] >= lo_y) & (b[..., 2] <= hi_x) & (b[..., 3] <= hi_y)
+    overlaps = (
+        (b[..., 0] < t[:, 2])
+        & (b[..., 2] > t[:, 0])
+        & (b[..., 1] < t[:, 3])
+        & (b[..., 3] > t[:, 1])
+    )
+    chosen = np.zeros(len(tiles), bool)
+    unheld = ~holds.any(axis=1)
+    chosen |= overlaps[unheld].any(axis=0)
+    left = holds.any(axis=1) & ~(holds & chosen).any(axis=1)
+    while left.any():
+        best = int(np.argmax(holds[left].sum(axis=0)))
+        chosen[best] = True
+        left &= ~holds[:, best]
+    return [tiles[int(i)] for i in np.flatnonzero(chosen)]
