@@ -150,6 +150,23 @@ def _fsync_folder(folder: Path) -> None:
         os.close(fd)
 
 
+def check_output(out: Path, inputs: tuple[Path, ...] = ()) -> Path:
+    """`out` made absolute; OutputError when it cannot be written: one of `inputs`, in a
+    folder that does not exist, or a folder itself. Writes nothing (so a command can check an
+    output it writes last before it starts)."""
+    out = out.absolute()
+    for path in inputs:
+        same = out.exists() and path.exists() and os.path.samefile(path, out)
+        if same or path.absolute() == out:
+            raise OutputError(f"{out}: output is the input; choose another OUT")
+    folder = out.parent
+    if not folder.is_dir():
+        raise OutputError(f"{out}: folder {folder} does not exist; create it first")
+    if out.is_dir():
+        raise OutputError(f"{out}: is a folder; give a file name for OUT")
+    return out
+
+
 @contextmanager
 def atomic_path(out: Path, inputs: tuple[Path, ...] = ()) -> Iterator[Path]:
     """A temporary path that becomes `out` only if the block completes.
@@ -161,16 +178,8 @@ def atomic_path(out: Path, inputs: tuple[Path, ...] = ()) -> Iterator[Path]:
     Runs onto the same OUT at once each write their own file; OUT is always one complete run's
     output (the last to finish), never a mix.
     """
-    out = out.absolute()
-    for path in inputs:
-        same = out.exists() and path.exists() and os.path.samefile(path, out)
-        if same or path.absolute() == out:
-            raise OutputError(f"{out}: output is the input; choose another OUT")
+    out = check_output(out, inputs)
     folder = out.parent
-    if not folder.is_dir():
-        raise OutputError(f"{out}: folder {folder} does not exist; create it first")
-    if out.is_dir():
-        raise OutputError(f"{out}: is a folder; give a file name for OUT")
     remove_stale_partials(out)
     try:
         fd, tmp_name = tempfile.mkstemp(
