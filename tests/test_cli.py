@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -11,10 +12,12 @@ from typing import Any
 
 import numpy as np
 import pytest
+import typer
 from mcap.reader import make_reader
 from typer.testing import CliRunner
 
 from mcaptools.cli import annotate_app, app
+from mcaptools.cli.options import PIPELINE_GROUPS
 from mcaptools.cli.tools import simulate
 from mcaptools.sim import SimConfig
 from mcaptools.types import CameraCalibration
@@ -136,6 +139,76 @@ def test_help_explains_every_option() -> None:
     top = runner.invoke(app, ["--help"])
     for command in ("simulate", "convert", "info"):
         assert command in top.output
+
+
+def help_sections(text: str) -> dict[str, dict[str, str]]:
+    """{section title: {option or argument: its help}} of a command's plain --help."""
+    sections: dict[str, dict[str, str]] = {}
+    entries: dict[str, str] = {}
+    names: list[str] = []
+    for line in text.splitlines():
+        if re.fullmatch(r"[A-Z][\w ]*:", line):
+            entries = sections.setdefault(line[:-1], {})
+        elif line.startswith("  ") and not line.startswith("   ") and sections:
+            name, _, rest = line.strip().partition("  ")
+            names = re.findall(r"(?<![\w-])--?[a-z][\w-]*", name) or [name.split()[0]]
+            for n in names:
+                entries[n] = rest.strip()
+        elif line.strip() and names:
+            for n in names:
+                entries[n] += " " + line.strip()
+    return sections
+
+
+def test_every_ped_annotate_option_is_in_a_named_group_in_order() -> None:
+    result = runner.invoke(annotate_app, ["--help"])
+    assert result.exit_code == 0
+    sections = help_sections(result.output)
+    assert list(sections) == ["Arguments", *PIPELINE_GROUPS], "the groups, in this order"
+    grouped = {name for group in PIPELINE_GROUPS for name in sections[group]}
+    command = typer.main.get_command(annotate_app)
+    options = {opt for p in command.params if p.param_type_name == "option" for opt in p.opts}
+    assert options and options | {"--help"} == grouped, "every option in one of the groups"
+    assert "--stack" in sections["Fusion"] and "--track-lag" in sections["Tracking"]
+    assert "Only with --depth-detector image" in sections["Fusion"]["--stack"]
+    assert "[default: vertical]" in sections["Fusion"]["--stack"]
+
+
+SCREEN_LINES = 64
+"""The most lines a command's --help takes at 100 columns: a terminal screen."""
+COMMANDS = [
+    [],
+    ["simulate"],
+    ["detect"],
+    ["calibrate"],
+    ["info"],
+    ["eval"],
+    ["export"],
+    ["batch"],
+    ["convert", "kitti"],
+    ["convert", "nuscenes"],
+    ["convert", "mot"],
+]
+
+
+def help_at(command: list[str], columns: int, monkeypatch: pytest.MonkeyPatch) -> str:
+    """The --help of `mcaptools COMMAND...` (of ped-annotate for []) on a terminal `columns`
+    wide (CliRunner would lay it out at 80)."""
+    monkeypatch.setenv("COLUMNS", str(columns))
+    cmd = typer.main.get_command(app if command else annotate_app)
+    ctx = cmd.make_context("mcaptools" if command else "ped-annotate", [], resilient_parsing=True)
+    for name in command:
+        cmd = cmd.get_command(ctx, name)  # type: ignore[attr-defined]
+        ctx = cmd.make_context(name, [], parent=ctx, resilient_parsing=True)
+    return cmd.get_help(ctx)
+
+
+@pytest.mark.parametrize("command", COMMANDS, ids=lambda c: " ".join(c) or "ped-annotate")
+def test_every_commands_help_fits_a_screen(
+    command: list[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    lines = help_at(command, 100, monkeypatch).splitlines()
+    assert len(lines) <= SCREEN_LINES and max(map(len, lines)) <= 100
 
 
 def test_info_command(tmp_path: Path) -> None:

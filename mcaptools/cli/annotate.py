@@ -20,15 +20,9 @@ if TYPE_CHECKING:
 
 
 @annotate_app.command(
-    help=(
-        "Annotate a drive log with pedestrians. Reads IN (MCAP with camera images, their "
-        "calibration, LiDAR scans and transforms), writes OUT: every record of IN unchanged plus "
-        "LiDAR depth images projected into each camera (C/depth, C/depth_color), the spherical "
-        "range image of each scan (L/range_image), the pedestrians detected on both sensors by "
-        "one detector call (C/pedestrians/detections) and their Kalman tracks "
-        "(C/pedestrians/tracks; drawn on C/pedestrians; 3D cubes on /pedestrians/scene). OUT is "
-        "written atomically; exit 0 done, 2 bad usage or input, 3 part of IN unreadable."
-    )
+    help="Annotate a drive log with pedestrians: OUT is IN (MCAP: cameras, LiDAR, transforms) "
+    "plus depth images, the pedestrians both sensors see, their tracks and 3D cubes (README.md, "
+    "Channels written). Exit 0 done, 2 bad usage or input, 3 part of IN unreadable."
 )
 @with_pipeline_options
 def ped_annotate(

@@ -28,14 +28,14 @@ if TYPE_CHECKING:
     from mcaptools.batch import BatchReport, LogResult
     from mcaptools.pipeline import PipelineConfig
 
+BATCH = "Batch"
+"""The group of batch's own options in its --help."""
+
 
 @app.command(
-    help="Annotate many logs: each of INPUTS through the ped-annotate pipeline (same options), "
-    "its output of the same name in --out-dir. Local worker processes (--workers) or a Ray "
-    "cluster (--ray). A log whose output already exists from the same input, options and "
-    "version is skipped (--force redoes it), so rerunning after a crash or Ctrl-C does only "
-    "what is left; a log that fails is reported and the others go on. Exit 0 all done or "
-    "skipped, 3 some logs partly unreadable, 1 some logs failed or interrupted, 2 bad usage."
+    help="Annotate many logs, each as ped-annotate does (same options), its output of the same "
+    "name in --out-dir; one whose output is up to date is skipped, so a rerun does what is left. "
+    "Exit 0 all done, 3 some partly unreadable, 1 some failed or interrupted, 2 bad usage."
 )
 @with_pipeline_options
 def batch(
@@ -43,14 +43,16 @@ def batch(
         list[str],
         typer.Argument(
             metavar="INPUTS",
-            help="Logs, folders (their *.mcap files) or globs such as 'logs/**/*.mcap' "
-            "(quoted, so that the shell leaves ** to mcaptools).",
+            help="Logs, folders or quoted globs such as 'logs/**/*.mcap'.",
         ),
     ],
     out_dir: Annotated[
         Path,
         typer.Option(
-            "--out-dir", metavar="DIR", help="Folder of the outputs (created if missing)."
+            "--out-dir",
+            metavar="DIR",
+            rich_help_panel=BATCH,
+            help="Folder of the outputs (created if missing).",
         ),
     ],
     workers: Annotated[
@@ -58,9 +60,9 @@ def batch(
         typer.Option(
             metavar="N",
             min=1,
-            help="Logs processed at once: local worker processes, or Ray tasks for --ray "
-            "local. Default: the machine's cores, fewer if its free memory would not hold "
-            "them (about 1 GB a worker with a detector, 0.5 GB without).",
+            rich_help_panel=BATCH,
+            help="Logs at once (processes, or Ray tasks with --ray local). Default: the cores, "
+            "fewer if memory is short (1 GB each with a detector).",
         ),
     ] = None,
     ray: Annotated[
@@ -68,14 +70,16 @@ def batch(
         typer.Option(
             "--ray",
             metavar="ADDRESS",
-            help="Run on a Ray cluster: its head's address (host:port, or auto on a node of "
-            "the cluster), or local to start a private Ray on this machine. One task per log "
-            "(1 CPU, and 1 GPU with --device cuda); the logs and DIR must be on storage every "
-            "node sees. Needs pip install 'mcaptools[cluster]'.",
+            rich_help_panel=BATCH,
+            help="Run on a Ray cluster, a task per log: its head (host:port; auto on a node; "
+            "local: a private Ray); pip install 'mcaptools[cluster]'. Default: no Ray.",
         ),
     ] = None,
     force: Annotated[
-        bool, typer.Option("--force", help="Redo logs whose output is already up to date.")
+        bool,
+        typer.Option(
+            "--force", rich_help_panel=BATCH, help="Redo logs whose output is up to date."
+        ),
     ] = False,
     *,
     config: PipelineConfig,

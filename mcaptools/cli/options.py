@@ -80,28 +80,32 @@ class DepthDetectorChoice(str, Enum):
     guided = "guided"
 
 
+INPUT, DETECTION, FUSION, TRACKING, OUTPUT = "Input", "Detection", "Fusion", "Tracking", "Output"
+PIPELINE_GROUPS = (INPUT, DETECTION, FUSION, TRACKING, OUTPUT)
+"""The groups of the pipeline's options in --help (`rich_help_panel`), in the order shown."""
+
+MODELS = "a YOLO or DETR export: .onnx, .torchscript"
+"""The model files `--detector PATH` takes."""
 DetectorOpt = Annotated[
     str,
     typer.Option(
         "--detector",
         metavar="NAME|PATH",
-        help="ssdlite: the bundled SSDLite-MobileNetV2 person detector; none: no detection "
-        "(depth images only); or a path to your own weights: a YOLOv5/YOLOv8 TorchScript "
-        "(.torchscript), or a YOLOv5, YOLOv8, YOLOX, RT-DETR, D-FINE or RF-DETR ONNX export "
-        "(.onnx, on onnxruntime), its layout recognised from the graph (see --model-layout).",
+        rich_help_panel=DETECTION,
+        help=f"ssdlite (bundled), none (depth images only), or a model file ({MODELS}).",
     ),
 ]
 DeviceOpt = Annotated[
-    Device, typer.Option(help="Where the detector runs: auto (CUDA when available), cpu, cuda.")
+    Device,
+    typer.Option(rich_help_panel=DETECTION, help="Where the detector runs; auto: CUDA if any."),
 ]
 EngineOpt = Annotated[
     EngineChoice,
     typer.Option(
-        help="What runs the bundled detector: onnxruntime (FP32, the same boxes as torch, "
-        "~2x faster on CPU), torch, auto (onnxruntime on CPU, torch on CUDA), or "
-        "onnxruntime-int8 (its int8 graph, CPU only: faster than onnxruntime, at a cost in "
-        'recall, BENCHMARKS.md "Int8"). A model file of your own runs on what its format '
-        "needs (.onnx: onnxruntime, TorchScript: torch)."
+        metavar="NAME",
+        rich_help_panel=DETECTION,
+        help="Only for ssdlite: auto (onnxruntime on CPU, torch on CUDA), onnxruntime, torch "
+        "or onnxruntime-int8 (faster).",
     ),
 ]
 MinScoreOpt = Annotated[
@@ -110,58 +114,52 @@ MinScoreOpt = Annotated[
         metavar="SCORE",
         min=0.0,
         max=1.0,
-        help="Detections whose raw score (before --score-calibration) is below this are dropped.",
+        rich_help_panel=DETECTION,
+        help="Drop detections scored (raw) below this.",
     ),
 ]
 ScoreCalibrationOpt = Annotated[
     str,
     typer.Option(
         metavar="auto|none|FILE",
-        help="How the detector's scores become calibrated ones (the precision measured at "
-        "each score, the scale the tracker's thresholds are set on): auto: the bundled "
-        "detector's own, for a model file MODEL.calibration.json beside it (else raw); none: "
-        "raw scores; FILE: a calibration from mcaptools calibrate.",
+        rich_help_panel=DETECTION,
+        help="Raw score -> precision: auto (ssdlite's; MODEL.calibration.json beside a "
+        "model), none, or FILE (mcaptools calibrate).",
     ),
 ]
 PersonClassOpt = Annotated[
     int | None,
     typer.Option(
         metavar="INDEX",
-        help="Class index of people in your model file. Default: the class named person "
-        "in the model's metadata (YOLOX and DETR exports name none: COCO-trained ones have "
-        "person at 0, RF-DETR's at 1).",
+        rich_help_panel=DETECTION,
+        help="Only for a model file: its person class. Default: from its metadata.",
     ),
 ]
 ModelLayoutOpt = Annotated[
     ModelLayoutChoice,
     typer.Option(
-        help="How your model file's outputs are read: auto: recognised from the graph (its "
-        "outputs' shapes and names, its metadata), and refused where that is not for sure; "
-        "or the family: yolov5, yolov8, yolox (Megvii's export, raw or decoded), rtdetr "
-        "(RT-DETR and D-FINE: labels, boxes, scores), rfdetr (RF-DETR: dets, labels).",
+        metavar="NAME",
+        rich_help_panel=DETECTION,
+        help="Only for a model file: its outputs' layout, auto (read from the graph), "
+        "yolov5, yolov8, yolox, rtdetr or rfdetr.",
     ),
 ]
 TileOpt = Annotated[
     str,
     typer.Option(
         metavar="none|auto|PIXELS",
-        help="none: the whole image resized to the detector input (as the original graph "
-        "does); auto: square overlapping tiles of the image's height for wide images (at most "
-        "600 px for big images), plus the whole image, in one batched pass; PIXELS: tiles of "
-        "that side.",
+        rich_help_panel=DETECTION,
+        help="Tiles seen beside the whole image; auto: squares of a wide image's height.",
     ),
 ]
 
 GuidedTilesOpt = Annotated[
     GuidedTilesChoice,
     typer.Option(
-        help="With guided detection, which tiles the detector sees beside the whole image: "
-        "proposed (tiles a LiDAR proposal overlaps; ~1.6x faster than all on KITTI-size "
-        "frames: BENCHMARKS.md), seen (tiles holding any LiDAR return), all, or band (no "
-        "tile: the rows where a pedestrian too small for the whole image can stand, cut "
-        "into strips packed with the whole image into at most 3 views of the model's "
-        "input); auto: proposed for the bundled detector, band for a model of your own "
-        "(measured best for each: BENCHMARKS.md, Six cameras).",
+        metavar="NAME",
+        rich_help_panel=FUSION,
+        help="Only with --depth-detector guided: proposed, seen, all or band tiles; auto: "
+        "proposed (ssdlite), band (model file).",
     ),
 ]
 
@@ -185,24 +183,25 @@ CameraOpt = Annotated[
     typer.Option(
         "--camera",
         metavar="TOPIC",
-        help="Camera image topic to process (repeatable). Default: every image "
-        "topic that has a calibration topic in its namespace.",
+        rich_help_panel=INPUT,
+        help="Camera image topic (repeatable). Default: every calibrated camera.",
     ),
 ]
 LidarOpt = Annotated[
     str | None,
     typer.Option(
         metavar="TOPIC",
-        help="LiDAR point-cloud topic. Default: the log's only point-cloud topic.",
+        rich_help_panel=INPUT,
+        help="LiDAR point-cloud topic. Default: the log's only one.",
     ),
 ]
 MaxSkewOpt = Annotated[
     float,
     typer.Option(
         metavar="MS",
-        help="Pair a camera frame with the LiDAR scan nearest in header stamp only if they "
-        "are at most this far apart; frames with no scan that close are counted as unpaired.",
         min=0.0,
+        rich_help_panel=INPUT,
+        help="Frames pair with the nearest scan this close.",
     ),
 ]
 MaxRangeOpt = Annotated[
@@ -210,42 +209,43 @@ MaxRangeOpt = Annotated[
     typer.Option(
         "--max-range",
         metavar="M",
-        help="Range in metres at the far (blue) end of the jet scale of C/depth_color; "
-        "returns farther than this are left out of the range image.",
         min=0.1,
+        rich_help_panel=OUTPUT,
+        help="Metres at the far (blue) end of C/depth_color and of L/range_image.",
     ),
 ]
 RangeRowsOpt = Annotated[
     int | None,
     typer.Option(
         metavar="N",
-        help="Rows (elevation bins) of the range image. Default: fitted to the scanner.",
         min=1,
+        rich_help_panel=OUTPUT,
+        help="Rows of L/range_image. Default: fitted to the scanner.",
     ),
 ]
 RangeColsOpt = Annotated[
     int | None,
     typer.Option(
         metavar="N",
-        help="Columns (azimuth bins) of the range image. Default: fitted to the scanner.",
         min=1,
+        rich_help_panel=OUTPUT,
+        help="Columns of L/range_image. Default: fitted to the scanner.",
     ),
 ]
 OnlyAnnotationsOpt = Annotated[
     bool,
     typer.Option(
         "--only-annotations",
-        help="Write only the new channels (a sidecar to open beside IN in a viewer), not the "
-        "copy of IN.",
+        rich_help_panel=OUTPUT,
+        help="Only the new channels, no copy of IN (a sidecar to open beside IN).",
     ),
 ]
 OutputEncodingOpt = Annotated[
     OutputEncodingChoice,
     typer.Option(
-        help="The new channels' encoding: ros2 (sensor_msgs/Image, "
-        "foxglove_msgs/ImageAnnotations, visualization_msgs/MarkerArray, "
-        "mcaptools/msg/PedestrianBoxes: the output stays a ROS 2 bag), protobuf (Foxglove's "
-        "schemas), or auto: ros2 when IN's cameras are ROS 2 messages, else protobuf."
+        metavar="NAME",
+        rich_help_panel=OUTPUT,
+        help="The new channels' messages, protobuf (Foxglove's) or ros2; auto: as IN's cameras.",
     ),
 ]
 TrackLagOpt = Annotated[
@@ -253,37 +253,35 @@ TrackLagOpt = Annotated[
     typer.Option(
         metavar="FRAMES",
         min=0,
-        help="Frames a camera frame's tracks wait before they are written, so a track "
-        "confirmed within them (a weak box's second hit, a LiDAR-only track's 3D checks) is "
-        "reported from its first frame, and at the end of the log the tracks still waiting "
-        "are reported at their own scores (a single-frame log's weak tracks too); 0 writes "
-        "each frame as it is tracked.",
+        rich_help_panel=TRACKING,
+        help="Only with --fusion kalman: frames tracks wait, so one confirmed meanwhile is "
+        "reported from its first frame.",
     ),
 ]
 FusionOpt = Annotated[
     FusionChoice,
     typer.Option(
-        help="kalman: a Kalman filter per pedestrian fuses camera boxes, LiDAR depth boxes "
-        "and optical flow, and tracks it (C/pedestrians/tracks, /pedestrians/scene); naive: "
-        "camera and depth detections united, overlaps suppressed (no filter); rgb: camera "
-        "detections only. Logs without LiDAR are processed on the camera alone."
+        metavar="NAME",
+        rich_help_panel=FUSION,
+        help="kalman: a Kalman filter tracks each pedestrian; naive: both sensors' boxes "
+        "united, no tracks; rgb: camera boxes only.",
     ),
 ]
 StackOpt = Annotated[
     StackChoice,
     typer.Option(
-        help="How one detector call sees both sensors: vertical (the paper's: the camera "
-        "image above the depth image, one image) or batch (the two as a batch of two)."
+        rich_help_panel=FUSION,
+        help="Only with --depth-detector image: depth below the camera image in one image "
+        "(the paper's) or the two as a batch.",
     ),
 ]
 DepthDetectorOpt = Annotated[
     DepthDetectorChoice,
     typer.Option(
-        help="guided: LiDAR clusters shaped like a person as proposals, each confirmed by "
-        "a camera box or, where the camera sees no person, by its LiDAR shape score; "
-        "geometric: those clusters, all kept; image: the detector also sees the "
-        "LiDAR depth image (the paper's stacking); auto: guided (measured best with the "
-        "bundled detector and with a YOLOv8 of your own: BENCHMARKS.md)."
+        metavar="NAME",
+        rich_help_panel=FUSION,
+        help="guided (auto): person-shaped LiDAR clusters the camera confirms; geometric: "
+        "all such; image: the detector on depth.",
     ),
 ]
 
@@ -292,11 +290,6 @@ def pipeline_config(
     camera: CameraOpt = None,
     lidar: LidarOpt = None,
     max_skew_ms: MaxSkewOpt = 50.0,
-    max_range: MaxRangeOpt = 80.0,
-    range_rows: RangeRowsOpt = None,
-    range_cols: RangeColsOpt = None,
-    only_annotations: OnlyAnnotationsOpt = False,
-    output_encoding: OutputEncodingOpt = OutputEncodingChoice.auto,
     detector: DetectorOpt = "ssdlite",
     device: DeviceOpt = Device.auto,
     engine: EngineOpt = EngineChoice.auto,
@@ -305,11 +298,16 @@ def pipeline_config(
     person_class: PersonClassOpt = None,
     model_layout: ModelLayoutOpt = ModelLayoutChoice.auto,
     tile: TileOpt = "auto",
-    fusion: FusionOpt = FusionChoice.kalman,
-    stack: StackOpt = StackChoice.vertical,
     depth_detector: DepthDetectorOpt = DepthDetectorChoice.auto,
     guided_tiles: GuidedTilesOpt = GuidedTilesChoice.auto,
+    stack: StackOpt = StackChoice.vertical,
+    fusion: FusionOpt = FusionChoice.kalman,
     track_lag: TrackLagOpt = 2,
+    output_encoding: OutputEncodingOpt = OutputEncodingChoice.auto,
+    only_annotations: OnlyAnnotationsOpt = False,
+    max_range: MaxRangeOpt = 80.0,
+    range_rows: RangeRowsOpt = None,
+    range_cols: RangeColsOpt = None,
 ) -> PipelineConfig:
     """The pipeline's config from the options of the command line."""
     from mcaptools.detect import DetectorConfig
@@ -348,7 +346,10 @@ def pipeline_config(
 
 
 QuietOpt = Annotated[
-    bool, typer.Option("--quiet", "-q", help="No progress bar and no summary table.")
+    bool,
+    typer.Option(
+        "--quiet", "-q", rich_help_panel=OUTPUT, help="No progress bar and no summary table."
+    ),
 ]
 
 CONFIG_PARAMETER = "config"
