@@ -20,9 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from mcaptools.detect import Detector
+from mcaptools.detect import NO_DETECTOR, Detector
 from mcaptools.detect.calibration import ScoreCalibration, fit_calibration
 from mcaptools.detect.loader import load_detector
+from mcaptools.errors import UsageError
 from mcaptools.eval.matching import IGNORED, match_frame
 from mcaptools.eval.report import EvalConfig, evaluate_log
 from mcaptools.eval.truth import TRUTH_SUFFIX, ignored, read_boxes
@@ -53,6 +54,15 @@ def annotated(
                 progress(log)
 
 
+def require_detector(spec: str) -> None:
+    """UsageError for `--detector none`: a calibration is of a detector's scores."""
+    if spec == NO_DETECTOR:
+        raise UsageError(
+            f"--detector {NO_DETECTOR}: calibrating fits a detector's scores, so it needs "
+            "one; give ssdlite (the default) or your model file"
+        )
+
+
 def calibrate_detector(
     logs: Sequence[Path],
     config: PipelineConfig,
@@ -62,6 +72,8 @@ def calibrate_detector(
     """The calibration of `config.detector` (its options, tiling and device as `config` says)
     fitted on `logs`, each of which needs a truth channel. `detector` overrides the one the
     config names (it must give raw scores)."""
+    if detector is None:
+        require_detector(config.detector)
     config = replace(
         config,
         detector_config=replace(config.detector_config, calibration="none"),

@@ -211,6 +211,18 @@ def test_every_commands_help_fits_a_screen(
     assert len(lines) <= SCREEN_LINES and max(map(len, lines)) <= 100
 
 
+def test_calibrate_offers_no_detector_none_and_refuses_it_in_one_line(tmp_path: Path) -> None:
+    sections = help_sections(runner.invoke(app, ["calibrate", "--help"]).output)
+    offered = sections["Detection"]["--detector"]
+    assert "ssdlite" in offered and "none" not in offered
+    src, out = write_log(tmp_path / "in.mcap", frames=2), tmp_path / "cal.json"
+    result = runner.invoke(app, ["calibrate", str(src), "--out", str(out), "--detector", "none"])
+    assert result.exit_code == 2, result.output
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: --detector none: calibrating")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.mcap"]
+
+
 def test_info_command(tmp_path: Path) -> None:
     src = write_log(tmp_path / "in.mcap")
     result = runner.invoke(app, ["info", str(src)])

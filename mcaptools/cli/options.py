@@ -95,6 +95,16 @@ DetectorOpt = Annotated[
         help=f"ssdlite (bundled), none (depth images only), or a model file ({MODELS}).",
     ),
 ]
+ModelOpt = Annotated[
+    str,
+    typer.Option(
+        "--detector",
+        metavar="NAME|PATH",
+        rich_help_panel=DETECTION,
+        help=f"ssdlite (bundled) or a model file ({MODELS}).",
+    ),
+]
+"""`--detector` of the commands that need one (calibrate, detect): `none` is refused."""
 DeviceOpt = Annotated[
     Device,
     typer.Option(rich_help_panel=DETECTION, help="Where the detector runs; auto: CUDA if any."),

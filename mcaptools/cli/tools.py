@@ -13,7 +13,6 @@ from rich.table import Table
 from mcaptools.cli.apps import app, convert_app
 from mcaptools.cli.console import err, guarded, out
 from mcaptools.cli.options import (
-    DetectorOpt,
     Device,
     DeviceOpt,
     EngineChoice,
@@ -21,6 +20,7 @@ from mcaptools.cli.options import (
     MinScoreOpt,
     ModelLayoutChoice,
     ModelLayoutOpt,
+    ModelOpt,
     PersonClassOpt,
     ScoreCalibrationOpt,
     TileOpt,
@@ -203,8 +203,8 @@ def _atomic(out: Path, write: Callable[[Path], T]) -> T:
 
 @app.command(help="Detect pedestrians in image files (for debugging and scripting).")
 def detect(
-    images: Annotated[list[Path], typer.Argument(metavar="IMAGE...", help="Image files.")],
-    detector: DetectorOpt = "ssdlite",
+    images: Annotated[list[Path], typer.Argument(metavar="IMAGE", help="Image files.")],
+    detector: ModelOpt = "ssdlite",
     tile: TileOpt = "auto",
     min_score: MinScoreOpt = 0.3,
     device: DeviceOpt = Device.auto,
@@ -255,11 +255,11 @@ def detect(
     "Pass it with --score-calibration, or name it MODEL.calibration.json beside the model."
 )
 def calibrate(
-    logs: Annotated[list[Path], typer.Argument(metavar="LOG...", help="Logs with truth.")],
+    logs: Annotated[list[Path], typer.Argument(metavar="LOG", help="Logs with truth.")],
     output_path: Annotated[
         Path, typer.Option("--out", metavar="FILE", help="The calibration file to write.")
     ],
-    detector: DetectorOpt = "ssdlite",
+    detector: ModelOpt = "ssdlite",
     tile: TileOpt = "auto",
     min_score: MinScoreOpt = 0.3,
     device: DeviceOpt = Device.auto,
@@ -267,7 +267,7 @@ def calibrate(
     person_class: PersonClassOpt = None,
     model_layout: ModelLayoutOpt = ModelLayoutChoice.auto,
 ) -> None:
-    from mcaptools.calibrate import calibrate_detector
+    from mcaptools.calibrate import calibrate_detector, require_detector
     from mcaptools.detect import DetectorConfig
     from mcaptools.fuse import FusionConfig
     from mcaptools.io.atomic import atomic_path
@@ -284,6 +284,8 @@ def calibrate(
         person_class=person_class,
         fusion=FusionConfig(tile=tile_config(tile)),
     )
+
+    guarded(lambda: require_detector(detector))  # before any file is opened
 
     def fit() -> None:
         with atomic_path(output_path, tuple(logs)) as tmp:  # refuses OUT = a log at once
