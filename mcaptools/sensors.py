@@ -41,7 +41,7 @@ def select_sensors(
     camera_only = not lidar_required and not scans
     chosen: dict[str, str | None] = {}
     for topic in cameras or tuple(images):
-        calib = _calibration_topic(topic, images, calibrations)
+        calib = calibration_topic(topic, images, calibrations)
         if calib is not None or camera_only:
             chosen[topic] = calib
         elif cameras and lidar_required:
@@ -93,7 +93,7 @@ def _names(topics: list[str]) -> str:
     return ", ".join(topics) if topics else "none"
 
 
-def _calibration_topic(image: str, images: list[str], calibrations: list[str]) -> str | None:
+def calibration_topic(image: str, images: list[str], calibrations: list[str]) -> str | None:
     """The calibration topic in the image topic's namespace (the longest shared prefix)."""
     if len(images) == 1 and len(calibrations) == 1:
         return calibrations[0]

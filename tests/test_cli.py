@@ -137,7 +137,7 @@ def test_help_explains_every_option() -> None:
     ):
         assert option in result.output
     top = runner.invoke(app, ["--help"])
-    for command in ("simulate", "convert", "info"):
+    for command in ("simulate", "convert", "info", "layout"):
         assert command in top.output
 
 
@@ -184,6 +184,7 @@ COMMANDS = [
     ["info"],
     ["eval"],
     ["export"],
+    ["layout"],
     ["batch"],
     ["convert", "kitti"],
     ["convert", "nuscenes"],

@@ -10,7 +10,7 @@ from rich.table import Table
 
 from mcaptools.cli.apps import annotate_app
 from mcaptools.cli.console import EXIT_PARTIAL, err, guarded, out, progress_bar
-from mcaptools.cli.options import QuietOpt, with_pipeline_options
+from mcaptools.cli.options import OUTPUT, QuietOpt, with_pipeline_options
 from mcaptools.interrupt import stop_on_signals
 from mcaptools.units import NS_PER_MS
 
@@ -30,11 +30,22 @@ def ped_annotate(
     output_path: Annotated[Path, typer.Argument(metavar="OUT", help="Output MCAP (not IN).")],
     *,
     config: PipelineConfig,
+    layout: Annotated[
+        Path | None,
+        typer.Option(
+            metavar="FILE",
+            rich_help_panel=OUTPUT,
+            help="Also write a Foxglove / Lichtblick layout of OUT (as mcaptools layout does).",
+        ),
+    ] = None,
     quiet: QuietOpt = False,
 ) -> None:
     from mcaptools.io.decode.native import NativeStderr
+    from mcaptools.layout import check_layout_output
     from mcaptools.pipeline import annotate_log
 
+    if layout is not None:  # before the run, which may take a while, not after it
+        guarded(lambda: check_layout_output(layout, (input_path, output_path)))
     with NativeStderr(), progress_bar(quiet, "ped-annotate") as progress, stop_on_signals():
         report = guarded(lambda: annotate_log(input_path, output_path, config, progress))
     if not quiet:
@@ -45,11 +56,25 @@ def ped_annotate(
                 "which `ros2 bag play` refuses; --output-encoding ros2 keeps it one encoding",
                 markup=False,
             )
+    if layout is not None:
+        write_layout_of(input_path, output_path, layout, config.only_annotations, quiet)
     for warning in report.warnings:
         err().print(f"warning: {warning}", markup=False)
     if report.partial:
         err().print(f"warning: {input_path}: " + "; ".join(report.lost()), markup=False)
         raise typer.Exit(EXIT_PARTIAL)
+
+
+def write_layout_of(
+    input_path: Path, output_path: Path, layout: Path, sidecar: bool, quiet: bool
+) -> None:
+    """The layout of OUT (and, for a sidecar, of IN with it, as the viewer opens them)."""
+    from mcaptools.layout import write_layout
+
+    logs = [output_path, input_path] if sidecar else [output_path]
+    summary = guarded(lambda: write_layout(logs, layout, (input_path,)))
+    if not quiet:
+        out().print(f"wrote {layout}: {summary}", markup=False, soft_wrap=True)
 
 
 def print_report(report: RunReport) -> None:

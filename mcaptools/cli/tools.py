@@ -1,4 +1,5 @@
-"""The toolkit's commands around ped-annotate: simulate, convert, detect, info, eval, export."""
+"""The toolkit's commands around ped-annotate: simulate, convert, detect, info, eval, export,
+layout."""
 
 from __future__ import annotations
 
@@ -488,3 +489,31 @@ def export(
     else:
         summary = guarded(lambda: export_log(input_path, fmt.value, channel.value, cameras, output))
     out().print(f"wrote {summary}", markup=False, soft_wrap=True)
+
+
+@app.command(
+    help="Write a Foxglove / Lichtblick layout for an annotated log: an Image panel on each "
+    "camera with its pedestrians drawn, one on its depth_color, and a 3D panel with the point "
+    "cloud, the transforms and the 3D cubes. Import it in the viewer (README.md)."
+)
+def layout(
+    logs: Annotated[
+        list[Path],
+        typer.Argument(
+            metavar="OUT",
+            help="The annotated log (or the input log and its --only-annotations sidecar).",
+        ),
+    ],
+    output: Annotated[
+        Path | None,
+        typer.Option(
+            metavar="FILE",
+            help="The layout to write. Default: beside OUT, OUT_layout.json.",
+        ),
+    ] = None,
+) -> None:
+    from mcaptools.layout import default_output, write_layout
+
+    path = output or default_output(logs[0])
+    summary = guarded(lambda: write_layout(logs, path))
+    out().print(f"wrote {path}: {summary}", markup=False, soft_wrap=True)
