@@ -10,7 +10,7 @@ from rich.table import Table
 
 from mcaptools.cli.apps import annotate_app
 from mcaptools.cli.console import EXIT_PARTIAL, err, guarded, out, progress_bar
-from mcaptools.cli.options import QuietOpt, with_pipeline_options
+from mcaptools.cli.options import OUTPUT, QuietOpt, with_pipeline_options
 from mcaptools.interrupt import stop_on_signals
 from mcaptools.units import NS_PER_MS
 
@@ -20,15 +20,9 @@ if TYPE_CHECKING:
 
 
 @annotate_app.command(
-    help=(
-        "Annotate a drive log with pedestrians. Reads IN (MCAP with camera images, their "
-        "calibration, LiDAR scans and transforms), writes OUT: every record of IN unchanged plus "
-        "LiDAR depth images projected into each camera (C/depth, C/depth_color), the spherical "
-        "range image of each scan (L/range_image), the pedestrians detected on both sensors by "
-        "one detector call (C/pedestrians/detections) and their Kalman tracks "
-        "(C/pedestrians/tracks; drawn on C/pedestrians; 3D cubes on /pedestrians/scene). OUT is "
-        "written atomically; exit 0 done, 2 bad usage or input, 3 part of IN unreadable."
-    )
+    help="Annotate a drive log with pedestrians: OUT is IN (MCAP: cameras, LiDAR, transforms) "
+    "plus depth images, the pedestrians both sensors see, their tracks and 3D cubes (README.md, "
+    "Channels written). Exit 0 done, 2 bad usage or input, 3 part of IN unreadable."
 )
 @with_pipeline_options
 def ped_annotate(
@@ -36,11 +30,22 @@ def ped_annotate(
     output_path: Annotated[Path, typer.Argument(metavar="OUT", help="Output MCAP (not IN).")],
     *,
     config: PipelineConfig,
+    layout: Annotated[
+        Path | None,
+        typer.Option(
+            metavar="FILE",
+            rich_help_panel=OUTPUT,
+            help="Also write a Foxglove / Lichtblick layout of OUT (as mcaptools layout does).",
+        ),
+    ] = None,
     quiet: QuietOpt = False,
 ) -> None:
     from mcaptools.io.decode.native import NativeStderr
+    from mcaptools.layout import check_layout_output
     from mcaptools.pipeline import annotate_log
 
+    if layout is not None:  # before the run, which may take a while, not after it
+        guarded(lambda: check_layout_output(layout, (input_path, output_path)))
     with NativeStderr(), progress_bar(quiet, "ped-annotate") as progress, stop_on_signals():
         report = guarded(lambda: annotate_log(input_path, output_path, config, progress))
     if not quiet:
@@ -51,11 +56,25 @@ def ped_annotate(
                 "which `ros2 bag play` refuses; --output-encoding ros2 keeps it one encoding",
                 markup=False,
             )
+    if layout is not None:
+        write_layout_of(input_path, output_path, layout, config.only_annotations, quiet)
     for warning in report.warnings:
         err().print(f"warning: {warning}", markup=False)
     if report.partial:
         err().print(f"warning: {input_path}: " + "; ".join(report.lost()), markup=False)
         raise typer.Exit(EXIT_PARTIAL)
+
+
+def write_layout_of(
+    input_path: Path, output_path: Path, layout: Path, sidecar: bool, quiet: bool
+) -> None:
+    """The layout of OUT (and, for a sidecar, of IN with it, as the viewer opens them)."""
+    from mcaptools.layout import write_layout
+
+    logs = [output_path, input_path] if sidecar else [output_path]
+    summary = guarded(lambda: write_layout(logs, layout, (input_path,)))
+    if not quiet:
+        out().print(f"wrote {layout}: {summary}", markup=False, soft_wrap=True)
 
 
 def print_report(report: RunReport) -> None:

@@ -1,4 +1,5 @@
-"""The toolkit's commands around ped-annotate: simulate, convert, detect, info, eval, export."""
+"""The toolkit's commands around ped-annotate: simulate, convert, detect, info, eval, export,
+layout."""
 
 from __future__ import annotations
 
@@ -13,7 +14,6 @@ from rich.table import Table
 from mcaptools.cli.apps import app, convert_app
 from mcaptools.cli.console import err, guarded, out
 from mcaptools.cli.options import (
-    DetectorOpt,
     Device,
     DeviceOpt,
     EngineChoice,
@@ -21,6 +21,7 @@ from mcaptools.cli.options import (
     MinScoreOpt,
     ModelLayoutChoice,
     ModelLayoutOpt,
+    ModelOpt,
     PersonClassOpt,
     ScoreCalibrationOpt,
     TileOpt,
@@ -203,8 +204,8 @@ def _atomic(out: Path, write: Callable[[Path], T]) -> T:
 
 @app.command(help="Detect pedestrians in image files (for debugging and scripting).")
 def detect(
-    images: Annotated[list[Path], typer.Argument(metavar="IMAGE...", help="Image files.")],
-    detector: DetectorOpt = "ssdlite",
+    images: Annotated[list[Path], typer.Argument(metavar="IMAGE", help="Image files.")],
+    detector: ModelOpt = "ssdlite",
     tile: TileOpt = "auto",
     min_score: MinScoreOpt = 0.3,
     device: DeviceOpt = Device.auto,
@@ -255,11 +256,11 @@ def detect(
     "Pass it with --score-calibration, or name it MODEL.calibration.json beside the model."
 )
 def calibrate(
-    logs: Annotated[list[Path], typer.Argument(metavar="LOG...", help="Logs with truth.")],
+    logs: Annotated[list[Path], typer.Argument(metavar="LOG", help="Logs with truth.")],
     output_path: Annotated[
         Path, typer.Option("--out", metavar="FILE", help="The calibration file to write.")
     ],
-    detector: DetectorOpt = "ssdlite",
+    detector: ModelOpt = "ssdlite",
     tile: TileOpt = "auto",
     min_score: MinScoreOpt = 0.3,
     device: DeviceOpt = Device.auto,
@@ -267,7 +268,7 @@ def calibrate(
     person_class: PersonClassOpt = None,
     model_layout: ModelLayoutOpt = ModelLayoutChoice.auto,
 ) -> None:
-    from mcaptools.calibrate import calibrate_detector
+    from mcaptools.calibrate import calibrate_detector, require_detector
     from mcaptools.detect import DetectorConfig
     from mcaptools.fuse import FusionConfig
     from mcaptools.io.atomic import atomic_path
@@ -284,6 +285,8 @@ def calibrate(
         person_class=person_class,
         fusion=FusionConfig(tile=tile_config(tile)),
     )
+
+    guarded(lambda: require_detector(detector))  # before any file is opened
 
     def fit() -> None:
         with atomic_path(output_path, tuple(logs)) as tmp:  # refuses OUT = a log at once
@@ -486,3 +489,31 @@ def export(
     else:
         summary = guarded(lambda: export_log(input_path, fmt.value, channel.value, cameras, output))
     out().print(f"wrote {summary}", markup=False, soft_wrap=True)
+
+
+@app.command(
+    help="Write a Foxglove / Lichtblick layout for an annotated log: an Image panel on each "
+    "camera with its pedestrians drawn, one on its depth_color, and a 3D panel with the point "
+    "cloud, the transforms and the 3D cubes. Import it in the viewer (README.md)."
+)
+def layout(
+    logs: Annotated[
+        list[Path],
+        typer.Argument(
+            metavar="OUT",
+            help="The annotated log (or the input log and its --only-annotations sidecar).",
+        ),
+    ],
+    output: Annotated[
+        Path | None,
+        typer.Option(
+            metavar="FILE",
+            help="The layout to write. Default: beside OUT, OUT_layout.json.",
+        ),
+    ] = None,
+) -> None:
+    from mcaptools.layout import default_output, write_layout
+
+    path = output or default_output(logs[0])
+    summary = guarded(lambda: write_layout(logs, path))
+    out().print(f"wrote {path}: {summary}", markup=False, soft_wrap=True)
