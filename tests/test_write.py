@@ -11,17 +11,18 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+import zstandard
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
-from mcap.records import Schema
+from mcap.records import Chunk, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 
 from mcaptools.errors import OutputError
 from mcaptools.io.atomic import atomic_output
 from mcaptools.io.read import LogReader
-from mcaptools.io.write import AnnotatedWriter, RunInfo, _Worker
+from mcaptools.io.write import ZSTD_LEVEL, AnnotatedWriter, RunInfo, _Worker
 
 
 @dataclass(frozen=True)
@@ -193,6 +194,21 @@ def test_copy_is_deterministic(tmp_path: Path) -> None:
     copy(src, tmp_path / "a.mcap")
     copy(src, tmp_path / "b.mcap")
     assert sha(tmp_path / "a.mcap") == sha(tmp_path / "b.mcap")
+
+
+def test_chunks_are_compressed_at_the_package_zstd_level(tmp_path: Path) -> None:
+    """Every chunk of the copy is zstd at ZSTD_LEVEL (mcap's Writer alone would write
+    zstandard's default, 3, which gives other bytes for this log's chunks)."""
+    src = Path(__file__).resolve().parents[1] / "sample_logs" / "day_foxglove.mcap"
+    dst = tmp_path / "out.mcap"
+    copy(src, dst)
+    with dst.open("rb") as f:
+        chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert chunks and all(c.compression == "zstd" for c in chunks)
+    for c in chunks:
+        data = zstandard.decompress(c.data, max_output_size=c.uncompressed_size)
+        assert c.data == zstandard.compress(data, ZSTD_LEVEL)
+    assert any(c.data != zstandard.compress(zstandard.decompress(c.data), 3) for c in chunks)
 
 
 def test_metadata_record_names_the_run(tmp_path: Path) -> None:

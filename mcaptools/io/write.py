@@ -26,6 +26,8 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, BinaryIO
 
+import mcap.writer
+import zstandard
 from mcap.writer import CompressionType, IndexType, Writer
 
 from mcaptools import __version__
@@ -39,6 +41,27 @@ LIBRARY = f"mcaptools {__version__}"
 MAX_PENDING_BYTES = 4 * CHUNK_SIZE
 """Message bytes handed to the writer thread and not yet written, at most (then the caller
 waits): enough to keep it compressing while the pipeline works on the next frame."""
+
+ZSTD_LEVEL = 1
+"""The zstd level of every MCAP this package writes (mcap's Writer has no level of its own
+and compresses at zstandard's default, 3). Measured on a KITTI drive played 4 times (80
+frames of 1242x375 PNG and HDL-64E scans, BENCHMARKS.md): ped-annotate 1.2x faster end to
+end (the writer thread shares the second core with the detector), for an output 10% larger
+(193.7 MB against 175.6); on a 6-camera nuScenes log 1.03x and 2.7% larger."""
+
+
+class _ChunkZstd:
+    """What mcap's Writer compresses a chunk with (it calls `zstandard.compress` of its own
+    module's `zstandard`): zstandard at `ZSTD_LEVEL`. Set when this module is imported, so
+    every Writer of the package (this one and `io.sensorlog`'s) uses it."""
+
+    @staticmethod
+    def compress(data: bytes) -> bytes:
+        out: bytes = zstandard.compress(data, ZSTD_LEVEL)
+        return out
+
+
+mcap.writer.zstandard = _ChunkZstd()  # type: ignore[attr-defined,assignment]
 
 # Heap order within one log time: input messages first, then annotations, in arrival order.
 _INPUT, _ANNOTATION = 0, 1
