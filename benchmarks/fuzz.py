@@ -78,10 +78,10 @@ ALLOCATION_MB = 512
 size field made something reserve memory (the peak only grows, so this flags each new
 record, not every repeat)."""
 RESIDENT_MB = 256
-"""A case that grows the resident peak by more than this crashed (issue 14: a message must not
+"""A case that grows the resident peak by more than this crashed (a message must not
 cost more memory than this, whatever its header claims)."""
 SLOW_MS = 1000.0
-"""A case slower than this (twice) crashed (issue 14: a message must not cost a second)."""
+"""A case slower than this (twice) crashed (a message must not cost a second)."""
 WORST_KEPT_MS = 50.0
 WORST_KEPT_MB = 20.0
 """A target's slowest and biggest cases are kept in --crash-dir above these."""

@@ -1,4 +1,4 @@
-"""The compressed-image checks (issue 14): what they refuse among legitimate images, and what
+"""The compressed-image checks: what they refuse among legitimate images, and what
 they cost a frame against the decode.
 
     python benchmarks/image_checks.py [--roots DIR ...] [--repeat 300]
@@ -187,7 +187,7 @@ def measure_reproducer() -> None:
     assert decoder is not None
     message = encode_ros2.compressed_image(0, "camera", "png", REPRODUCER)
     buf = np.frombuffer(REPRODUCER, np.uint8)
-    print("\n| issue 14's 51-byte PNG | ms | resident peak +MB | outcome |\n|---|---:|---:|---|")
+    print("\n| the 51-byte PNG | ms | resident peak +MB | outcome |\n|---|---:|---:|---|")
     for what, fn in (
         (f"{name} decoder (with the checks)", lambda: decoder.decode(message, "/cam", 0)),
         ("cv2.imdecode on the PNG bytes (no checks)", lambda: cv2.imdecode(buf, OPENCV_BGR)),

@@ -1,4 +1,4 @@
-"""LiDAR-only tracks (issue 10, item 4): what the 3D checks let through, and what they keep out.
+"""LiDAR-only tracks: what the 3D checks let through, and what they keep out.
 
     python benchmarks/lidar_only.py [--detector ssdlite|PATH.onnx --person-class 0]
                                     [--score-calibration auto|none|FILE] [--seeds 2 --frames 30]

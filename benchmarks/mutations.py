@@ -1,4 +1,4 @@
-"""Deliberate breaks of central lines, and the tests that catch each (issue 14).
+"""Deliberate breaks of central lines, and the tests that catch each.
 
     python benchmarks/mutations.py [--only NAME ...] [--pytest-args '...']
 

@@ -25,7 +25,7 @@ too) and, for tracking only, the MOT17-mini sequences (camera only). Each log go
 Matching, counts and LAMR are `mcaptools.eval` (IoU 0.5 of the boxes at Caltech's aspect
 ratio 0.41, the reasonable subset, Caltech LAMR over nine FPPI points in [1e-2, 1e0]). FPS =
 frames / wall seconds of `annotate_log`. The real frames are also scored where the LiDAR sees
-the pedestrian (issue 10's target for them): a truth box whose pedestrian has fewer than
+the pedestrian: a truth box whose pedestrian has fewer than
 `SEEN_RETURNS` LiDAR points is then ignored, as a too small one is. The points are the labels'
 own count where they give one (nuScenes' `num_lidar_pts`, the points in the pedestrian's 3D
 box: `labelled_points`), else (KITTI) the returns in the truth box (pixels of the run's own

@@ -74,7 +74,7 @@ class FusionConfig:
     pedestrian the camera missed and doubled the cost."""
     max_width_m: float = 1.5
     """A camera box wider than this at the LiDAR's range is not a pedestrian and is dropped
-    (every fusion but rgb; `lidar_sized`): the YOLOv8 of issue 10 boxed the side of the car
+    (every fusion but rgb; `lidar_sized`): the tests' YOLOv8 boxed the side of the car
     beside the vehicle in KITTI raw, 1.75-2.95 m wide at 4 m, while every camera box on a
     pedestrian of the paper-table logs, the samples and the real sets measured at most 1.23 m
     (BENCHMARKS.md "The LiDAR measures the camera's boxes"). 0: off."""
@@ -107,7 +107,7 @@ def resolved_depth_detector(choice: DepthDetector) -> DepthDetector:
     own alike (`GuidedConfig.resolved` sets the tiles for each). Measured
     (BENCHMARKS.md "Guided detection for a model of your own"; paper-table data, LAMR of the
     Kalman tracks): bundled SSDLite image 79.1% -> guided 72.2% (before later gains); the
-    YOLOv8 of issue 10 image 45.5% -> guided 42.9% (every tile, no crops, the pairs' boxes
+    tests' YOLOv8 image 45.5% -> guided 42.9% (every tile, no crops, the pairs' boxes
     reaching the LiDAR's feet; by day 36.3% -> 31.6%, at night 47.1% -> 44.4%)."""
     if choice != "auto":
         return choice

@@ -697,7 +697,7 @@ def _stream_through(run: _Run, progress: ProgressFn | None, total: int) -> None:
     done = 0
     records = stages.timed("read", run.reader.stream())
     # Ahead only where pixels are decoded: a depth-only run decodes image headers alone, and
-    # reading ahead measured no faster there (BENCHMARKS.md, issue 11).
+    # reading ahead measured no faster there (BENCHMARKS.md).
     decoded_records = (
         read_ahead(records, run.decode, READ_AHEAD)
         if run.config.needs_pixels

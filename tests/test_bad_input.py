@@ -1,4 +1,4 @@
-"""Bad input, handled (issue 6): every broken log a fleet holds, through `ped-annotate`.
+"""Bad input, handled: every broken log a fleet holds, through `ped-annotate`.
 
 Every case is made here from a tiny good log (tests/support/logs.py), broken in one way, and run
 through the CLI (in-process with CliRunner; a few in a subprocess). For each we check the
@@ -1020,7 +1020,7 @@ def _png(rgb: np.ndarray) -> bytes:
 
 
 def _lying_png(rgb: np.ndarray) -> bytes:
-    """The PNG of `rgb` as issue 14's 51-byte message: its first IDAT's length set to
+    """The PNG of `rgb` as the 51-byte message of BENCHMARKS.md: its first IDAT's length set to
     0x80000000 and the file cut 18 bytes after the chunk starts (OpenCV 4.14 allocated and
     zeroed the 2 GB the length claims, 2-4 s a frame, before failing)."""
     good = _png(rgb)

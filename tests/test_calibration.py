@@ -41,8 +41,8 @@ def test_the_fit_follows_the_measured_precision_and_keeps_the_order() -> None:
 
 
 def test_a_detector_on_another_scale_maps_to_the_same_precisions() -> None:
-    """Two detectors, one scoring like the other squeezed into [0.3, 0.65] (as the YOLOv8 of
-    issue 10 does): after calibration their scores agree where their precisions do."""
+    """Two detectors, one scoring like the other squeezed into [0.3, 0.65] (as the tests'
+    YOLOv8 does): after calibration their scores agree where their precisions do."""
     rng = np.random.default_rng(1)
     p = rng.uniform(size=6000)
     hits = rng.uniform(size=p.size) < p

@@ -1,4 +1,4 @@
-"""Bounded cost per message (issue 14): compressed images are checked before OpenCV sees them.
+"""Bounded cost per message: compressed images are checked before OpenCV sees them.
 
 A damaged or lying PNG, JPEG or WebP is a DecodeError that says what is wrong, raised before
 `cv2.imdecode` is called (a spy asserts it: that is how these tests check memory without
@@ -49,7 +49,7 @@ REPRODUCER = bytes.fromhex(
     "89504e470d0a1a0a0000000d4948445200000108000000060802000000716748"
     "ac8000000049444154081d01960069ff015f82"
 )
-"""The 51-byte PNG of issue 14: a 264x6 IHDR, then an IDAT whose length says 0x80000000 and
+"""The 51-byte PNG of BENCHMARKS.md: a 264x6 IHDR, then an IDAT whose length says 0x80000000 and
 18 bytes. OpenCV 4.14 allocated and zeroed the 2 GB it claims (2.2-3.7 s) before failing."""
 
 

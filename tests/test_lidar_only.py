@@ -1,4 +1,4 @@
-"""LiDAR-only tracks (issue 10, item 4): the 3D evidence that stands in for the camera."""
+"""LiDAR-only tracks: the 3D evidence that stands in for the camera."""
 
 from __future__ import annotations
 

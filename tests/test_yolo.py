@@ -782,7 +782,7 @@ def test_the_real_yolo_boxes_no_pedestrian_on_kitti_raw(
     fall_detection: Path, tmp_path: Path
 ) -> None:
     """KITTI raw 2011_09_26 has no pedestrian in view: the default pipeline's tracks there are
-    false, at most 1 per 10 frames (issue 10), with the model's scores calibrated
+    false, at most 1 per 10 frames, with the model's scores calibrated
     (FALL_DETECTION_CALIBRATION). This YOLOv8 boxes the side of the car beside the vehicle
     (calibrated 0.78-0.86, 1.75-2.95 m wide at 4 m): the LiDAR's measure of the camera's boxes
     (`FusionConfig.max_width_m`) drops them; without it, 7 track boxes in 20 frames."""

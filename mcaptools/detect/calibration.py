@@ -1,7 +1,7 @@
 """Detector scores that mean the same for every detector: the precision measured at each score.
 
 A detector's raw score is its own scale: the bundled SSDLite gives a clear pedestrian 0.9, the
-YOLOv8 of issue 10 gives the same pedestrian 0.55 and tops out near 0.75. Thresholds fixed on
+tests' YOLOv8 gives the same pedestrian 0.55 and tops out near 0.75. Thresholds fixed on
 one scale (the tracker's birth and association scores) then fail on the other. A
 `ScoreCalibration` maps a raw score to the fraction of the detector's boxes at that score that
 were pedestrians (IoU >= 0.5 with a truth box) on labelled logs: isotonic regression (pool

@@ -90,7 +90,7 @@ class GuidedConfig:
     """A crop's side over its proposal's box height."""
     max_crops: int = 0
     """Most crops a frame (the best-scoring proposals first): each costs one detector view.
-    0 for every detector: the YOLOv8 of issue 10 sees the mid-sized pedestrians in the tiles
+    0 for every detector: the tests' YOLOv8 sees the mid-sized pedestrians in the tiles
     and its crop boxes were the night's surest false ones (BENCHMARKS.md "Guided detection
     for a model of your own"); the bundled SSDLite's 300 px input did need the zoom (4 crops
     were its default) until the headroom check took the false proposals away, after which

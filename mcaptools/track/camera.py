@@ -6,7 +6,7 @@ Where the camera is blind (night, far), a track only depth boxes have updated is
 frames: located in each of `LidarOnlyConfig.min_frames` frames, its height (the box's
 height at its range) within a person's and steady, and its speed over the ground (in the
 world-fixed frame of the log's odometry, `Rig.world_from`) a walking one. Temporal and 3D
-consistency stand in for the camera's confirmation (issue 10, item 4)."""
+consistency stand in for the camera's confirmation."""
 
 from __future__ import annotations
 
@@ -61,7 +61,7 @@ class LidarOnlyConfig:
     calibration logs), default pipeline, bundled detector: 33 of 45 DEPTH track boxes lay on
     a pedestrian, (33 + 1) / (45 + 2) = 0.72. Their boxes' own calibrated scores (0.22-0.6)
     said how often the LiDAR alone is right in one frame, not after these checks. Since
-    `GeometricConfig.min_headroom_m` (issue 10) all 55 such boxes lie on a pedestrian and the
+    `GeometricConfig.min_headroom_m` all 55 such boxes lie on a pedestrian and the
     DEPTH boxes' own scores are 0.93 (the refitted LiDAR calibration), so the floor seldom
     acts; raising it to what it measures now (0.93 or 56 / 57 = 0.98) ranked the lag-filled
     boxes worse on the paper-table logs (night Kalman LAMR 58.7% -> 59.2% / 60.6%): kept."""

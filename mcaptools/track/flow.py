@@ -1,6 +1,6 @@
 """Optical-flow velocity of boxes: sparse Lucas-Kanade inside each box, forward-backward checked.
 
-The flow observation of the tracker (issue 4): between two consecutive frames of one camera,
+The flow observation of the tracker: between two consecutive frames of one camera,
 
 1. **Grey once.** Each frame is converted to grey once; the current frame's grey is
    cached and reused as the previous frame's on the next call (when the same array object

@@ -1,6 +1,6 @@
 """A track's range and 3D position from the LiDAR points in its box, and its 3D velocity.
 
-`box_position` (issue 4, item 4), for one box of camera C:
+`box_position`, for one box of camera C:
 
 1. **Central part.** The scan is projected into the camera (`mcaptools.depth.project_points`:
    z-depth, pixel centres at integers); the points whose pixels fall in the box's central

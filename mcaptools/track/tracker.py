@@ -78,8 +78,8 @@ class TrackerConfig:
     same thresholds hold for every detector; 1.01 turns immediate reports off.
     Swept with `max_reported_coast_s` (then in frames) on simulated logs (seeds 300-301, day
     and night, 160 frames; BENCHMARKS.md "Tracks that keep what detections find"): 0.7 keeps
-    tracks recall at 0.98-1.02x the detections' for the bundled SSDLite and the YOLOv8 of
-    issue 10 alike, at a higher precision; 0.8 keeps 0.88-0.90x, 0.9 0.87-0.91x."""
+    tracks recall at 0.98-1.02x the detections' for the bundled SSDLite and the tests' YOLOv8
+    alike, at a higher precision; 0.8 keeps 0.88-0.90x, 0.9 0.87-0.91x."""
     min_iou: float = 0.2
     """First round: a track and an RGB box are paired only if their IoU is at least this."""
     low_score_min_iou: float = 0.5
@@ -128,21 +128,21 @@ class TrackerConfig:
     sensors saw it), not with the filter's estimate; a coasting track with the estimate.
     Measured (benchmarks/paper_table.py data, simulated seeds 100-101 day and night, KITTI
     object and nuScenes; BENCHMARKS.md "Track boxes and scores"): LAMR of the tracks 51.9% ->
-    47.9% with the YOLOv8 of issue 10, 80.3% -> 79.5% with SSDLite (recall 0.604 -> 0.625 at
+    47.9% with the tests' YOLOv8, 80.3% -> 79.5% with SSDLite (recall 0.604 -> 0.625 at
     precision 0.819 -> 0.843 for the YOLOv8): the estimate lags a walking pedestrian by a few
     pixels, and at IoU 0.5 a small one is lost by them."""
     coast_score_decay: float = 0.3
     """A coasting (PREDICTED) track is reported with its last score times this per missed
     frame: the longer nothing sees it, the less sure its box is. Calibrated as the detectors'
     scores are: on the calibration logs (simulated seeds 300-303, day and night, 40 frames),
-    17 of 74 coasting boxes lay on a pedestrian (bundled SSDLite 13 of 42, the YOLOv8 of
-    issue 10 4 of 32) after a mean last score of 0.81: 0.23 / 0.81 = 0.28, so 0.3 (0.8
+    17 of 74 coasting boxes lay on a pedestrian (bundled SSDLite 13 of 42, the tests' YOLOv8
+    4 of 32) after a mean last score of 0.81: 0.23 / 0.81 = 0.28, so 0.3 (0.8
     before; paper-table LAMR of the tracks 69.5% -> 68.7% with SSDLite, 46.4% -> 45.7% with
     the YOLOv8, the same boxes: BENCHMARKS.md "Coasting scores, and pairs born together")."""
     tentative_max_age: int = 1
     """Missed frames a track not yet confirmed survives. ByteTrack's 0 kills a depth-only
     track at the first scan in which its far or sparse pedestrian makes no cluster, before
-    the LiDAR-only checks can confirm it; 1 (issue 10, BENCHMARKS.md): paper-table Kalman
+    the LiDAR-only checks can confirm it; 1 (BENCHMARKS.md): paper-table Kalman
     LAMR 71.9% -> 71.0% with the bundled detector (by day 65.9 -> 64.0, tracks precision
     0.781 -> 0.792), unchanged with the YOLOv8 (46.9%), the samples and KITTI raw unchanged;
     2 measured the same as 1."""
@@ -164,8 +164,8 @@ class TrackerConfig:
     more common. Of two such, the one written in the frame before stays written
     (`same_pedestrian`'s `first`). Measured on MOT17-mini (BENCHMARKS.md "Repeats where no
     LiDAR tells"): the bundled SSDLite's tracks MOTA 0.198 -> 0.281, false boxes 95 -> 66,
-    true ones 238 -> 230 of 440 (pedestrians behind others), LAMR 80.5% -> 79.1%; the YOLOv8
-    of issue 10 MOTA 0.560 -> 0.584, LAMR 68.0% -> 59.4%. False: a box without a range is
+    true ones 238 -> 230 of 440 (pedestrians behind others), LAMR 80.5% -> 79.1%; the tests'
+    YOLOv8 MOTA 0.560 -> 0.584, LAMR 68.0% -> 59.4%. False: a box without a range is
     never a repeat."""
     feet_from_lidar: bool = True
     """A track the LiDAR saw in the previous frame that only the camera sees now is reported
@@ -173,7 +173,7 @@ class TrackerConfig:
     the LiDAR put the feet a frame ago, when the camera's box of this frame stops at the
     knees (dark legs; the scan made no cluster of him this time). Measured (BENCHMARKS.md
     "The feet the LiDAR saw a frame ago"): night Kalman LAMR 58.3% -> 57.4% with the bundled
-    SSDLite, 40.7% -> 38.0% with the YOLOv8 of issue 10; by day, the samples and KITTI raw
+    SSDLite, 40.7% -> 38.0% with the tests' YOLOv8; by day, the samples and KITTI raw
     unchanged. Tracks the LiDAR never saw (camera-only logs) are untouched. The pipeline's
     lag (`track.lag.LaggedTracks`) does the same a frame the other way: a held camera box
     is taken down to the feet the LiDAR gave the track in the next frame (BENCHMARKS.md
@@ -201,7 +201,7 @@ class TrackerConfig:
     where it was born while the pedestrian walks on. Measured (BENCHMARKS.md "A last,
     buffered association round"): the night sample's tracks 8 -> 9 of 29 true boxes with the
     bundled SSDLite (a pedestrian leaving the image at 29 px a frame), 6 -> 3 false ones with
-    the YOLOv8 of issue 10; the bundled SSDLite's paper table unchanged, MOT17-mini MOTA
+    the tests' YOLOv8; the bundled SSDLite's paper table unchanged, MOT17-mini MOTA
     0.195 -> 0.198. 0: off."""
     buffer_per_s: float = 2.5
     """...grown further where frames are far apart: the buffer is at least this times the

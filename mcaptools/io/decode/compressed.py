@@ -25,7 +25,7 @@ MAX_COMPRESSED_PIXELS = 1 << 24
 one this size costs up to ~140 MB and 0.6 s (OpenCV holds its 3-byte pixels twice; a
 progressive JPEG or a lossless WebP adds its own buffers; BENCHMARKS.md), and a flat image
 that size fits in 700 bytes (lossless WebP) or 130 kB (PNG): the bound on what one message
-can cost whatever its bytes, under the 256 MB a message may take (issue 14)."""
+can cost whatever its bytes, under the 256 MB a message may take."""
 IMREAD_FLAGS = cv2.IMREAD_COLOR_RGB | cv2.IMREAD_IGNORE_ORIENTATION
 """RGB (decoded as such, no copy to reorder channels), and the stored pixel grid: an EXIF
 orientation tag must not rotate the image away from its calibration (and from the size in
