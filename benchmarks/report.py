@@ -78,24 +78,21 @@ def accuracy_row(name: str, detector: Detector, logs: list[Path], iou: float, wo
     cells = []
     for args, channel in ((CAMERA_ALONE, "detections"), ([], "tracks")):
         totals: dict[str, Any] = {"TP": 0, "FP": 0, "truths": 0}
-        idf1 = []
         for k, src in enumerate(logs):
             out = work / f"acc{k}.mcap"
             annotate(src, out, [*detector.args, *args])
             scores = evaluate(out, channel, iou)
             for key in totals:
                 totals[key] += scores[key]
-            if channel == "tracks":
-                idf1.append(scores["tracking"]["IDF1"])
         found = totals["TP"] + totals["FP"]
-        scores = {
+        summed = {
             "TP": totals["TP"],
             "FP": totals["FP"],
             "recall": totals["TP"] / max(totals["truths"], 1),
             "precision": totals["TP"] / max(found, 1),
-            "tracking": {"IDF1": median(idf1) if idf1 else 0.0},
+            "tracking": scores.get("tracking", {}),  # IDF1: shown for one log only
         }
-        cells.append(cell(scores, ids=channel == "tracks" and len(logs) == 1))
+        cells.append(cell(summed, ids=channel == "tracks" and len(logs) == 1))
     log(f"{name}, {detector.name}: {cells}")
     return f"| {name} | {detector.name} | {cells[0]} | {cells[1]} |"
 
@@ -147,30 +144,26 @@ def main() -> None:
             sets.append(("simulated, seeds 900-901 x day and night, 10 Hz (IoU 0.5)", sim, 0.5))
         sets.append(("the committed day sample (16 frames; IoU 0.5)", [SAMPLE], 0.5))
         rows = [accuracy_row(n, d, logs, iou, work) for n, logs, iou in sets for d in detectors]
-        speed_rows = []
-        kitti = work / "kitti_x4.mcap"
+        speed_logs: list[tuple[str, Path]] = []
         if KITTI_RAW.is_dir():
             from mcaptools.convert.kitti import convert_kitti
 
-            one = work / "kitti.mcap"
+            one, kitti = work / "kitti.mcap", work / "kitti_x4.mcap"
             convert_kitti(KITTI_RAW, one, "foxglove")
             repeat_log(one, kitti, 4)
-            for d in detectors:
-                default, alone = speed(kitti, d, opts.repeat, work)
-                speed_rows.append(
-                    f"| one camera, KITTI raw x4 (80 frames 1242x375, 64-beam LiDAR) | "
-                    f"{d.name} | {default:.2f} | {alone:.2f} |"
-                )
-                log(speed_rows[-1])
+            speed_logs.append(
+                ("one camera, KITTI raw x4 (80 frames 1242x375, 64-beam LiDAR)", kitti)
+            )
         else:
             log(f"{KITTI_RAW} absent: no one-camera speed")
         if scene.exists():
+            what = "six cameras, nuScenes scene-0523 (240 images 1600x900, 32-beam LiDAR)"
+            speed_logs.append((what, scene))
+        speed_rows = []
+        for what, src in speed_logs:
             for d in detectors:
-                default, alone = speed(scene, d, opts.repeat, work)
-                speed_rows.append(
-                    f"| six cameras, nuScenes scene-0523 (240 images 1600x900, 32-beam LiDAR) | "
-                    f"{d.name} | {default:.2f} | {alone:.2f} |"
-                )
+                default, alone = speed(src, d, opts.repeat, work)
+                speed_rows.append(f"| {what} | {d.name} | {default:.2f} | {alone:.2f} |")
                 log(speed_rows[-1])
     command = "python benchmarks/report.py" + (" --full" if opts.full else " --quick")
     print(f"{machine_line()}; `{command}`\n")

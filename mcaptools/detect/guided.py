@@ -540,9 +540,7 @@ def covering_tiles(tiles: Sequence[Tile], boxes: FloatArray) -> list[Tile]:
         & (b[..., 1] < t[:, 3])
         & (b[..., 3] > t[:, 1])
     )
-    chosen = np.zeros(len(tiles), bool)
-    unheld = ~holds.any(axis=1)
-    chosen |= overlaps[unheld].any(axis=0)
+    chosen = np.asarray(overlaps[~holds.any(axis=1)].any(axis=0))  # where no tile holds one
     left = holds.any(axis=1) & ~(holds & chosen).any(axis=1)
     while left.any():
         best = int(np.argmax(holds[left].sum(axis=0)))
