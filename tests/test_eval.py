@@ -32,6 +32,7 @@ from mcaptools.eval.report import (
     by_source,
     by_source_line,
     evaluate_log,
+    misses_line,
     table_rows,
     write_report,
 )
@@ -159,6 +160,34 @@ def test_true_and_false_boxes_are_counted_by_their_source() -> None:
     assert by_source_line(result) == (
         "true / false boxes by source: DEPTH 0 / 2, FUSED 1 / 0, PREDICTED 1 / 0"
     )
+
+
+def test_the_tracks_misses_are_split_by_whether_a_detection_found_them() -> None:
+    """Of the truth boxes the tracks miss, those the same image's detections matched: the
+    tracker's share of the misses; a detection on a truth box the tracks found, a false
+    detection, and a miss no one found do not count."""
+    truth = Boxes.create(
+        np.array([[x, 0.0, x + 41, 100] for x in (0, 200, 400, 600)]), track_id=[1, 2, 3, 4]
+    )
+    mask = np.zeros(4, bool)
+    tracks = Boxes.create(np.array([[0.0, 0, 41, 100]]), track_id=[1])
+    detections = Boxes.create(np.array([[x, 0.0, x + 41, 100] for x in (0, 200, 400, 900)]))
+    result = _camera([(tracks, truth, mask)], EvalConfig(channel="tracks"), [detections])
+    assert result.counts.fn == 3 and result.missed_detected == 2
+    assert _overall([result, result]).missed_detected == 4
+    assert misses_line(result) == (
+        "of the 3 truth boxes the tracks miss, the detections found 2 (the tracker's share; "
+        "no detection found the other 1)"
+    )
+    assert _camera([(tracks, truth, mask)], EvalConfig()).missed_detected is None
+
+
+def test_tracks_report_the_misses_the_detections_found(blob_log: Path) -> None:
+    # the person without a blob is missed by both channels; the detections find no more
+    assert (
+        run_json(str(blob_log), "--channel", "tracks")["overall"]["missed_found_by_detections"] == 0
+    )
+    assert "missed_found_by_detections" not in run_json(str(blob_log))["overall"]
 
 
 def test_report_folder_and_table(blob_log: Path, tmp_path: Path) -> None:

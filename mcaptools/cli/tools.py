@@ -402,6 +402,7 @@ def eval_(
         EvalConfig,
         by_source_line,
         evaluate_log,
+        misses_line,
         report_dict,
         table_rows,
         write_report,
@@ -434,6 +435,8 @@ def eval_(
         table.add_row(*row)
     out().print(table)
     out().print(f"overall {by_source_line(result.overall)}", markup=False)
+    if misses := misses_line(result.overall):
+        out().print(f"overall {misses}", markup=False)
 
 
 class ExportFormat(str, Enum):

@@ -11,7 +11,10 @@ Truth outside the reasonable subset (`mcaptools.eval.truth.ignored`) and the dis
   aspect ratio 0.41 (`mcaptools.eval.matching`);
 * the MR-FPPI curve and LAMR from the boxes' scores (`mcaptools.eval.mrfppi`);
 * for tracks, MOTA, IDF1 and HOTA (`mcaptools.eval.mot`; cameras are separate sequences,
-  combined as TrackEval combines sequences).
+  combined as TrackEval combines sequences), and where the tracks' misses are: of the truth
+  boxes the tracks miss, how many the same run's detections found in that image
+  (`Result.missed_detected`: the tracker's share; the rest no detection found, so no tracker
+  rule could have reported them).
 
 A simulated log's `mcaptools.simulate` metadata names its lighting; the figures are then
 also given under that lighting (one log has one lighting; combine several logs' JSON for
@@ -50,6 +53,7 @@ from mcaptools.eval.mot import (
 from mcaptools.eval.mrfppi import MrFppiCurve, curve_from_scores, reference_fppi
 from mcaptools.eval.plots import plot_mr_fppi, plot_unavailable
 from mcaptools.eval.truth import IGNORE_SUFFIX, TRUTH_SUFFIX, ByStamp, ignored, read_boxes
+from mcaptools.names import DETECTIONS
 from mcaptools.types import BoolArray, Boxes, BoxSource, FloatArray, IntArray
 
 SIM_METADATA = "mcaptools.simulate"
@@ -78,6 +82,9 @@ class Result:
     sources: IntArray = field(default_factory=lambda: np.zeros(0, np.int64))
     """The `BoxSource` of each scored box (beside `scores`): where the true and false ones
     come from (`by_source`)."""
+    missed_detected: int | None = None
+    """Tracks only, where the log has detections: the truth boxes the tracks missed that
+    the detections matched in the same image."""
 
     @property
     def curve(self) -> MrFppiCurve:
@@ -113,10 +120,29 @@ def _frames(
     return out
 
 
-def _camera(frames: list[tuple[Boxes, Boxes, BoolArray]], config: EvalConfig) -> Result:
+def _matched(match: FrameMatch) -> set[int]:
+    """The truth rows `match` took."""
+    return {int(j) for j in match.truth_of if j >= 0}
+
+
+def _camera(
+    frames: list[tuple[Boxes, Boxes, BoolArray]],
+    config: EvalConfig,
+    detections: list[Boxes] | None = None,
+) -> Result:
+    """One camera's figures; `detections` (tracks only: the detections at the same stamps)
+    tell which of the tracks' misses a detection found."""
     matches: list[FrameMatch] = []
     for boxes, truth, mask in frames:
         matches.append(match_frame(boxes, truth, config.iou_threshold, mask, config.aspect_ratio))
+    missed_detected = None
+    if detections is not None:
+        missed_detected = 0
+        for (_, truth, mask), match, found in zip(frames, matches, detections, strict=True):
+            by_detections = match_frame(
+                found, truth, config.iou_threshold, mask, config.aspect_ratio
+            )
+            missed_detected += len(_matched(by_detections) - _matched(match))
     kept = [m.truth_of != IGNORED for m in matches]
     scores = [f[0].score[k] for f, k in zip(frames, kept, strict=True)]
     sources = [f[0].source[k] for f, k in zip(frames, kept, strict=True)]
@@ -136,12 +162,14 @@ def _camera(frames: list[tuple[Boxes, Boxes, BoolArray]], config: EvalConfig) ->
         np.concatenate([np.zeros(0, bool), *flags]),
         mot,
         np.concatenate([np.zeros(0, np.int64), *sources]).astype(np.int64),
+        missed_detected,
     )
 
 
 def _overall(parts: list[Result]) -> Result:
     c = [p.counts for p in parts]
     mots = [p.mot for p in parts if p.mot is not None]
+    found = [p.missed_detected for p in parts if p.missed_detected is not None]
     return Result(
         Counts(
             sum(x.tp for x in c),
@@ -153,6 +181,7 @@ def _overall(parts: list[Result]) -> Result:
         np.concatenate([p.is_tp for p in parts]),
         combine(mots) if mots else None,
         np.concatenate([np.zeros(0, np.int64), *(p.sources for p in parts)]),
+        sum(found) if found else None,
     )
 
 
@@ -160,7 +189,7 @@ def evaluate_log(path: Path, config: EvalConfig | None = None) -> EvalReport:
     """The figures of `path` (see the module docstring); InputError when it has no truth."""
     config = config or EvalConfig()
     channel_suffix = f"/pedestrians/{config.channel}"
-    suffixes = (config.truth_suffix, IGNORE_SUFFIX, channel_suffix)
+    suffixes = (config.truth_suffix, IGNORE_SUFFIX, channel_suffix, DETECTIONS)
     boxes = read_boxes(path, suffixes)
     truth = boxes.channels[config.truth_suffix]
     if not truth:
@@ -176,11 +205,15 @@ def evaluate_log(path: Path, config: EvalConfig | None = None) -> EvalReport:
             "first and evaluate its output"
         )
     distractors = boxes.channels[IGNORE_SUFFIX]
+    detected = boxes.channels[DETECTIONS] if config.channel == "tracks" else {}
     cameras = {}
     for camera, t in sorted(truth.items()):
         frames = _frames(t, found.get(camera, {}), distractors.get(camera, {}))
+        detections = None
+        if camera in detected:
+            detections = [detected[camera].get(stamp, Boxes.empty()) for stamp in sorted(t)]
         try:
-            cameras[camera] = _camera(frames, config)
+            cameras[camera] = _camera(frames, config, detections)
         except UsageError as err:  # tracks against truth without ids
             raise InputError(f"{path}: camera {camera}: {err}") from err
     lighting = boxes.metadata.get(SIM_METADATA, {}).get("lighting")
@@ -215,6 +248,17 @@ def by_source_line(r: Result) -> str:
     return "true / false boxes by source: " + (", ".join(parts) if parts else "none")
 
 
+def misses_line(r: Result) -> str | None:
+    """Where the tracks' misses are, in one line (None: not tracks, or no detections)."""
+    if r.missed_detected is None:
+        return None
+    return (
+        f"of the {r.counts.fn} truth boxes the tracks miss, the detections found "
+        f"{r.missed_detected} (the tracker's share; no detection found the other "
+        f"{r.counts.fn - r.missed_detected})"
+    )
+
+
 def result_dict(r: Result) -> dict[str, Any]:
     c, curve = r.counts, r.curve
     out: dict[str, Any] = {
@@ -238,6 +282,8 @@ def result_dict(r: Result) -> dict[str, Any]:
         },
     }
     out["by_source"] = by_source(r)
+    if r.missed_detected is not None:
+        out["missed_found_by_detections"] = r.missed_detected
     if r.mot is not None:
         out["tracking"] = metrics_dict(r.mot)
     return out
@@ -305,7 +351,7 @@ def summary_markdown(
         *("| " + " | ".join(row) + " |" for row in rows),
         "",
         f"Overall, {by_source_line(report.overall)}.",
-        "",
+        *([f"Overall, {m}.", ""] if (m := misses_line(report.overall)) else [""]),
         "The MR-FPPI curves' points are in metrics.json.",
         "",
         *_pictures(plot, frames, out),
