@@ -70,6 +70,9 @@ def cell(scores: dict[str, Any], ids: bool) -> str:
     text += f" ({scores['TP']} / {scores['FP']})"
     if ids:
         text += f", IDF1 {scores['tracking']['IDF1']:.3f}"
+    if "missed_found_by_detections" in scores:
+        found = scores["missed_found_by_detections"]
+        text += f"; of its {scores['FN']} misses a detection found {found}"
     return text
 
 
@@ -77,7 +80,9 @@ def accuracy_row(name: str, detector: Detector, logs: list[Path], iou: float, wo
     """The camera alone's detections against the default's tracks, summed over `logs`."""
     cells = []
     for args, channel in ((CAMERA_ALONE, "detections"), ([], "tracks")):
-        totals: dict[str, Any] = {"TP": 0, "FP": 0, "truths": 0}
+        totals: dict[str, Any] = {"TP": 0, "FP": 0, "FN": 0, "truths": 0}
+        if channel == "tracks":
+            totals["missed_found_by_detections"] = 0
         for k, src in enumerate(logs):
             out = work / f"acc{k}.mcap"
             annotate(src, out, [*detector.args, *args])
@@ -86,8 +91,7 @@ def accuracy_row(name: str, detector: Detector, logs: list[Path], iou: float, wo
                 totals[key] += scores[key]
         found = totals["TP"] + totals["FP"]
         summed = {
-            "TP": totals["TP"],
-            "FP": totals["FP"],
+            **totals,
             "recall": totals["TP"] / max(totals["truths"], 1),
             "precision": totals["TP"] / max(found, 1),
             "tracking": scores.get("tracking", {}),  # IDF1: shown for one log only
