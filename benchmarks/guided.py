@@ -154,8 +154,9 @@ def evaluate(path: Path, camera: str | None = None) -> Counts:
 
 
 def variants() -> dict[str, PipelineConfig]:
-    """The variants of the BENCHMARKS.md table: the default, then one change at a time from
-    the default as it was before the widening (`min_width_m` 0, contrast none)."""
+    """The variants measured on 2026-12-18 (those not kept: docs/experiments.md): the default,
+    then one change at a time from the default as it was before the widening (`min_width_m` 0,
+    contrast none)."""
     guided = FusionConfig(fusion="naive", depth_detector="guided")
     before = GuidedConfig(min_width_m=0.0, contrast="none")
     one_change = {

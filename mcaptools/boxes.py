@@ -62,13 +62,13 @@ def clip_to_image(xyxy: FloatArray, width: int, height: int) -> FloatArray:
 
 
 def pair_box(camera: npt.ArrayLike, lidar: npt.ArrayLike) -> FloatArray:
-    """The (4,) xyxy box of a pedestrian both sensors found: the camera's box, its bottom
-    taken down to the LiDAR box's where that is lower. A LiDAR box's bottom is its cluster's
-    points dropped onto the ground under them (`mcaptools.detect.geometric`, step 7): the
-    feet, which the camera's box stops short of when the legs are dark or cut off. Its top
-    and sides stay the camera's (a sparse LiDAR's top beam may pass under the head, and its
-    boxes are widened, `GuidedConfig.min_width_m`). Measured in BENCHMARKS.md "A pair's
-    box reaches the LiDAR's ground"."""
+    """The (4,) xyxy box of a pedestrian both sensors found: the camera's box, its bottom taken
+    down to the LiDAR box's where that is lower. A LiDAR box's bottom is its cluster's points
+    dropped onto the ground under them (`mcaptools.detect.geometric`, step 7): the feet, which
+    the camera's box stops short of when the legs are dark or cut off. Its top and sides stay
+    the camera's (a sparse LiDAR's top beam may pass under the head, and its boxes are widened,
+    `GuidedConfig.min_width_m`). Measured in BENCHMARKS.md "Tracker rules as they came in": "A
+    pair's box reaches the LiDAR's ground"."""
     box = np.array(camera, np.float64).reshape(4)
     box[3] = max(box[3], float(np.asarray(lidar, np.float64).reshape(4)[3]))
     return box

@@ -153,10 +153,10 @@ class PipelineConfig:
     """When two cameras' tracks are one pedestrian: one id, one cube (`track.identity`)."""
     track_lag: int = 2
     """Frames a camera frame's tracks wait before they are written, so that a track confirmed
-    within them is reported from its first frame (`track.lag`; 0: written as tracked).
-    Measured (BENCHMARKS.md "Tracks reported from their first frame"): paper-table Kalman
-    LAMR 71.0% -> 69.5% (lag 1 69.6%, 3 69.3%) at the same precision; the samples' tracks day
-    16 -> 18 of 43 true, night 5 -> 7 of 29."""
+    within them is reported from its first frame (`track.lag`; 0: written as tracked). Measured
+    (BENCHMARKS.md "Tracker rules as they came in": "Tracks reported from their first frame"):
+    paper-table Kalman LAMR 71.0% -> 69.5% (lag 1 69.6%, 3 69.3%) at the same precision; the
+    samples' tracks day 16 -> 18 of 43 true, night 5 -> 7 of 29."""
 
     def __post_init__(self) -> None:
         if self.track_lag < 0:
@@ -697,7 +697,7 @@ def _stream_through(run: _Run, progress: ProgressFn | None, total: int) -> None:
     done = 0
     records = stages.timed("read", run.reader.stream())
     # Ahead only where pixels are decoded: a depth-only run decodes image headers alone, and
-    # reading ahead measured no faster there (BENCHMARKS.md).
+    # reading ahead measured no faster there (docs/experiments.md).
     decoded_records = (
         read_ahead(records, run.decode, READ_AHEAD)
         if run.config.needs_pixels

@@ -313,7 +313,7 @@ def test_on_kitti_raw_guided_adds_at_most_one_false_box_per_ten_frames(
     kitti_raw_log: Path, ssdlite: Detector, tmp_path: Path
 ) -> None:
     # KITTI raw 2011_09_26 has no pedestrian in view: every box is false. The geometric branch
-    # alone gives 13 there (BENCHMARKS.md); guided keeps what the camera finds and adds
+    # alone gives 13 there (docs/experiments.md); guided keeps what the camera finds and adds
     # LiDAR-only boxes only where the shape score is high (measured: 2 in 20 frames).
     camera = tmp_path / "camera.mcap"
     annotate_log(

@@ -12,7 +12,8 @@ camera, are the band (`band_rows`). The band, cut into overlapping strips as wid
 model input (at `max_scale` at most), is stacked into one canvas of the model's input size
 (`band_layout`, `band_canvas`); the boxes found in it are mapped back strip by strip, without
 those cut by a strip's inner border (`from_band`: the whole image, or the neighbouring strip,
-supplies the full box). Two views a frame instead of nine: BENCHMARKS.md, "Six cameras".
+supplies the full box). At most three views a frame (`canvases`) instead of nine: BENCHMARKS.md,
+"Six cameras".
 """
 
 from __future__ import annotations

@@ -108,12 +108,12 @@ class GuidedConfig:
     lidar_min_score: float = 0.85
     """Least shape score of a DEPTH box the camera could not judge."""
     lidar_track_score: float = 0.8
-    """Least shape score of a LiDAR-only box under `lidar_min_score` that the tracker may use
-    to keep a track it already has (`Judgement.weak_depth`, as ByteTrack's low-score round
-    uses weak camera boxes): never a detection, never a track's first box. A far
-    pedestrian's cluster scores under the gate in some scans, and each such scan broke the
-    frames of 3D checks its LiDAR-only track needs (BENCHMARKS.md "The LiDAR's low-score
-    round"). `lidar_min_score` or more: off."""
+    """Least shape score of a LiDAR-only box under `lidar_min_score` that the tracker may use to
+    keep a track it already has (`Judgement.weak_depth`, as ByteTrack's low-score round uses
+    weak camera boxes): never a detection, never a track's first box. A far pedestrian's cluster
+    scores under the gate in some scans, and each such scan broke the frames of 3D checks its
+    LiDAR-only track needs (BENCHMARKS.md "Tracker rules as they came in": "The LiDAR's
+    low-score round"). `lidar_min_score` or more: off."""
     lidar_calibration: str = "auto"
     """How a DEPTH box's shape score becomes a calibrated one, on the detectors' scale (the
     precision measured at it): auto (the bundled `weights/lidar_shape.calibration.json`,
@@ -511,11 +511,11 @@ def tiles_to_see(
 
 
 COVER_MARGIN_PX = 64.0
-"""How far inside a tile's inner borders (those not on the image's edge) a proposal must lie
-for the tile to hold it whole: the detector's box of the person may reach past the
-proposal's, and a box cut by an inner border is dropped (`tiling.from_tile`). Measured on
-nuScenes scene-0523 and simulated seeds 900-901 (BENCHMARKS.md "Six cameras"): 16 px lost
-one more true track box on each than 64 px (234 tiles for 240 images against 224)."""
+"""How far inside a tile's inner borders (those not on the image's edge) a proposal must lie for
+the tile to hold it whole: the detector's box of the person may reach past the proposal's, and a
+box cut by an inner border is dropped (`tiling.from_tile`). Measured on nuScenes scene-0523 and
+simulated seeds 900-901 (BENCHMARKS.md "Six cameras"; docs/experiments.md): 16 px lost one more
+true track box on each than 64 px (234 tiles for 240 images against 224)."""
 
 
 def covering_tiles(tiles: Sequence[Tile], boxes: FloatArray) -> list[Tile]:

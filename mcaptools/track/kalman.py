@@ -72,9 +72,10 @@ class KalmanConfig:
     """Squared Mahalanobis distance of a flow velocity to the predicted one above which it is
     not used: a gross outlier (a box at the image's edge, features on what passes in front),
     which would turn the track around so that its next box no longer meets it, and a second
-    track is born beside it. On the paper-table logs 1 of 76 flows by day and 4 of 66 at
-    night lie past it (d2 up to 611: -373 px/s against +354 predicted); BENCHMARKS.md "The
-    feet the LiDAR sees a frame later; optical flow gated". inf: every flow is used."""
+    track is born beside it. On the paper-table logs 1 of 76 flows by day and 4 of 66 at night
+    lie past it (d2 up to 611: -373 px/s against +354 predicted); BENCHMARKS.md "Tracker rules
+    as they came in": "The feet the LiDAR sees a frame later; optical flow gated". inf: every
+    flow is used."""
     centre_walk_h: float = 1.0
     """Process noise of the centre: std of the velocity change over 1 s, in heights per second
     (sqrt of the white-acceleration spectral density over h). A pedestrian starts, stops or
