@@ -51,7 +51,8 @@ class FusionConfig:
 
     `fusion`: rgb (camera boxes only, no LiDAR needed), naive (RGB and depth boxes united,
     overlaps above `naive_iou` suppressed, no filter) or kalman (both sets go to the tracker,
-    whose filters fuse them with optical flow; the detections channel holds both sets).
+    whose filters fuse them with optical flow; the detections channel holds what naive
+    fusion gives: one box per pedestrian both sensors saw, not two).
     `stack`: vertical or batch (see the module docstring). `depth_detector`: guided (LiDAR
     clusters judged by a camera box or by their shape, `mcaptools.detect.guided`), image
     (the detector sees x_s), geometric (LiDAR clusters), or auto (`resolved_depth_detector`:
@@ -316,11 +317,11 @@ def with_ranges(boxes: Boxes, x_s: Float32Array | None) -> Boxes:
 
 
 def fuse(rgb: Boxes, depth_boxes: Boxes, config: FusionConfig) -> Boxes:
-    """The frame's detections as the chosen fusion gives them."""
+    """The frame's detections channel: the camera's boxes alone (rgb), else both sensors'
+    united by naive fusion, kalman too (its tracker takes the two sets apart: a pair written
+    as two boxes was one pedestrian counted twice, one of them false)."""
     if config.fusion == "rgb":
         return rgb
-    if config.fusion == "kalman":  # every detection of both sensors: the tracker fuses them
-        return Boxes.concat([rgb, depth_boxes])
     return naive_fusion(rgb, depth_boxes, config.naive_iou)
 
 
@@ -328,14 +329,16 @@ def guided_detections(
     judgement: Judgement, x_s: Float32Array | None, config: FusionConfig
 ) -> FrameDetections:
     """The frame's detections from guided detection: the tracker gets a confirmed proposal's
-    camera box and depth box (and fuses them); naive fusion gives each pair as one FUSED box
-    with both scores combined (`mcaptools.detect.guided.fused_boxes`)."""
+    camera box and depth box (and fuses them); the detections channel, for naive and kalman
+    fusion alike, each pair as one FUSED box with both scores combined
+    (`mcaptools.detect.guided.fused_boxes`). On nuScenes scene-0523 (bundled, IoU 0.3)
+    writing a pair's two boxes gave 22 true / 130 false detections, LAMR 84.7%; one FUSED box,
+    22 / 115, 76.1% (the tracks the same)."""
     rgb, depth_boxes = with_ranges(judgement.rgb, x_s), with_ranges(judgement.depth, x_s)
+    written = fused_boxes(Judgement(rgb, depth_boxes, judgement.pairs))
     if config.fusion == "naive":
-        judged = Judgement(rgb, depth_boxes, judgement.pairs)
-        return FrameDetections(rgb, depth_boxes, fused_boxes(judged))
-    weak = with_ranges(judgement.weak_depth, x_s)
-    return FrameDetections(rgb, depth_boxes, fuse(rgb, depth_boxes, config), weak)
+        return FrameDetections(rgb, depth_boxes, written)
+    return FrameDetections(rgb, depth_boxes, written, with_ranges(judgement.weak_depth, x_s))
 
 
 def frame_detections(

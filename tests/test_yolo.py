@@ -737,8 +737,8 @@ def test_the_real_yolo_on_the_day_sample_log(fall_detection: Path, tmp_path: Pat
     """`ped-annotate --detector the.onnx --person-class 0` on the committed day sample log:
     its camera (RGB) detections, and its tracks, matched one to one with the truth channel
     (IoU 0.5; truth boxes outside the reasonable subset ignored, as `mcaptools eval` does).
-    The detections channel also lists the LiDAR's boxes (guided: a pair's depth box beside
-    its camera box), which are not the detector's."""
+    The detections channel also lists the LiDAR's own boxes (DEPTH), which are not the
+    detector's; a camera box the LiDAR confirmed is written as one FUSED box."""
     from typer.testing import CliRunner
 
     from mcaptools.cli import annotate_app
@@ -760,7 +760,8 @@ def test_the_real_yolo_on_the_day_sample_log(fall_detection: Path, tmp_path: Pat
         found = boxes.channels[suffix][DAY_CAMERA]
         assert len(truth) == SAMPLE_FRAMES and sorted(found) == sorted(truth), "every frame"
         if suffix.endswith("detections"):
-            found = {t: b.take(np.flatnonzero(b.source == BoxSource.RGB)) for t, b in found.items()}
+            camera = (BoxSource.RGB, BoxSource.FUSED)
+            found = {t: b.take(np.flatnonzero(np.isin(b.source, camera))) for t, b in found.items()}
         matches = [match_frame(found[t], truth[t], ignore=ignored(truth[t])) for t in sorted(truth)]
         c = count(matches)
         recall, precision = c.tp / (c.tp + c.fn), c.tp / (c.tp + c.fp)
