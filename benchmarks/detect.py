@@ -30,6 +30,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 from machine import machine_line
+from realdata import DATA
 
 from mcaptools.detect import DetectorConfig
 from mcaptools.detect.loader import load_detector
@@ -40,7 +41,6 @@ from mcaptools.fuse import FusionConfig
 from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.types import Boxes
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 MOT_EVALUATED_CLASS = 1
 TILINGS = {"none": TileConfig(tile_px=None), "auto": TileConfig(tile_px=0)} | {
     str(px): TileConfig(tile_px=px) for px in (300, 450, 600, 750)

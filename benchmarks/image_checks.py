@@ -47,6 +47,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from realdata import DATA  # noqa: E402
+
 from mcaptools.errors import DecodeError  # noqa: E402
 from mcaptools.io import ros2msg  # noqa: E402
 from mcaptools.io.decode import decoder_for  # noqa: E402
@@ -59,7 +61,6 @@ from mcaptools.io.encode import ros2 as encode_ros2  # noqa: E402
 from tests.support import images  # noqa: E402
 from tests.test_image_checks import REPRODUCER  # noqa: E402
 
-DATA = REPO.parent / "shared" / "data"
 OPENCV_BGR = cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION
 KITTI_FRAME = DATA / "kitti-raw-2011_09_26" / "image_02" / "data" / "0000000000.png"
 NUSCENES_GLOB = "*CAM_FRONT__*.jpg"

@@ -51,6 +51,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+from realdata import DATA
 
 from mcaptools.detect import Detector, DetectorConfig
 from mcaptools.detect.guided import GuidedConfig
@@ -68,7 +69,6 @@ from mcaptools.eval.truth import IGNORE_SUFFIX, TRUTH_SUFFIX, ByStamp, read_boxe
 from mcaptools.fuse import DepthDetector, FusionConfig
 from mcaptools.pipeline import PipelineConfig, annotate_log
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 LIGHTINGS = ("day", "night")
 FIRST_SEED = 100
 

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from realdata import DATA
 
 from mcaptools.detect import DetectorConfig
 from mcaptools.detect.loader import load_detector
@@ -39,7 +40,6 @@ from mcaptools.fuse import FusionConfig
 from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.types import Boxes
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 DETECTIONS = "/pedestrians/detections"
 BINS_PX = (25.0, 50.0, 100.0, 200.0, float("inf"))
 """Edges of the truth-height bins: 25-50, 50-100, 100-200, 200+ px."""

@@ -12,8 +12,9 @@ on them). Every run is `ped-annotate` in a fresh process; speed is images a seco
 start-up excluded (the run less a run on a cut of the log's first 2 scans). Scored with
 `mcaptools eval` (IoU 0.3 on nuScenes, whose truth is projected 3D boxes, 0.5 elsewhere; the
 camera alone on its detections channel, the default on its tracks). Real data is read from
-../shared/data (its README says where to get it); a set that is absent is skipped with a
-line. Prints Markdown: the machine line, then each table.
+../shared/data, or the folder MCAPTOOLS_DATA names (BENCHMARKS.md, "Data", says where each
+set comes from); a set that is absent is skipped with a line. Prints Markdown: the machine
+line, then each table.
 """
 
 from __future__ import annotations
@@ -33,10 +34,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from cameras import CUT_KEYFRAMES, annotate, cut_log, images
 from machine import machine_line
 from paper_table import fetch_yolo_fall, simulated_logs
+from realdata import DATA
 from throughput import KITTI_RAW, repeat_log
 
 REPO = Path(__file__).resolve().parents[1]
-DATA = REPO.parent / "shared" / "data"
 SCENE = DATA / "nuscenes-scene-0523"
 SAMPLE = REPO / "sample_logs" / "day_foxglove.mcap"
 YOLO_CALIBRATION = REPO / "tests" / "data" / "fall_detection.calibration.json"

@@ -30,8 +30,10 @@ import time
 from pathlib import Path
 from statistics import median
 
+from realdata import DATA
+
 REPO = Path(__file__).resolve().parents[1]
-KITTI_RAW = REPO.parent / "shared" / "data" / "kitti-raw-2011_09_26"
+KITTI_RAW = DATA / "kitti-raw-2011_09_26"
 
 COPY_LOOP = r"""
 import json, sys, time

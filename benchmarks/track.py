@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from realdata import DATA
 
 from mcaptools.convert.mot import CAMERA_TOPIC, convert_mot, read_detections
 from mcaptools.eval.mot import MotMetrics, TrackFrame, combine, evaluate, pair_by_stamp
@@ -38,7 +39,6 @@ from mcaptools.eval.truth import read_boxes
 from mcaptools.track.tracker import Tracker, TrackerConfig
 from mcaptools.types import Boxes, BoxSource
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 MOT_SEQUENCES = ("MOT17-02-FRCNN", "MOT17-04-FRCNN", "MOT17-05-FRCNN", "MOT17-10-FRCNN",
                  "MOT17-11-FRCNN")  # fmt: skip
 BYTETRACK_BUFFER_FRAMES = 30  # supervision's default lost_track_buffer
