@@ -189,7 +189,13 @@ def evaluate_log(path: Path, config: EvalConfig | None = None) -> EvalReport:
     """The figures of `path` (see the module docstring); InputError when it has no truth."""
     config = config or EvalConfig()
     channel_suffix = f"/pedestrians/{config.channel}"
-    suffixes = (config.truth_suffix, IGNORE_SUFFIX, channel_suffix, DETECTIONS)
+    tracks = config.channel == "tracks"  # the detections too: which of its misses they found
+    suffixes = (
+        config.truth_suffix,
+        IGNORE_SUFFIX,
+        channel_suffix,
+        *((DETECTIONS,) if tracks else ()),
+    )
     boxes = read_boxes(path, suffixes)
     truth = boxes.channels[config.truth_suffix]
     if not truth:
@@ -205,7 +211,7 @@ def evaluate_log(path: Path, config: EvalConfig | None = None) -> EvalReport:
             "first and evaluate its output"
         )
     distractors = boxes.channels[IGNORE_SUFFIX]
-    detected = boxes.channels[DETECTIONS] if config.channel == "tracks" else {}
+    detected = boxes.channels[DETECTIONS] if tracks else {}
     cameras = {}
     for camera, t in sorted(truth.items()):
         frames = _frames(t, found.get(camera, {}), distractors.get(camera, {}))
