@@ -18,9 +18,8 @@ too) and, for tracking only, the MOT17-mini sequences (camera only). Each log go
 
 * RGB only (`--fusion rgb`) and naive fusion (`--fusion naive`): their detections channel;
 * Kalman fusion (`--fusion kalman`, the default): its tracks channel, each track box scored as
-  a detection (what the paper's Fused-YOLO row counts), and on MOT17-mini MOTA/IDF1/HOTA; and
-  the same run's detections channel (RGB and depth boxes, before the tracker), to show what
-  the tracker keeps of what the detector found.
+  a detection (what the paper's Fused-YOLO row counts), and on MOT17-mini MOTA/IDF1/HOTA (its
+  detections channel is naive fusion's: `mcaptools.fuse.guided_detections`).
 
 Matching, counts and LAMR are `mcaptools.eval` (IoU 0.5 of the boxes at Caltech's aspect
 ratio 0.41, the reasonable subset, Caltech LAMR over nine FPPI points in [1e-2, 1e0]). FPS =
@@ -82,7 +81,6 @@ class Variant:
 
 
 DETECTIONS, TRACKS = "/pedestrians/detections", "/pedestrians/tracks"
-KALMAN_DETECTIONS = "Kalman fusion: its detections channel"
 REAL = "real (KITTI object + nuScenes)"
 REAL_SEEN = "real, where the LiDAR sees them"
 REAL_NEAR = "real, LiDAR returns near their range"
@@ -330,25 +328,24 @@ def run_variant(
     base: PipelineConfig,
     labelled: Labelled | None = None,
     iou: float = IOU_THRESHOLD,
-) -> tuple[Cell, Cell, Cell, Cell]:
-    """The variant's cell (its channel), the same runs' detections channel and (with
-    `labelled`, else empty) its channel where the LiDAR sees the pedestrians, by the labels'
-    counts where they have them and by the returns near their range."""
-    cell, detections, seen, near = Cell([]), Cell([]), Cell([]), Cell([])
+) -> tuple[Cell, Cell, Cell]:
+    """The variant's cell (its channel) and (with `labelled`, else empty) its channel where
+    the LiDAR sees the pedestrians, by the labels' counts where they have them and by the
+    returns near their range."""
+    cell, seen, near = Cell([]), Cell([]), Cell([])
     for path in logs:
         out = work / f"{path.stem}.annotated.mcap"
         report = annotate_log(path, out, replace(base, fusion=variant.fusion), detector=detector)
-        for c in (cell, detections, seen, near):
+        for c in (cell, seen, near):
             c.frames += report.frames
             c.seconds += report.wall_s
         cell.results.append(score_channel(out, variant.channel, iou=iou))
-        detections.results.append(score_channel(out, DETECTIONS, iou=iou))
         if labelled is not None:
             seen.results.append(score_channel(out, variant.channel, True, labelled, iou))
             near.results.append(score_channel(out, variant.channel, True, iou=iou))
         out.unlink()
     log(f"{variant.name}: {len(logs)} logs, {cell.frames} frames, {cell.seconds:.1f} s")
-    return cell, detections, seen, near
+    return cell, seen, near
 
 
 def tracking_rows(
@@ -457,15 +454,13 @@ def main() -> None:
         for data, logs in datasets.items():
             for v in chosen:
                 real = labelled if data == REAL else None
-                cell, found, seen, near = run_variant(logs, v, detector, work, base, real, args.iou)
+                cell, seen, near = run_variant(logs, v, detector, work, base, real, args.iou)
                 cells[(data, v.name)] = cell
-                if v.channel == TRACKS:
-                    cells[(data, KALMAN_DETECTIONS)] = found
                 if data == REAL:
                     seen_cells[v.name] = (seen, near)
         track = [] if args.skip_mot else tracking_rows(mot_logs(work), detector, work, base)
         real_track = tracking_rows(sequences, detector, work, base, args.iou) if sequences else []
-    names = [v.name for v in chosen] + [KALMAN_DETECTIONS]
+    names = [v.name for v in chosen]
     print(
         f"Machine: {platform.machine()}, {platform.processor() or 'CPU'}, Python "
         f"{platform.python_version()}, {time.strftime('%Y-%m-%d')}, detector {args.detector} "
