@@ -16,18 +16,36 @@ FRAME_NS = 100_000_000  # 10 Hz
 
 
 def feed(
-    heights: list[float], speed_mps: float, config: LidarOnlyConfig | None = None
+    heights: list[float],
+    speed_mps: float,
+    config: LidarOnlyConfig | None = None,
+    frame_ns: int = FRAME_NS,
 ) -> list[bool]:
     """A thing moving along x at `speed_mps` (over the ground), one height per frame."""
     evidence = LidarEvidence(config or LidarOnlyConfig(), VelocityConfig())
+    seconds = frame_ns / 1e9
     return [
-        evidence.add(k * FRAME_NS, np.array([10.0 + speed_mps * k / 10, 2.0, 0.9]), h)
+        evidence.add(k * frame_ns, np.array([10.0 + speed_mps * k * seconds, 2.0, 0.9]), h)
         for k, h in enumerate(heights)
     ]
 
 
 def test_a_walking_person_passes_after_min_frames() -> None:
     assert feed([1.70, 1.74, 1.68, 1.71, 1.72], 1.4) == [False, False, True, True, True]
+
+
+def test_the_checks_span_a_time_not_a_count_of_frames() -> None:
+    """At 2 Hz (nuScenes keyframes) two frames span half a second: a walking person passes
+    at the second, where at 10 Hz he needs the third (the same 0.15 s or more)."""
+    assert feed([1.70, 1.74, 1.68], 1.4, frame_ns=FRAME_NS * 5) == [False, True, True]
+    assert feed([1.70, 1.74, 1.68], 1.4, frame_ns=FRAME_NS // 2) == [False, False, False]
+    assert feed([1.70, 1.74, 1.68, 1.71], 1.4, frame_ns=FRAME_NS // 2)[-1]  # 20 Hz: 0.15 s
+
+
+def test_at_2_hz_a_car_or_a_growing_fragment_still_fails() -> None:
+    slow = FRAME_NS * 5
+    assert not any(feed([1.7] * 4, 8.0, frame_ns=slow))
+    assert not any(feed([1.2, 1.9, 1.3, 2.0], 1.0, frame_ns=slow))
 
 
 def test_a_standing_person_passes_too() -> None:
@@ -78,6 +96,8 @@ def test_a_box_is_as_tall_as_its_rows_times_its_range_over_fy(
 def test_config_is_checked() -> None:
     with pytest.raises(UsageError, match="min_frames must be >= 1"):
         LidarOnlyConfig(min_frames=0)
+    with pytest.raises(UsageError, match="min_span_s must be >= 0"):
+        LidarOnlyConfig(min_span_s=-0.1)
 
 
 def test_on_the_night_sample_the_lidar_reports_pedestrians_the_camera_cannot_see(

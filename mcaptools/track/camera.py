@@ -3,14 +3,15 @@ in 3D (range, position and speed from the LiDAR points in their boxes).
 
 Where the camera is blind (night, far), a track only depth boxes have updated is reported
 (source DEPTH) on the LiDAR's word alone once it has kept a person's 3D shape over several
-frames: located in each of `LidarOnlyConfig.min_frames` frames, its height (the box's
-height at its range) within a person's and steady, and its speed over the ground (in the
-world-fixed frame of the log's odometry, `Rig.world_from`) a walking one. Temporal and 3D
+frames: located in frames in a row that span `LidarOnlyConfig.min_span_s` (3 at 10 Hz, 2 at
+2 Hz), its height (the box's height at its range) within a person's and steady, and its
+speed over the ground (in the world-fixed frame of the log's odometry, `Rig.world_from`) a
+walking one. Temporal and 3D
 consistency stand in for the camera's confirmation."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -46,9 +47,18 @@ class LidarOnlyConfig:
     """When a track no camera box has updated is reported on its LiDAR evidence alone."""
 
     enabled: bool = True
-    min_frames: int = 3
-    """Frames in a row the track must be located in (its box holding a LiDAR cluster); its
-    speed needs `VelocityConfig.min_samples` (3) of them too."""
+    min_frames: int = 2
+    """Fewest frames in a row the track must be located in (its box holding a LiDAR
+    cluster)..."""
+    min_span_s: float = 0.15
+    """...and the time they must span (s), the speed over the ground read from the same
+    frames (`VelocityConfig` with these two in place of its own): 3 frames at 10 Hz, as 3
+    frames were counted before, 2 at 2 Hz (nuScenes keyframes), where 3 frames were a
+    second, longer than the LiDAR sees many a pedestrian. The checks are made on the fewest
+    newest frames that meet both. Measured (BENCHMARKS.md "Tracker rules as they came in":
+    "LiDAR-only checks over a time"; simulated seeds 100-102 at 2 Hz, 30 frames, day and
+    night, IoU 0.5): the bundled SSDLite's tracks 59 TP / 6 FP -> 63 / 6; the tests' YOLOv8,
+    10 Hz (seeds 900, the samples) and nuScenes scene-0523 unchanged."""
     height_m: tuple[float, float] = (1.0, 2.1)
     """Least and most height (m) of a person: the box's height in pixels times its range
     over the focal length, every frame."""
@@ -73,6 +83,12 @@ class LidarOnlyConfig:
     def __post_init__(self) -> None:
         if self.min_frames < 1:
             raise UsageError(f"LidarOnlyConfig.min_frames must be >= 1, got {self.min_frames}")
+        if not self.min_span_s >= 0:
+            raise UsageError(f"LidarOnlyConfig.min_span_s must be >= 0, got {self.min_span_s}")
+
+    @property
+    def min_span_ns(self) -> int:
+        return round(self.min_span_s * NS_PER_S)
 
 
 def box_height_m(box: FloatArray, range_m: float, calib: CameraCalibration) -> float:
@@ -87,15 +103,25 @@ class LidarEvidence:
 
     def __init__(self, config: LidarOnlyConfig, velocity: VelocityConfig) -> None:
         self.config = config
-        self.heights: list[float] = []
-        self.velocity = VelocityEstimator(velocity)
+        self.frames: list[tuple[int, float]] = []
+        """(stamp, height) of the frames the checks are made on."""
+        self.velocity = VelocityEstimator(
+            replace(velocity, min_samples=config.min_frames, min_span_s=config.min_span_s)
+        )
+
+    @property
+    def heights(self) -> list[float]:
+        return [h for _, h in self.frames]
 
     def add(self, stamp_ns: int, world_position: FloatArray, height_m: float) -> bool:
         """One located frame; whether the track now passes every check."""
         cfg = self.config
-        self.heights = [*self.heights, height_m][-cfg.min_frames :]
+        span_ns = cfg.min_span_ns
+        self.frames.append((stamp_ns, height_m))
+        while len(self.frames) > cfg.min_frames and stamp_ns - self.frames[1][0] >= span_ns:
+            self.frames.pop(0)  # the newer frames meet both on their own
         speed = self.velocity.update(world_position, stamp_ns)
-        if len(self.heights) < cfg.min_frames:
+        if len(self.frames) < cfg.min_frames or stamp_ns - self.frames[0][0] < span_ns:
             return False
         low, high = cfg.height_m
         if not all(low <= h <= high for h in self.heights):
