@@ -46,20 +46,14 @@ import argparse
 import json
 import re
 import sys
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import onnx
-from onnxruntime.quantization import (
-    CalibrationDataReader,
-    CalibrationMethod,
-    QuantFormat,
-    QuantType,
-    quantize_static,
-)
 
 from mcaptools.detect import DetectorConfig
+from mcaptools.detect.quantize import METADATA_KEY, quantize_graph
+from mcaptools.detect.quantize import Settings as QuantizeSettings
 from mcaptools.detect.ssdlite import INT8_ONNX_PATH, ONNX_PATH, SSDLiteDetector
 from mcaptools.detect.tiling import TileConfig, with_tiles
 from mcaptools.io.read import decoded
@@ -68,8 +62,6 @@ from mcaptools.types import CameraFrame, Float32Array
 REPO = Path(__file__).resolve().parents[1]
 CALIBRATION_LOGS = ("sample_logs/day_foxglove.mcap", "sample_logs/night_ros2.mcap")
 """Relative to the repository: the logs whose camera frames calibrate the activations."""
-METADATA_KEY = "mcaptools.quantization"
-"""The graph's metadata entry that records the settings and the calibration (JSON)."""
 
 
 @dataclass(frozen=True)
@@ -119,40 +111,18 @@ def calibration_views(logs: list[Path]) -> list[Float32Array]:
     return views
 
 
-class Views(CalibrationDataReader):  # type: ignore[misc]
-    """The calibration views, one a batch, as onnxruntime's calibrator reads them."""
-
-    def __init__(self, views: list[Float32Array], input_name: str) -> None:
-        self.views = iter(views)
-        self.input_name = input_name
-
-    def get_next(self) -> dict[str, Float32Array] | None:
-        view = next(self.views, None)
-        return None if view is None else {self.input_name: view}
-
-
 def quantize(
     source: Path, out: Path, views: list[Float32Array], settings: Settings = SETTINGS
 ) -> None:
     """Writes the int8 graph of `source`, calibrated on `views`, to `out`."""
     graph = onnx.load(str(source), load_external_data=False)
     excluded = predictor_nodes(graph) if settings.float_predictors else []
-    with tempfile.TemporaryDirectory() as tmp:
-        quantized = Path(tmp) / "int8.onnx"
-        quantize_static(
-            str(source),
-            str(quantized),
-            Views(views, graph.graph.input[0].name),
-            quant_format=QuantFormat.QDQ,
-            activation_type=QuantType.QUInt8,
-            weight_type=QuantType.QInt8,
-            per_channel=settings.per_channel,
-            reduce_range=settings.reduce_range,
-            calibrate_method=CalibrationMethod.MinMax,
-            nodes_to_exclude=excluded,
-            extra_options={"CalibMovingAverage": settings.mean_range},
-        )
-        model = onnx.load(str(quantized))
+    quantization = QuantizeSettings(
+        per_channel=settings.per_channel,
+        reduce_range=settings.reduce_range,
+        mean_range=settings.mean_range,
+    )
+    model = quantize_graph(source, views, quantization, excluded)
     del model.metadata_props[:]
     entry = model.metadata_props.add()
     entry.key, entry.value = METADATA_KEY, json.dumps(record(settings, len(views)), sort_keys=True)

@@ -305,6 +305,46 @@ def calibrate(
     guarded(fit)
 
 
+@app.command(
+    help="Quantize a YOLO-family ONNX model of your own to int8 for a CPU (about twice as "
+    "fast where the CPU has int8 instructions), calibrated on camera images of your logs. "
+    "Run OUT with --detector OUT; fit its score calibration with mcaptools calibrate "
+    "(its scores are not the FP32 model's). Needs pip install 'mcaptools[quantize]'."
+)
+def quantize(
+    model: Annotated[Path, typer.Argument(metavar="MODEL", help="YOLO ONNX export (FP32).")],
+    output_path: Annotated[Path, typer.Argument(metavar="OUT", help="The int8 ONNX to write.")],
+    logs: Annotated[
+        list[Path],
+        typer.Option(
+            "--log", metavar="LOG", help="Log whose camera images calibrate it (repeatable)."
+        ),
+    ],
+    frames: Annotated[
+        int,
+        typer.Option(
+            metavar="N", min=1, help="Camera images, spread over the logs, each whole and in tiles."
+        ),
+    ] = 16,
+    person_class: PersonClassOpt = None,
+) -> None:
+    from mcaptools.detect.quantize import quantize_model
+    from mcaptools.io.atomic import atomic_path
+
+    def write() -> int:
+        with atomic_path(output_path, (model, *logs)) as tmp:  # refuses OUT = MODEL or a log
+            return quantize_model(model, tmp, logs, frames, person_class)
+
+    views = guarded(write)
+    out().print(
+        f"wrote {output_path}: int8, calibrated on {views} views of {len(logs)} log(s); "
+        f"next: mcaptools calibrate --detector {output_path} LOGS... --out "
+        f"{output_path.with_suffix('.calibration.json')}",
+        markup=False,
+        soft_wrap=True,
+    )
+
+
 @app.command(help="Topics, counts, the sensors and calibrations found, and sync statistics.")
 def info(
     input_path: Annotated[Path, typer.Argument(metavar="IN", help="MCAP drive log.")],

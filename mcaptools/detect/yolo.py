@@ -596,6 +596,13 @@ class YoloDetector:
             for rows, (_, geometry) in zip(output, fitted, strict=True)
         ]
 
+    def inputs(self, images: Sequence[UInt8Array]) -> Float32Array:
+        """(B, 3, H, W) float32: the images as the model takes them, letterboxed (as `detect`
+        fits them) and fed as its family takes pixels (what `mcaptools quantize` calibrates
+        on)."""
+        fitted = [letterbox(image, self.input_size, self.layout.centred)[0] for image in images]
+        return self.pixels.apply(np.stack(fitted))
+
     def _image_boxes(self, rows: Float32Array, geometry: Letterbox) -> Boxes:
         """(N, F) boxes of one image, in V5 feature order -> its person boxes after NMS."""
         xyxy, score = person_candidates(
