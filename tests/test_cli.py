@@ -181,6 +181,7 @@ COMMANDS = [
     ["simulate"],
     ["detect"],
     ["calibrate"],
+    ["quantize"],
     ["info"],
     ["eval"],
     ["export"],

@@ -6,8 +6,10 @@ point, int8 weights with one scale per output channel, each activation's range t
 the calibration views of their minimum and maximum. Only the convolutions are quantized: a
 YOLOv8 head concatenates box coordinates (0..640) and class scores (0..1) into one tensor,
 and one 8-bit scale for both left no score above the detection threshold (the tests' YOLOv8:
-recall 0 on nuScenes scene-0523 with every op quantized; with the convolutions only, 51 of
-the 52 true boxes of the FP32 model: BENCHMARKS.md "Int8 for a model of your own").
+recall 0 on nuScenes scene-0523 with every op quantized; every op but those after the last
+convolution, its best score on the day sample's views 0.27 where FP32's is 0.67; with the
+convolutions only, its camera boxes 51 true / 43 false against FP32's 52 / 42: BENCHMARKS.md
+"Int8 for a model of your own").
 
 The calibration views are what the detector is shown: `frames` camera images spread evenly
 over the logs, each whole and in its auto tiles, letterboxed to the model's input and fed as
