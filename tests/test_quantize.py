@@ -88,7 +88,7 @@ def test_the_int8_graph_is_the_convolutions_quantized_and_keeps_the_metadata(
     meta = {p.key: p.value for p in model.metadata_props}
     assert meta["names"] == onnx_metadata()["names"]  # the class names come along
     record = json.loads(meta[METADATA_KEY])
-    assert record["ops"] == ["Conv"] and record["per_channel"] and record["source"] == "m.onnx"
+    assert record["float_tail"] and not record["mean_range"] and record["source"] == "m.onnx"
     assert "day_foxglove.mcap" in record["calibrated_on"]
 
 

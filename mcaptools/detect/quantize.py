@@ -2,14 +2,15 @@
 images of your logs, for a CPU with int8 instructions (AVX-512 VNNI, AVX2).
 
 onnxruntime's static quantization (`quantize_static`, QDQ): uint8 activations with a zero
-point, int8 weights with one scale per output channel, each activation's range the mean over
-the calibration views of their minimum and maximum. Only the convolutions are quantized: a
-YOLOv8 head concatenates box coordinates (0..640) and class scores (0..1) into one tensor,
-and one 8-bit scale for both left no score above the detection threshold (the tests' YOLOv8:
-recall 0 on nuScenes scene-0523 with every op quantized; every op but those after the last
-convolution, its best score on the day sample's views 0.27 where FP32's is 0.67; with the
-convolutions only, its camera boxes 51 true / 43 false against FP32's 52 / 42: BENCHMARKS.md
-"Int8 for a model of your own").
+point, int8 weights with one scale per output channel, each activation's range its extremes
+over the calibration views. What comes after the graph's last convolution stays float32
+(`float_tail`): a YOLOv8 head concatenates box coordinates (0..640) and class scores (0..1)
+into one tensor, and one 8-bit scale for both left no score above the detection threshold
+(the tests' YOLOv8: recall 0 on nuScenes scene-0523 with every op quantized). The extremes,
+not the mean of each view's (as the bundled detector's graph is made): a person's class
+logits are high in few views, and their mean range cut the best score on the day sample's
+views to 0.27 where FP32 gives 0.67 (0.65 with the extremes; BENCHMARKS.md "Int8 for a model
+of your own").
 
 The calibration views are what the detector is shown: `frames` camera images spread evenly
 over the logs, each whole and in its auto tiles, letterboxed to the model's input and fed as
@@ -48,16 +49,26 @@ class Settings:
     a weight scale per output channel, else per tensor. `reduce_range`: 7-bit weights (for
     CPUs without VNNI, where uint8 x int8 kernels may saturate). `mean_range`: an
     activation's range is the mean of the views' minima and maxima, else their extremes.
-    `ops`: the op types quantized (empty: every one onnxruntime can)."""
+    `ops`: the op types quantized (empty: every one onnxruntime can). `float_tail`: the
+    nodes after the last convolution (`tail_nodes`) stay float32."""
 
     per_channel: bool = True
     reduce_range: bool = False
     mean_range: bool = True
     ops: tuple[str, ...] = ()
+    float_tail: bool = False
 
 
-MODEL_SETTINGS = Settings(ops=("Conv",))
+MODEL_SETTINGS = Settings(mean_range=False, float_tail=True)
 """For a model of your own (the module docstring)."""
+
+
+def tail_nodes(model: Any) -> list[str]:
+    """The names of the nodes of an `onnx.ModelProto` after its last convolution, in the
+    graph's order (topological, as ONNX keeps it)."""
+    nodes = list(model.graph.node)
+    last = max((i for i, n in enumerate(nodes) if n.op_type == "Conv"), default=len(nodes) - 1)
+    return [n.name for n in nodes[last + 1 :]]
 
 
 class Views:
@@ -88,6 +99,8 @@ def quantize_graph(
     )
 
     graph = onnx.load(str(source), load_external_data=False)
+    if settings.float_tail:
+        excluded = [*excluded, *tail_nodes(graph)]
     root = logging.getLogger()
     level = root.level
     root.setLevel(logging.ERROR)  # its advice to pre-process (shape inference) goes to root
