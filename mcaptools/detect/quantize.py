@@ -191,10 +191,10 @@ def quantize_model(
         raise UsageError(f"{model}: quantize takes an ONNX export (.onnx) of a model of your own")
     if frames < 1:
         raise UsageError(f"--frames must be >= 1, got {frames}")
-    require_onnx()
     detector = load_detector(
         str(model), DetectorConfig(device="cpu", calibration="none"), person_class
     )
+    require_onnx()
     if not isinstance(detector, YoloDetector):
         raise UsageError(
             f"{model}: quantize takes YOLOv5, YOLOv8 and YOLOX exports (a DETR-family model "
