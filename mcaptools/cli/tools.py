@@ -306,8 +306,8 @@ def calibrate(
 
 
 @app.command(
-    help="Quantize a YOLO-family ONNX model of your own to int8 for a CPU (about twice as "
-    "fast where the CPU has int8 instructions), calibrated on camera images of your logs. "
+    help="Quantize a YOLO-family ONNX model of your own to int8 for a CPU (1.9x as fast on "
+    "a 2-core AVX-512 VNNI CPU: BENCHMARKS.md), calibrated on camera images of your logs. "
     "Run OUT with --detector OUT; fit its score calibration with mcaptools calibrate "
     "(its scores are not the FP32 model's). Needs pip install 'mcaptools[quantize]'."
 )
