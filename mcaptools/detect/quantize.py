@@ -49,13 +49,12 @@ class Settings:
     a weight scale per output channel, else per tensor. `reduce_range`: 7-bit weights (for
     CPUs without VNNI, where uint8 x int8 kernels may saturate). `mean_range`: an
     activation's range is the mean of the views' minima and maxima, else their extremes.
-    `ops`: the op types quantized (empty: every one onnxruntime can). `float_tail`: the
-    nodes after the last convolution (`tail_nodes`) stay float32."""
+    `float_tail`: the nodes after the last convolution (`tail_nodes`) stay float32; every
+    other op onnxruntime can quantize is."""
 
     per_channel: bool = True
     reduce_range: bool = False
     mean_range: bool = True
-    ops: tuple[str, ...] = ()
     float_tail: bool = False
 
 
@@ -118,7 +117,6 @@ def quantize_graph(
                 reduce_range=settings.reduce_range,
                 calibrate_method=CalibrationMethod.MinMax,
                 nodes_to_exclude=list(excluded),
-                op_types_to_quantize=list(settings.ops) or None,
                 extra_options={"CalibMovingAverage": settings.mean_range},
             )
             return onnx.load(str(quantized))

@@ -6,8 +6,7 @@ Where the camera is blind (night, far), a track only depth boxes have updated is
 frames: located in frames in a row that span `LidarOnlyConfig.min_span_s` (3 at 10 Hz, 2 at
 2 Hz), its height (the box's height at its range) within a person's and steady, and its
 speed over the ground (in the world-fixed frame of the log's odometry, `Rig.world_from`) a
-walking one. Temporal and 3D
-consistency stand in for the camera's confirmation."""
+walking one. Temporal and 3D consistency stand in for the camera's confirmation."""
 
 from __future__ import annotations
 
