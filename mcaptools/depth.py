@@ -388,34 +388,36 @@ def depth_to_grey(depth: Float32Array, max_range_m: float, *, dilate_px: int = 0
     """(H, W) uint8: 0..255 over 0..max_range_m (rounded; beyond -> 255). Empty pixels
     (0 or NaN) are 0 and any point is at least 1, so a point very near the sensor stays
     visible. `dilate_px` > 0 thickens points for viewing (never for the data image)."""
-    if max_range_m <= 0:
-        raise ValueError(f"depth_to_grey needs max_range_m > 0, got {max_range_m}")
     d = dilate_nearest(np.asarray(depth, dtype=np.float32), dilate_px)
     grey = np.zeros(d.shape, dtype=np.uint8)
-    at = np.flatnonzero(d > 0)  # not 0 nor NaN
-    # float64, on the pixels with a point only (the module docstring says why)
-    clamped = np.minimum(d.ravel()[at].astype(np.float64), max_range_m)  # inf -> max range
-    grey.ravel()[at] = np.clip(np.rint(clamped * (255.0 / max_range_m)), 1, 255)
+    at, levels = _grey_levels(d, max_range_m)
+    grey.ravel()[at] = levels
     return grey
 
 
 def depth_to_jet(depth: Float32Array, max_range_m: float, *, dilate_px: int = 0) -> UInt8Array:
     """(H, W, 3) uint8 RGB, OpenCV's COLORMAP_JET with near = red and far = blue (as in the
-    KITTI visualisations); empty pixels black. `dilate_px` > 0 thickens points for viewing."""
-    grey = depth_to_grey(depth, max_range_m, dilate_px=dilate_px)
-    # a one-channel LUT per colour, merged: a third of the time of one 3-channel LUT
-    channels = [cv2.LUT(grey, colour) for colour in _jet_channels()]
-    return np.asarray(cv2.merge(channels), dtype=np.uint8)
+    KITTI visualisations); empty pixels black. `dilate_px` > 0 thickens points for viewing.
+
+    Only the pixels with a point are coloured (a scan fills a few percent of a camera
+    image): a 1600x900 image in ~0.1 ms instead of the ~2 ms of a look-up over every pixel."""
+    d = dilate_nearest(np.asarray(depth, dtype=np.float32), dilate_px)
+    jet = np.zeros((*d.shape, 3), dtype=np.uint8)
+    at, levels = _grey_levels(d, max_range_m)
+    jet.reshape(-1, 3)[at] = _jet_palette()[levels]
+    return jet
 
 
-@lru_cache(maxsize=1)
-def _jet_channels() -> tuple[UInt8Array, UInt8Array, UInt8Array]:
-    """The (256,) red, green and blue columns of `_jet_palette`, each contiguous."""
-    palette = _jet_palette()
-    r, g, b = (np.array(palette[:, i]) for i in range(3))
-    for channel in (r, g, b):
-        channel.setflags(write=False)
-    return r, g, b
+def _grey_levels(depth: Float32Array, max_range_m: float) -> tuple[IntArray, UInt8Array]:
+    """The flat indices of the pixels with a point (not 0 nor NaN) and their grey levels
+    1..255 (`depth_to_grey`)."""
+    if max_range_m <= 0:
+        raise ValueError(f"depth_to_grey needs max_range_m > 0, got {max_range_m}")
+    at = np.flatnonzero(depth > 0)
+    # float64, on the pixels with a point only (the module docstring says why)
+    clamped = np.minimum(depth.ravel()[at].astype(np.float64), max_range_m)  # inf -> max range
+    levels = np.clip(np.rint(clamped * (255.0 / max_range_m)), 1, 255).astype(np.uint8)
+    return at, levels
 
 
 @lru_cache(maxsize=1)

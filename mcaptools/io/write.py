@@ -38,9 +38,11 @@ from mcaptools.io.record import METADATA_NAME, RESULT_NAME, run_record
 
 CHUNK_SIZE = 1 << 20
 LIBRARY = f"mcaptools {__version__}"
-MAX_PENDING_BYTES = 4 * CHUNK_SIZE
+MAX_PENDING_BYTES = 64 * CHUNK_SIZE
 """Message bytes handed to the writer thread and not yet written, at most (then the caller
-waits): enough to keep it compressing while the pipeline works on the next frame."""
+waits): enough to keep it compressing while the pipeline works on the next frame, for six
+cameras of 1600x900 too (their depth and colour images are 60 MB a frame). At 4 MiB, under
+one such image, the pipeline waited for the writer at every image."""
 
 ZSTD_LEVEL = 1
 """The zstd level of every MCAP this package writes (mcap's Writer has no level of its own
