@@ -400,7 +400,8 @@ def depth_to_jet(depth: Float32Array, max_range_m: float, *, dilate_px: int = 0)
     KITTI visualisations); empty pixels black. `dilate_px` > 0 thickens points for viewing.
 
     Only the pixels with a point are coloured (a scan fills a few percent of a camera
-    image): a 1600x900 image in ~0.1 ms instead of the ~2 ms of a look-up over every pixel."""
+    image): a 1600x900 image with 6,000 points in 0.6 ms, against 6.5-7.2 ms for a look-up
+    over every pixel (1242x375 with 20,000: 0.9 ms either way)."""
     d = dilate_nearest(np.asarray(depth, dtype=np.float32), dilate_px)
     jet = np.zeros((*d.shape, 3), dtype=np.uint8)
     at, levels = _grey_levels(d, max_range_m)
