@@ -374,6 +374,23 @@ def test_jet_is_red_near_blue_far_and_black_where_empty() -> None:
     assert b[3] > 100 and r[3] == 0 and b[4] == b[3]  # far and beyond: blue
 
 
+def test_jet_is_opencvs_colour_map_of_the_grey_levels_at_every_pixel() -> None:
+    """The colour view is coloured at its points only: each pixel is COLORMAP_JET of its grey
+    level (near = 255 of the map), black where it has none, with and without dilation."""
+    rng = np.random.default_rng(3)
+    d = np.zeros((40, 60), np.float32)
+    at = rng.choice(d.size, 300, replace=False)
+    d.flat[at] = rng.uniform(0.2, 120.0, 300)
+    d.flat[at[:5]] = math.nan
+    for dilate_px in (0, 2):
+        grey = depth_to_grey(d, 80.0, dilate_px=dilate_px)
+        jet = depth_to_jet(d, 80.0, dilate_px=dilate_px)
+        near_high = np.clip(256 - grey.astype(np.int64), 0, 255).astype(np.uint8)
+        expected = cv2.applyColorMap(near_high, cv2.COLORMAP_JET)[..., ::-1].copy()
+        expected[grey == 0] = 0
+        np.testing.assert_array_equal(jet, expected)
+
+
 def test_dilation_spreads_points_nearest_first_and_only_within_the_radius() -> None:
     d = np.zeros((9, 9), np.float32)
     d[4, 4], d[4, 6] = 10.0, 5.0
