@@ -86,9 +86,9 @@ class Views:
 def quantize_graph(
     source: Path, views: Sequence[Float32Array], settings: Settings, excluded: Sequence[str] = ()
 ) -> Any:
-    """The int8 graph (an `onnx.ModelProto`, for the caller to give its metadata and save) of
-    the ONNX file `source`, calibrated on `views` ((1, 3, H, W) inputs). `excluded`: node
-    names left in float32."""
+    """The int8 graph (an `onnx.ModelProto`, for the caller to save) of the ONNX file
+    `source`, calibrated on `views` ((1, 3, H, W) inputs), with the source's metadata (but an
+    earlier quantization's `METADATA_KEY`). `excluded`: node names left in float32."""
     import onnx
     from onnxruntime.quantization import (
         CalibrationMethod,
@@ -119,9 +119,12 @@ def quantize_graph(
                 nodes_to_exclude=list(excluded),
                 extra_options={"CalibMovingAverage": settings.mean_range},
             )
-            return onnx.load(str(quantized))
+            model = onnx.load(str(quantized))
     finally:
         root.setLevel(level)
+    del model.metadata_props[:]
+    model.metadata_props.extend(p for p in graph.metadata_props if p.key != METADATA_KEY)
+    return model
 
 
 def require_onnx() -> None:
@@ -207,11 +210,6 @@ def quantize_model(
         for view in with_tiles(frame.rgb, tiles)
     ]
     quantized = quantize_graph(model, views, settings)
-    import onnx
-
-    source = onnx.load(str(model), load_external_data=False)
-    del quantized.metadata_props[:]
-    quantized.metadata_props.extend(p for p in source.metadata_props if p.key != METADATA_KEY)
     entry = quantized.metadata_props.add()
     entry.key = METADATA_KEY
     entry.value = json.dumps(
@@ -225,5 +223,7 @@ def quantize_model(
         sort_keys=True,
     )
     quantized.producer_name = "mcaptools quantize"
+    import onnx
+
     onnx.save(quantized, str(out))
     return len(views)
