@@ -34,7 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from machine import machine_line
 from memory import RUN
-from paper_table import fetch_yolo_fall
+from paper_table import fetch_yolo_fall, simulated_logs
 from realdata import DATA
 from throughput import repeat_log
 
@@ -73,14 +73,8 @@ def quantized(model: Path, work: Path) -> list[str]:
     logs = [str(REPO / "sample_logs" / name) for name in ("day_foxglove.mcap", "night_ros2.mcap")]
     quantize = ["mcaptools", "quantize", str(model), str(int8), "--person-class", "0"]
     subprocess.run([*quantize, *(a for log in logs for a in ("--log", log))], check=True)
-    cal_logs = []
-    for lighting in ("day", "night"):
-        for seed in (300, 301):
-            path = work / f"cal_{lighting}_{seed}.mcap"
-            simulate = ["mcaptools", "simulate", str(path), "--seed", str(seed)]
-            simulate += ["--lighting", lighting, "--frames", "40"]
-            subprocess.run(simulate, check=True, capture_output=True)
-            cal_logs.append(str(path))
+    simulated = simulated_logs(work, seeds=2, frames=40, first_seed=300)
+    cal_logs = [str(path) for paths in simulated.values() for path in paths]
     calibration = int8.with_suffix(".calibration.json")
     calibrate = ["mcaptools", "calibrate", "--detector", str(int8), "--person-class", "0"]
     subprocess.run([*calibrate, *cal_logs, "--out", str(calibration)], check=True)
