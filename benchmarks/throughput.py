@@ -5,8 +5,9 @@ against a bare MCAP copy loop.
 
 Pipeline (`--what pipeline`): the KITTI raw drive played 4 times (80 frames, 1242x375 PNG +
 HDL-64E) through the default pipeline (`--depth-detector auto` = guided, Kalman fusion) and
-camera-only (`--fusion rgb`), on each engine (torch, onnxruntime), each run in a fresh process,
-start-up excluded (imports, detector load and one warm-up call happen before the clock starts);
+camera-only (`--fusion rgb`), on each engine (torch, onnxruntime, onnxruntime-int8), each run
+in a fresh process, start-up excluded (imports, detector load and one warm-up call happen
+before the clock starts);
 then the default on onnxruntime again beside one busy CPU-bound process (a Python loop), as a
 laptop user running anything else has it. Runs alternate; figures are medians.
 
@@ -104,8 +105,10 @@ BUSY = "while True: pass"
 PIPELINE_RUNS = (
     ("default (guided, kalman)", "torch", "kalman", False),
     ("default (guided, kalman)", "onnxruntime", "kalman", False),
+    ("default (guided, kalman)", "onnxruntime-int8", "kalman", False),
     ("camera-only (--fusion rgb)", "torch", "rgb", False),
     ("camera-only (--fusion rgb)", "onnxruntime", "rgb", False),
+    ("camera-only (--fusion rgb)", "onnxruntime-int8", "rgb", False),
     ("default (guided, kalman)", "torch", "kalman", True),
     ("default (guided, kalman)", "onnxruntime", "kalman", True),
 )
