@@ -75,7 +75,14 @@ import numpy as np
 import numpy.typing as npt
 
 from mcaptools.errors import UsageError
-from mcaptools.types import CameraCalibration, Float32Array, FloatArray, IntArray, UInt8Array
+from mcaptools.types import (
+    BoolArray,
+    CameraCalibration,
+    Float32Array,
+    FloatArray,
+    IntArray,
+    UInt8Array,
+)
 
 DEFAULT_MAX_RANGE_M = 120.0
 """Rated range of the Velodyne HDL-64E/HDL-32E; beyond it returns are noise."""
@@ -327,6 +334,23 @@ def project_points(
         depth=w[inside].astype(np.float32),
         index=front[inside],
     )
+
+
+def near_view(
+    points: Float32Array,
+    lidar_to_camera: FloatArray,
+    calib: CameraCalibration,
+    margin_m: float,
+) -> BoolArray:
+    """(N,) which points lie in the camera's horizontal field of view widened by `margin_m`
+    metres on each side (and up to `margin_m` behind the camera), at any height: the left
+    and right sides of the view moved outwards by `margin_m` along the camera's x axis."""
+    M = projection_matrix(lidar_to_camera, calib)
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    u = p @ M[0, :3] + M[0, 3]  # column x depth
+    w = p @ M[2, :3] + M[2, 3]  # depth
+    pad = abs(focal_lengths(calib)[0]) * margin_m
+    return np.asarray((w > -margin_m) & (u >= -pad) & (u <= calib.width * w + pad), bool)
 
 
 def project_to_camera(

@@ -11,6 +11,7 @@ the run found.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -218,6 +219,17 @@ class _ScanMemo:
     key: tuple[str, int, int]
     clusters: tuple[list[Cluster], list[float]] | None = None
     ground: tuple[float | None] | None = None
+    views: list[CameraView] = field(default_factory=list)
+    """The views of the cameras paired with the scan so far: its clusters are of the points
+    near them (`GuidedConfig.view_margin_m`), made again when another camera joins."""
+
+    def see(self, views: list[CameraView]) -> None:
+        """The cameras of a group paired with the scan: clusters made before for other cameras
+        only are made again."""
+        new = [v for v in views if all(v is not w for w in self.views)]
+        if new:
+            self.views += new
+            self.clusters = None
 
 
 class _Run:
@@ -338,10 +350,12 @@ class _Run:
         write (each frame's tracks once `track_lag` newer frames could confirm more of them:
         `track.lag`)."""
         for group in scan_groups(pairs):
+            views = [self.view(pair) for pair in group]
+            if group[0].scan is not None:
+                self.scan_memo(group[0].scan).see([v for v in views if v is not None])
             detecting = []
-            for pair in group:
+            for pair, view in zip(group, views, strict=True):
                 frame, scan = pair.camera, pair.scan
-                view = self.view(pair)
                 x_s = self.depth_image(frame, scan, view) if view is not None else None
                 if self.detector is not None and isinstance(frame, CameraFrame):
                     detecting.append((frame, scan, view, self.detect(frame, x_s, scan, view)))
@@ -532,7 +546,14 @@ class _Run:
         memo = self.scan_memo(scan)
         if memo.clusters is None:
             geometric = self.config.geometric
-            clusters = geometric_clusters(scan.points, up, geometric)
+            within = None
+            if math.isfinite(self.guided.view_margin_m) and memo.views:
+                near = np.zeros(len(scan.points), bool)
+                for v in memo.views:
+                    margin = self.guided.view_margin_m
+                    near |= depth.near_view(scan.points, v.lidar_to_camera, v.calibration, margin)
+                within = np.flatnonzero(near)
+            clusters = geometric_clusters(scan.points, up, geometric, within)
             unit = np.asarray(up, np.float64) / np.linalg.norm(up)
             scores = [
                 shape_score(scan.points, c, unit, geometric, self.guided).score for c in clusters

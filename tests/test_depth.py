@@ -25,6 +25,7 @@ from mcaptools.depth import (
     dilate_nearest,
     focal_lengths,
     median_depth_in_box,
+    near_view,
     project_points,
     project_to_camera,
     range_image,
@@ -83,6 +84,35 @@ def lidar_point_for(
     x_rect = np.array([(u_px * w - cx * z - tx) / fx, (v_px * w - cy * z - ty) / fy, z])
     x_cam = calib.R.T @ x_rect
     return (np.linalg.inv(T) @ np.append(x_cam, 1.0))[:3]
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    calib=calibrations(),
+    T=rigid_transforms(),
+    w=st.floats(1.0, 80.0),
+    row=st.floats(-500.0, 2000.0),
+    margin=st.floats(0.0, 10.0),
+)
+def test_near_view_is_the_view_widened_by_its_margin_on_each_side(
+    calib: CameraCalibration, T: np.ndarray, w: float, row: float, margin: float
+) -> None:
+    fx = focal_lengths(calib)[0]
+    pad = min(fx * 0.25 / w, calib.width / 4)  # a quarter metre sideways at w, or less
+    edges = (0.5, calib.width / 2, calib.width - 0.5)
+    inside = [lidar_point_for(calib, T, u, row, w) for u in edges]
+    left = fx * margin / w
+    near = [lidar_point_for(calib, T, u, row, w) for u in (-left + pad, calib.width + left - pad)]
+    far = [lidar_point_for(calib, T, u, row, w) for u in (-left - pad, calib.width + left + pad)]
+    kept = near_view(np.array(inside + near + far), T, calib, margin)
+    assert kept.tolist() == [True] * 5 + [False] * 2  # at any height: row is not read
+
+
+def test_near_view_keeps_what_is_behind_the_camera_up_to_its_margin() -> None:
+    K = np.array([[500, 0, 320], [0, 500, 240], [0, 0, 1.0]])
+    calib = CameraCalibration("c", 640, 480, K, np.hstack([K, np.zeros((3, 1))]))
+    behind = np.array([[0.0, 0.0, -3.0], [0.0, 0.0, -5.0], [0.0, 0.0, 2.0]])
+    assert near_view(behind, np.eye(4), calib, 4.0).tolist() == [True, False, True]
 
 
 def w_of(calib: CameraCalibration, T: np.ndarray, lidar_points: np.ndarray) -> np.ndarray:

@@ -280,6 +280,21 @@ def test_the_cluster_holds_the_person_s_3d_facts() -> None:
     assert (np.hypot(on[:, 0] - 12.0, on[:, 1] + 2.0) < walker.radius + 0.05).all()
 
 
+def test_clusters_of_some_points_are_those_of_the_whole_scan_there() -> None:
+    # the pipeline clusters only the points near the cameras' views: a person there is the
+    # same cluster (its points indexed in the whole cloud), one elsewhere is left out
+    ahead, behind = person(12.0, -2.0), person(-10.0, 3.0)
+    points = scan(Ground(), ahead, behind)
+    whole = geometric_clusters(points, config=CONFIG)
+    assert len(whole) == 2
+    front = np.flatnonzero(points[:, 0] > 0)
+    (cluster,) = geometric_clusters(points, config=CONFIG, within=front)
+    (same,) = [c for c in whole if c.centroid[0] > 0]
+    assert cluster.index.tolist() == same.index.tolist()
+    assert cluster.score == same.score and cluster.support == same.support
+    assert np.all(points[cluster.index, 0] > 0)
+
+
 @pytest.mark.parametrize(
     ("gate", "more", "found"),
     [

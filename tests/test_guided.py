@@ -3,6 +3,7 @@ mode through the pipeline on real logs."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -36,8 +37,8 @@ from mcaptools.fuse import FusionConfig
 from mcaptools.pipeline import PipelineConfig, annotate_log
 from mcaptools.types import Boxes, BoxSource, CameraCalibration
 
-from .conftest import shared_data
-from .test_geometric import CONFIG, Block, Ground, Post, person, scan
+from .conftest import SAMPLE_LOGS, shared_data
+from .test_geometric import CALIB, CONFIG, Block, Ground, Post, person, scan
 
 UP = np.array([0.0, 0.0, 1.0])
 GUIDED = GuidedConfig()
@@ -272,6 +273,7 @@ def test_the_bundled_lidar_calibration_is_a_fit_of_guided_depth_boxes() -> None:
         {"vertical_ratio": (2.0, 1.0)},
         {"profile_ratio": (0.5, 1.0)},
         {"min_width_m": -0.1},
+        {"view_margin_m": -1.0},
     ],
 )
 def test_bad_config_values_are_refused(bad: dict[str, object]) -> None:
@@ -327,6 +329,48 @@ def test_on_kitti_raw_guided_adds_at_most_one_false_box_per_ten_frames(
     depth_only = sum(int(np.count_nonzero(b.source == BoxSource.DEPTH)) for b in found.values())
     assert depth_only <= report.frames // 10
     assert sum(len(b) for b in found.values()) <= camera_only + report.frames // 10
+
+
+def test_clustering_only_near_the_camera_s_view_changes_no_box(
+    ssdlite: Detector, tmp_path: Path
+) -> None:
+    # the day sample's camera sees about a quarter of the scan around it: its clusters made of
+    # the points near its view are the whole scan's there, so every box is the same
+    sample = SAMPLE_LOGS / "day_foxglove.mcap"
+    whole = replace(PipelineConfig(), guided=GuidedConfig(view_margin_m=math.inf))
+    outputs = []
+    for name, config in (("near", PipelineConfig()), ("whole", whole)):
+        out = tmp_path / f"{name}.mcap"
+        annotate_log(sample, out, config, detector=ssdlite)
+        boxes = read_boxes(out, ("/pedestrians/detections", "/pedestrians/tracks"))
+        outputs.append(
+            {
+                (suffix, stamp): (b.xyxy.tolist(), b.score.tolist(), b.track_id.tolist())
+                for suffix, by_camera in boxes.channels.items()
+                for by_stamp in by_camera.values()
+                for stamp, b in by_stamp.items()
+            }
+        )
+    assert sum(len(v[0]) for v in outputs[0].values()) > 0
+    assert outputs[0] == outputs[1]
+
+
+def test_a_scan_s_clusters_are_made_again_when_another_camera_joins_it() -> None:
+    # a frame of a scan that comes in a later batch (its camera late) must get the clusters
+    # near its own view, not those made for the cameras before it
+    from mcaptools.pipeline import _ScanMemo
+    from mcaptools.rig import CameraView
+
+    front = CameraView(CALIB, np.eye(4))
+    back = CameraView(CALIB, np.diag([-1.0, 1.0, -1.0, 1.0]))
+    memo = _ScanMemo(("/lidar", 1, 1))
+    memo.see([front])
+    memo.clusters = ([], [])
+    memo.see([front])
+    assert memo.clusters == ([], [])
+    memo.see([back, front])
+    assert memo.clusters is None
+    assert len(memo.views) == 2 and memo.views[1] is back
 
 
 def test_the_kitti_object_pedestrian_is_confirmed_by_both_sensors(

@@ -275,9 +275,14 @@ def detect_geometric(
 
 
 def geometric_clusters(
-    points: Float32Array, up: npt.ArrayLike = Z_UP, config: GeometricConfig | None = None
+    points: Float32Array,
+    up: npt.ArrayLike = Z_UP,
+    config: GeometricConfig | None = None,
+    within: IntArray | None = None,
 ) -> list[Cluster]:
-    """The person-shaped clusters of a scan (N, 3), all around the sensor, best first."""
+    """The person-shaped clusters of a scan (N, 3), best first: all around the sensor, or
+    of the points `within` (positions in `points`; the density is still the whole scan's,
+    and the clusters' `index` is into `points`)."""
     cfg = config or GeometricConfig()
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     u = _unit(up)
@@ -286,7 +291,7 @@ def geometric_clusters(
         if density <= 0:
             return []  # no point beyond min_range_m
         cfg = replace(cfg, points_per_sr=density)
-    frame = _ground_frame(p, u, cfg)
+    frame = _ground_frame(p, u, cfg, within)
     clusters: list[Cluster] = []
     for members in _components(frame, cfg):
         for part in _split(frame, members, cfg):
@@ -370,14 +375,20 @@ def horizontal_basis(up: FloatArray) -> FloatArray:
     return np.stack([e1, np.cross(up, e1)])
 
 
-def _ground_frame(p: FloatArray, up: FloatArray, cfg: GeometricConfig) -> _Frame:
-    """The points within range that are neither ground nor noise, with their heights above
-    the local ground (steps 1 and 2 of the module docstring)."""
-    bev = horizontal_basis(up) @ p.T  # (2, N)
+def _ground_frame(
+    p: FloatArray, up: FloatArray, cfg: GeometricConfig, within: IntArray | None = None
+) -> _Frame:
+    """The points within range (and `within`, where given) that are neither ground nor
+    noise, with their heights above the local ground (steps 1 and 2 of the module
+    docstring)."""
+    q = p if within is None else np.take(p, within, axis=0)
+    bev = horizontal_basis(up) @ q.T  # (2, N)
     r2 = bev[0] ** 2 + bev[1] ** 2
     keep = np.flatnonzero((r2 >= cfg.min_range_m**2) & (r2 < cfg.max_range_m**2))
     bev = np.take(bev, keep, axis=1) + cfg.max_range_m  # origin at the grids' corner
-    h = (np.take(p, keep, axis=0) @ up).astype(np.float32)
+    h = (np.take(q, keep, axis=0) @ up).astype(np.float32)
+    if within is not None:
+        keep = within[keep]
     side = math.ceil(2 * cfg.max_range_m / cfg.ground_cell_m)
     cells = _cell_index(bev, cfg.ground_cell_m, side)
     lowest = _lowest(cells, h, side)

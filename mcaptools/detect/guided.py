@@ -139,6 +139,14 @@ class GuidedConfig:
     profile_min_points: int = 4
     """Fewest points in each of the two bands to read a profile (a sparse cluster's profile
     membership is 1: the other memberships judge it)."""
+    view_margin_m: float = 6.0
+    """A scan's clusters are made of its points within this many metres of the view of a
+    camera paired with it (`depth.near_view`: sideways and behind), so that a cluster a
+    camera sees is made whole: its occupancy component (split into people up to
+    `GeometricConfig.max_split_length_m`, 4 m) and the ground window around it lie inside.
+    KITTI raw's one camera: 0.61 of each scan's points are clustered (the margin holds many
+    of the near ones), the same boxes at 0.66x the run's CPU time (BENCHMARKS.md "Speed").
+    inf: the whole scan."""
     tiles: TileChoice = "auto"
     """Which of the frame's tiles the camera sees beside the whole image and the crops: all;
     seen (a tile with a LiDAR return in it, or one proposed would show; tiles the LiDAR does
@@ -165,6 +173,8 @@ class GuidedConfig:
                 raise UsageError(f"GuidedConfig.{name} must be > 0, got {getattr(self, name)}")
         if self.max_crops < 0:
             raise UsageError(f"GuidedConfig.max_crops must be >= 0, got {self.max_crops}")
+        if not self.view_margin_m >= 0:
+            raise UsageError(f"GuidedConfig.view_margin_m must be >= 0, got {self.view_margin_m}")
         if not self.min_width_m >= 0:
             raise UsageError(f"GuidedConfig.min_width_m must be >= 0, got {self.min_width_m}")
         for name in ("confirm_iou", "lidar_min_score", "lidar_track_score"):
