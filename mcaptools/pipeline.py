@@ -219,16 +219,17 @@ class _ScanMemo:
     key: tuple[str, int, int]
     clusters: tuple[list[Cluster], list[float]] | None = None
     ground: tuple[float | None] | None = None
-    views: list[CameraView] = field(default_factory=list)
-    """The views of the cameras paired with the scan so far: its clusters are of the points
-    near them (`GuidedConfig.view_margin_m`), made again when another camera joins."""
+    views: dict[str, CameraView] = field(default_factory=dict)
+    """The view of each camera paired with the scan so far, by topic: its clusters are of the
+    points near them (`GuidedConfig.view_margin_m`), made again when another camera joins
+    (not for the same camera's next frame: the margin holds what it moved)."""
 
-    def see(self, views: list[CameraView]) -> None:
+    def see(self, views: dict[str, CameraView]) -> None:
         """The cameras of a group paired with the scan: clusters made before for other cameras
         only are made again."""
-        new = [v for v in views if all(v is not w for w in self.views)]
+        new = {topic: v for topic, v in views.items() if topic not in self.views}
         if new:
-            self.views += new
+            self.views.update(new)
             self.clusters = None
 
 
@@ -352,7 +353,9 @@ class _Run:
         for group in scan_groups(pairs):
             views = [self.view(pair) for pair in group]
             if group[0].scan is not None:
-                self.scan_memo(group[0].scan).see([v for v in views if v is not None])
+                paired = zip(group, views, strict=True)
+                seen = {p.camera.topic: v for p, v in paired if v is not None}
+                self.scan_memo(group[0].scan).see(seen)
             detecting = []
             for pair, view in zip(group, views, strict=True):
                 frame, scan = pair.camera, pair.scan
@@ -549,7 +552,7 @@ class _Run:
             within = None
             if math.isfinite(self.guided.view_margin_m) and memo.views:
                 near = np.zeros(len(scan.points), bool)
-                for v in memo.views:
+                for v in memo.views.values():
                     margin = self.guided.view_margin_m
                     near |= depth.near_view(scan.points, v.lidar_to_camera, v.calibration, margin)
                 within = np.flatnonzero(near)

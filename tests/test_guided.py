@@ -357,20 +357,21 @@ def test_clustering_only_near_the_camera_s_view_changes_no_box(
 
 def test_a_scan_s_clusters_are_made_again_when_another_camera_joins_it() -> None:
     # a frame of a scan that comes in a later batch (its camera late) must get the clusters
-    # near its own view, not those made for the cameras before it
+    # near its own view; the same camera's next frame on the same scan (a camera faster than
+    # the LiDAR) keeps them
     from mcaptools.pipeline import _ScanMemo
     from mcaptools.rig import CameraView
 
     front = CameraView(CALIB, np.eye(4))
     back = CameraView(CALIB, np.diag([-1.0, 1.0, -1.0, 1.0]))
     memo = _ScanMemo(("/lidar", 1, 1))
-    memo.see([front])
+    memo.see({"/front": front})
     memo.clusters = ([], [])
-    memo.see([front])
+    memo.see({"/front": CameraView(CALIB, np.eye(4))})
     assert memo.clusters == ([], [])
-    memo.see([back, front])
+    memo.see({"/back": back, "/front": front})
     assert memo.clusters is None
-    assert len(memo.views) == 2 and memo.views[1] is back
+    assert list(memo.views) == ["/front", "/back"] and memo.views["/back"] is back
 
 
 def test_the_kitti_object_pedestrian_is_confirmed_by_both_sensors(
