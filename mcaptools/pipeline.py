@@ -12,6 +12,7 @@ the run found.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -188,10 +189,11 @@ class PipelineConfig:
 
 
 class _Stages:
-    """Wall time per stage, accumulated."""
+    """Wall time per stage, accumulated (from the read-ahead thread too)."""
 
     def __init__(self) -> None:
         self.seconds: dict[str, float] = {}
+        self._lock = threading.Lock()
 
     @contextmanager
     def __call__(self, name: str) -> Iterator[None]:
@@ -199,7 +201,9 @@ class _Stages:
         try:
             yield
         finally:
-            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
+            spent = time.perf_counter() - start
+            with self._lock:
+                self.seconds[name] = self.seconds.get(name, 0.0) + spent
 
     def timed(self, name: str, items: Iterator[Any]) -> Iterator[Any]:
         while True:
@@ -208,6 +212,14 @@ class _Stages:
             if item is None:
                 return
             yield item
+
+
+@dataclass(frozen=True)
+class _RangedScan:
+    """A decoded scan and its range image (`_Run.decode`)."""
+
+    scan: LidarScan
+    range_image: Float32Array
 
 
 @dataclass
@@ -310,16 +322,23 @@ class _Run:
             or channel.kind == "transforms"
         )
 
-    def decode(self, item: StreamItem) -> Decoded | ImageHeader | None:
-        """A record as the run reads it: decoded where the run wants it, else None (run in
-        the read-ahead thread: `_stream_through`)."""
+    def decode(self, item: StreamItem) -> Decoded | ImageHeader | _RangedScan | None:
+        """A record as the run reads it: decoded where the run wants it, else None; a scan
+        with its range image (run in the read-ahead thread, `_stream_through`: the range
+        image needs the scan alone, and the frame's own work waits for none of it)."""
         if not isinstance(item, RawMessage) or not self.wanted(item):
             return None
         with self.stages("decode"):
-            return self.reader.decode_as(item, self.config.needs_pixels)
+            decoded = self.reader.decode_as(item, self.config.needs_pixels)
+        if isinstance(decoded, LidarScan):
+            with self.stages("depth"):
+                if self.range_config is None:
+                    self.range_config = self.fit_range_image(decoded)
+                return _RangedScan(decoded, depth.range_image(decoded.points, self.range_config))
+        return decoded
 
     def route(
-        self, message: RawMessage, decoded: Decoded | ImageHeader | None
+        self, message: RawMessage, decoded: Decoded | ImageHeader | _RangedScan | None
     ) -> list[SyncedPair[Frame]]:
         """Feeds a decoded message (`decoded`: what `decode` made of it; None for one the run
         does not need or could not decode) to its stage; the camera frames it resolves
@@ -328,9 +347,11 @@ class _Run:
         if decoded is None or channel is None:
             return self.matcher.advance(message.log_time_ns)
         topic = channel.topic
-        if isinstance(decoded, LidarScan):
+        if isinstance(decoded, _RangedScan):
             self.report.scans += 1
-            self.write_range_image(decoded)
+            with self.stages("write"):
+                self.channels.range_image(decoded.scan, decoded.range_image)
+            decoded = decoded.scan
         with self.stages("sync"):
             if isinstance(decoded, (CameraFrame, ImageHeader)):
                 self.report.cameras[topic].frames += 1
@@ -608,14 +629,6 @@ class _Run:
             return False
         self.report.cameras[frame.topic].late += 1
         return True
-
-    def write_range_image(self, scan: LidarScan) -> None:
-        with self.stages("depth"):
-            if self.range_config is None:
-                self.range_config = self.fit_range_image(scan)
-            image = depth.range_image(scan.points, self.range_config)
-        with self.stages("write"):
-            self.channels.range_image(scan, image)
 
     def fit_range_image(self, scan: LidarScan) -> depth.RangeImageConfig:
         """The range image size: fitted to the first scan, with the rows/cols asked for."""
