@@ -2,7 +2,7 @@
 the bundled detector and a model of your own, side by side in one run.
 
     python benchmarks/cameras.py [--scene nuscenes-scene-0523] [--repeat 1] [--long 3]
-                                 [--only bundled|yolo]
+                                 [--only bundled|yolo] [--device auto|cpu|cuda]
 
 Converts the scene (`mcaptools convert nuscenes`, 40 keyframes, 6 cameras 1600x900,
 LIDAR_TOP) and a cut of its first 2 keyframes; runs each variant on both, each run in a fresh
@@ -16,7 +16,9 @@ default (guided tiles auto = band), every tile (`--guided-tiles all`), camera-on
 same model in int8 (`mcaptools quantize`, calibrated on the committed sample logs' camera
 images; its score calibration fitted by `mcaptools calibrate` on the simulated logs the FP32
 model's was, seeds 300-301 day and night, 40 frames), default. Runs alternate variant by
-variant; with --repeat N the figures are medians. Prints Markdown.
+variant; with --repeat N the figures are medians. `--device` is passed to every run (cuda: the
+bundled detector on torch, a model file on onnxruntime-gpu's CUDA provider; the int8 variant is
+left out there, int8 is for CPUs). Prints Markdown.
 """
 
 from __future__ import annotations
@@ -121,7 +123,9 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=1)
     parser.add_argument("--long", type=int, default=3)
     parser.add_argument("--only", choices=("bundled", "yolo"), default=None)
+    parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
     opts = parser.parse_args()
+    device = ["--device", opts.device]
     scene = DATA / opts.scene
     if not scene.is_dir():
         raise SystemExit(f"skipped: {scene} is not here (non-commercial data, never copied)")
@@ -133,19 +137,21 @@ def main() -> None:
     variants: list[tuple[str, list[str]]] = []
     if opts.only in (None, "bundled"):
         variants += [
-            ("bundled SSDLite, default", []),
-            ("bundled SSDLite, camera only", ["--fusion", "rgb"]),
+            ("bundled SSDLite, default", [*device]),
+            ("bundled SSDLite, camera only", [*device, "--fusion", "rgb"]),
         ]
     if opts.only in (None, "yolo"):
         model = fetch_yolo_fall()
-        yolo = ["--detector", str(model), "--person-class", "0"]
+        yolo = [*device, "--detector", str(model), "--person-class", "0"]
         yolo += ["--score-calibration", str(YOLO_CALIBRATION)]
         variants += [
             ("YOLOv8, default (band)", yolo),
             ("YOLOv8, every tile", [*yolo, "--guided-tiles", "all"]),
             ("YOLOv8, camera only", [*yolo, "--fusion", "rgb"]),
-            ("YOLOv8 in int8 (mcaptools quantize), default (band)", quantized(model, work)),
         ]
+        if opts.device != "cuda":
+            int8 = quantized(model, work)
+            variants.append(("YOLOv8 in int8 (mcaptools quantize), default (band)", int8))
     rows = []
     for name, args in variants:
         full, part = [], []
@@ -160,7 +166,10 @@ def main() -> None:
         rss = median(r["peak_rss"] for r in full) / 2**20
         rows.append((name, seconds, rate, det, trk, rss))
         print(f"{name}: {seconds:.1f} s, {rate:.2f} images/s", file=sys.stderr)
-    print(f"{machine_line()}; {opts.scene}, {n_log} camera images ({n_log // 6} keyframes x 6)")
+    print(
+        f"{machine_line()}; {opts.scene}, {n_log} camera images ({n_log // 6} keyframes x 6); "
+        f"--device {opts.device}"
+    )
     print()
     print(
         "| variant | wall s | images/s, start-up excluded | detections R / P | tracks R / P "
