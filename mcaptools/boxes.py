@@ -67,7 +67,7 @@ def pair_box(camera: npt.ArrayLike, lidar: npt.ArrayLike) -> FloatArray:
     dropped onto the ground under them (`mcaptools.detect.geometric`, step 7): the feet, which
     the camera's box stops short of when the legs are dark or cut off. Its top and sides stay
     the camera's (a sparse LiDAR's top beam may pass under the head, and its boxes are widened,
-    `GuidedConfig.min_width_m`). Measured in BENCHMARKS.md "Tracker rules as they came in": "A
+    `GuidedConfig.min_width_m`). Measured in docs/history.md "Tracker rules as they came in": "A
     pair's box reaches the LiDAR's ground"."""
     box = np.array(camera, np.float64).reshape(4)
     box[3] = max(box[3], float(np.asarray(lidar, np.float64).reshape(4)[3]))

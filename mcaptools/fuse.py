@@ -106,7 +106,7 @@ class FrameDetections:
 def resolved_depth_detector(choice: DepthDetector) -> DepthDetector:
     """What `--depth-detector auto` means: guided, for the bundled SSDLite and a model of your
     own alike (`GuidedConfig.resolved` sets the tiles for each). Measured
-    (BENCHMARKS.md "Guided detection for a model of your own"; paper-table data, LAMR of the
+    (docs/history.md "Guided detection for a model of your own"; paper-table data, LAMR of the
     Kalman tracks): bundled SSDLite image 79.1% -> guided 72.2% (before later gains); the
     tests' YOLOv8 image 45.5% -> guided 42.9% (every tile, no crops, the pairs' boxes
     reaching the LiDAR's feet; by day 36.3% -> 31.6%, at night 47.1% -> 44.4%)."""

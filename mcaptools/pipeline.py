@@ -156,7 +156,7 @@ class PipelineConfig:
     track_lag: int = 2
     """Frames a camera frame's tracks wait before they are written, so that a track confirmed
     within them is reported from its first frame (`track.lag`; 0: written as tracked). Measured
-    (BENCHMARKS.md "Tracker rules as they came in": "Tracks reported from their first frame"):
+    (docs/history.md "Tracker rules as they came in": "Tracks reported from their first frame"):
     paper-table Kalman LAMR 71.0% -> 69.5% (lag 1 69.6%, 3 69.3%) at the same precision; the
     samples' tracks day 16 -> 18 of 43 true, night 5 -> 7 of 29."""
 

@@ -91,10 +91,10 @@ class GuidedConfig:
     max_crops: int = 0
     """Most crops a frame (the best-scoring proposals first): each costs one detector view.
     0 for every detector: the tests' YOLOv8 sees the mid-sized pedestrians in the tiles
-    and its crop boxes were the night's surest false ones (BENCHMARKS.md "Guided detection
+    and its crop boxes were the night's surest false ones (docs/history.md "Guided detection
     for a model of your own"); the bundled SSDLite's 300 px input did need the zoom (4 crops
     were its default) until the headroom check took the false proposals away, after which
-    its crops cost more true boxes than they found (BENCHMARKS.md "No crops for the bundled
+    its crops cost more true boxes than they found (docs/history.md "No crops for the bundled
     detector either": paper-table Kalman LAMR 64.9% -> 62.8%, and fewer views a frame)."""
     confirm_iou: float = 0.3
     """A camera box confirms a proposal when their IoU is at least this (a projected cluster
@@ -112,7 +112,7 @@ class GuidedConfig:
     keep a track it already has (`Judgement.weak_depth`, as ByteTrack's low-score round uses
     weak camera boxes): never a detection, never a track's first box. A far pedestrian's cluster
     scores under the gate in some scans, and each such scan broke the frames of 3D checks its
-    LiDAR-only track needs (BENCHMARKS.md "Tracker rules as they came in": "The LiDAR's
+    LiDAR-only track needs (docs/history.md "Tracker rules as they came in": "The LiDAR's
     low-score round"). `lidar_min_score` or more: off."""
     lidar_calibration: str = "auto"
     """How a DEPTH box's shape score becomes a calibrated one, on the detectors' scale (the
@@ -145,7 +145,7 @@ class GuidedConfig:
     camera sees is made whole: its occupancy component (split into people up to
     `GeometricConfig.max_split_length_m`, 4 m) and the ground window around it lie inside.
     KITTI raw's one camera: 0.61 of each scan's points are clustered (the margin holds many
-    of the near ones), the same boxes at 0.66x the run's CPU time (BENCHMARKS.md "Speed").
+    of the near ones), the same boxes at 0.66x the run's CPU time (docs/history.md "Speed").
     inf: the whole scan."""
     tiles: TileChoice = "auto"
     """Which of the frame's tiles the camera sees beside the whole image and the crops: all;

@@ -54,7 +54,7 @@ class LidarOnlyConfig:
     frames (`VelocityConfig` with these two in place of its own): 3 frames at 10 Hz, as 3
     frames were counted before, 2 at 2 Hz (nuScenes keyframes), where 3 frames were a
     second, longer than the LiDAR sees many a pedestrian. The checks are made on the fewest
-    newest frames that meet both. Measured (BENCHMARKS.md "Tracker rules as they came in":
+    newest frames that meet both. Measured (docs/history.md "Tracker rules as they came in":
     "LiDAR-only checks over a time"; simulated seeds 100-102 at 2 Hz, 30 frames, day and
     night, IoU 0.5): the bundled SSDLite's tracks 59 TP / 6 FP -> 63 / 6; the tests' YOLOv8,
     10 Hz (seeds 900, the samples) and nuScenes scene-0523 unchanged."""

@@ -73,7 +73,7 @@ class KalmanConfig:
     not used: a gross outlier (a box at the image's edge, features on what passes in front),
     which would turn the track around so that its next box no longer meets it, and a second
     track is born beside it. On the paper-table logs 1 of 76 flows by day and 4 of 66 at night
-    lie past it (d2 up to 611: -373 px/s against +354 predicted); BENCHMARKS.md "Tracker rules
+    lie past it (d2 up to 611: -373 px/s against +354 predicted); docs/history.md "Tracker rules
     as they came in": "The feet the LiDAR sees a frame later; optical flow gated". inf: every
     flow is used."""
     centre_walk_h: float = 1.0

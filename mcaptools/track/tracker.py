@@ -77,7 +77,7 @@ class TrackerConfig:
     are calibrated (`detect/calibration.py`: the precision measured at that score), so the same
     thresholds hold for every detector; 1.01 turns immediate reports off. Swept with
     `max_reported_coast_s` (then in frames) on simulated logs (seeds 300-301, day and night, 160
-    frames; BENCHMARKS.md "Tracker rules as they came in": "Tracks that keep what detections
+    frames; docs/history.md "Tracker rules as they came in": "Tracks that keep what detections
     find"): 0.7 keeps tracks recall at 0.98-1.02x the detections' for the bundled SSDLite and
     the tests' YOLOv8 alike, at a higher precision; 0.8 keeps 0.88-0.90x, 0.9 0.87-0.91x."""
     min_iou: float = 0.2
@@ -127,7 +127,7 @@ class TrackerConfig:
     """A track a box updated in this frame is reported with that box (the RGB one when both
     sensors saw it), not with the filter's estimate; a coasting track with the estimate.
     Measured (benchmarks/paper_table.py data, simulated seeds 100-101 day and night, KITTI
-    object and nuScenes; BENCHMARKS.md "Tracker rules as they came in": "Track boxes and
+    object and nuScenes; docs/history.md "Tracker rules as they came in": "Track boxes and
     scores"): LAMR of the tracks 51.9% -> 47.9% with the tests' YOLOv8, 80.3% -> 79.5% with
     SSDLite (recall 0.604 -> 0.625 at precision 0.819 -> 0.843 for the YOLOv8): the estimate
     lags a walking pedestrian by a few pixels, and at IoU 0.5 a small one is lost by them."""
@@ -138,12 +138,12 @@ class TrackerConfig:
     17 of 74 coasting boxes lay on a pedestrian (bundled SSDLite 13 of 42, the tests' YOLOv8 4
     of 32) after a mean last score of 0.81: 0.23 / 0.81 = 0.28, so 0.3 (0.8 before;
     paper-table LAMR of the tracks 69.5% -> 68.7% with SSDLite, 46.4% -> 45.7% with the
-    YOLOv8, the same boxes: BENCHMARKS.md "Tracker rules as they came in": "Coasting scores,
+    YOLOv8, the same boxes: docs/history.md "Tracker rules as they came in": "Coasting scores,
     and pairs born together")."""
     tentative_max_age: int = 1
     """Missed frames a track not yet confirmed survives. ByteTrack's 0 kills a depth-only track
     at the first scan in which its far or sparse pedestrian makes no cluster, before the
-    LiDAR-only checks can confirm it; 1 (BENCHMARKS.md "Tracker rules as they came in"):
+    LiDAR-only checks can confirm it; 1 (docs/history.md "Tracker rules as they came in"):
     paper-table Kalman LAMR 71.9% -> 71.0% with the bundled detector (by day 65.9 -> 64.0,
     tracks precision 0.781 -> 0.792), unchanged with the YOLOv8 (46.9%), the samples and KITTI
     raw unchanged; 2 measured the same as 1."""
@@ -151,7 +151,7 @@ class TrackerConfig:
     """A reported track box that lies mostly (this share of the smaller box) in a better-scored
     one at the same range (`repeat_range_gap_m`) is the same pedestrian seen twice (a camera box
     of the upper body beside one of the whole person, each starting a track) and is not written
-    (`same_pedestrian`; the track lives on). Measured on the paper-table logs (BENCHMARKS.md
+    (`same_pedestrian`; the track lives on). Measured on the paper-table logs (docs/history.md
     "Tracker rules as they came in": "A pair's box reaches the LiDAR's ground, one pedestrian
     one track"): night false track boxes 16 -> 12, no true one lost; 0.6 and 0.7 lose a true one
     on the day sample, 0.9 removes two of the four. 1.01: off."""
@@ -163,7 +163,7 @@ class TrackerConfig:
     are taken for one pedestrian when one lies in the other by `repeat_overlap`: nothing
     tells a pedestrian behind another from an upper-body box, and upper-body boxes are the
     more common. Of two such, the one written in the frame before stays written
-    (`same_pedestrian`'s `first`). Measured on MOT17-mini (BENCHMARKS.md "Repeats where no
+    (`same_pedestrian`'s `first`). Measured on MOT17-mini (docs/history.md "Repeats where no
     LiDAR tells"): the bundled SSDLite's tracks MOTA 0.198 -> 0.281, false boxes 95 -> 66,
     true ones 238 -> 230 of 440 (pedestrians behind others), LAMR 80.5% -> 79.1%; the tests'
     YOLOv8 MOTA 0.560 -> 0.584, LAMR 68.0% -> 59.4%. False: a box without a range is
@@ -172,12 +172,12 @@ class TrackerConfig:
     """A track the LiDAR saw in the previous frame that only the camera sees now is reported
     with the camera's box taken down to the bottom the filter predicts (`pair_box`): where the
     LiDAR put the feet a frame ago, when the camera's box of this frame stops at the knees (dark
-    legs; the scan made no cluster of him this time). Measured (BENCHMARKS.md "Tracker rules as
+    legs; the scan made no cluster of him this time). Measured (docs/history.md "Tracker rules as
     they came in": "The feet the LiDAR saw a frame ago"): night Kalman LAMR 58.3% -> 57.4% with
     the bundled SSDLite, 40.7% -> 38.0% with the tests' YOLOv8; by day, the samples and KITTI
     raw unchanged. Tracks the LiDAR never saw (camera-only logs) are untouched. The pipeline's
     lag (`track.lag.LaggedTracks`) does the same a frame the other way: a held camera box is
-    taken down to the feet the LiDAR gave the track in the next frame (BENCHMARKS.md "Tracker
+    taken down to the feet the LiDAR gave the track in the next frame (docs/history.md "Tracker
     rules as they came in": "The feet the LiDAR sees a frame later; optical flow gated")."""
     feet_max_gap_s: float = 0.2
     """...and only where the previous frame is at most this long ago (s; the lag's feet of
@@ -189,7 +189,7 @@ class TrackerConfig:
     min_in_view: float = 0.5
     """A track box with less than this share of its area inside the image is not reported
     (`in_view`: the pedestrian has left the view, and a coasting estimate runs on past the
-    edge); the rest are clipped to the image. Measured (BENCHMARKS.md "Tracker rules as they
+    edge); the rest are clipped to the image. Measured (docs/history.md "Tracker rules as they
     came in": "Tracks that left the view"): 3 false track boxes fewer by day with either
     detector, no true one lost. 0: off (boxes still clipped)."""
     buffer: float = 0.3
@@ -199,7 +199,7 @@ class TrackerConfig:
     this share of their width and height on each side, at the same IoU floors. A track one frame
     old has no velocity yet and the flow often gives none (a dark or fast pedestrian: LK's
     points fail the forward-backward check), so its predicted box stays where it was born while
-    the pedestrian walks on. Measured (BENCHMARKS.md "Tracker rules as they came in": "A last,
+    the pedestrian walks on. Measured (docs/history.md "Tracker rules as they came in": "A last,
     buffered association round"): the night sample's tracks 8 -> 9 of 29 true boxes with the
     bundled SSDLite (a pedestrian leaving the image at 29 px a frame), 6 -> 3 false ones with
     the tests' YOLOv8; the bundled SSDLite's paper table unchanged, MOT17-mini MOTA 0.195 ->
@@ -704,7 +704,7 @@ class Tracker:
         combined with its pair's (`either_right`), reaches `birth_score`, and the track is
         reported at once when that reaches `confirm_score`: a weak camera box the LiDAR confirms
         is a strong detection (the bundled detector's FUSED boxes are right as often as their
-        combined score says, BENCHMARKS.md "Tracker rules as they came in": "More tracker
+        combined score says, docs/history.md "Tracker rules as they came in": "More tracker
         variants"). Measured (the same table: "Coasting scores, and pairs born together"): the
         night sample's tracks 7 -> 8 of 29 true boxes (a pedestrian at the image's edge, camera
         0.50, LiDAR 0.93, in his only frame). Returns the indices of the depth boxes used."""
