@@ -3,9 +3,11 @@
     python benchmarks/box_sizes.py [--detector ssdlite | PATH --person-class N]
         [--score-calibration auto | none | FILE] [--seeds 2] [--frames 30]
 
-Every log goes through `annotate_log` with ped-annotate's defaults but the LiDAR's measure of
-the camera's boxes off (`FusionConfig.max_width_m` and `max_height_m` 0: this measures what
-they would judge). Each camera (RGB) box of `C/pedestrians/detections` is measured as
+Every log goes through `annotate_log` with ped-annotate's defaults but the camera alone
+(`--fusion rgb`: every box of `C/pedestrians/detections` is the camera's own; the default writes
+a confirmed box as its pair's FUSED box, the camera's and the LiDAR's joined) and the LiDAR's
+measure of the camera's boxes off (`FusionConfig.max_width_m` and `max_height_m` 0: this
+measures what they would judge). Each camera (RGB) box is measured as
 `mcaptools.fuse.lidar_sized` measures it: its range the `SIZE_RANGE_PERCENTILE` of the
 returns of `C/depth` in its central part (`depth.depth_in_box`), its width and height in
 metres that range over the camera's focal length; boxes with fewer than
@@ -128,7 +130,7 @@ def main() -> None:
     args = parser.parse_args()
     detector_config = DetectorConfig(device="cpu", calibration=args.score_calibration)
     detector = load_detector(args.detector, detector_config, args.person_class)
-    unmeasured = FusionConfig(max_width_m=0, max_height_m=0)
+    unmeasured = FusionConfig(fusion="rgb", max_width_m=0, max_height_m=0)
     config = PipelineConfig(
         detector=args.detector,
         detector_config=detector_config,
