@@ -43,7 +43,14 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from machine import machine_line
-from paper_table import DATA, SEQUENCE_DIR, YOLO_FALL, fetch_yolo_fall, simulated_logs
+from paper_table import (
+    DATA,
+    SEQUENCE_DIR,
+    YOLO_CALIBRATION,
+    YOLO_FALL,
+    fetch_yolo_fall,
+    simulated_logs,
+)
 
 from mcaptools.detect import Detector, DetectorConfig
 from mcaptools.detect.loader import load_detector
@@ -54,7 +61,6 @@ from mcaptools.track import tracker as tracker_module
 from mcaptools.types import Boxes, BoxSource, UInt8Array
 
 REPO = Path(__file__).resolve().parents[1]
-YOLO_CALIBRATION = REPO / "tests" / "data" / "fall_detection.calibration.json"
 REAL_IOU, SIM_IOU = 0.3, 0.5
 
 

@@ -36,12 +36,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from machine import machine_line
 from memory import RUN
-from paper_table import fetch_yolo_fall, simulated_logs
+from paper_table import YOLO_CALIBRATION, fetch_yolo_fall, simulated_logs
 from realdata import DATA
 from throughput import repeat_log
 
 REPO = Path(__file__).resolve().parents[1]
-YOLO_CALIBRATION = REPO / "tests" / "data" / "fall_detection.calibration.json"
 CUT_KEYFRAMES = 2
 
 

@@ -33,14 +33,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from cameras import CUT_KEYFRAMES, annotate, cut_log, images
 from machine import machine_line
-from paper_table import fetch_yolo_fall, simulated_logs
+from paper_table import YOLO_CALIBRATION, fetch_yolo_fall, simulated_logs
 from realdata import DATA
 from throughput import KITTI_RAW, repeat_log
 
 REPO = Path(__file__).resolve().parents[1]
 SCENE = DATA / "nuscenes-scene-0523"
 SAMPLE = REPO / "sample_logs" / "day_foxglove.mcap"
-YOLO_CALIBRATION = REPO / "tests" / "data" / "fall_detection.calibration.json"
 CAMERA_ALONE = ["--fusion", "rgb"]
 
 
