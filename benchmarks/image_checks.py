@@ -22,7 +22,7 @@ PNG, sequential and progressive 4:4:4 JPEG, lossless and animated WebP), and on 
 checks refuse, against cv2.imdecode on the same bytes: a progressive JPEG with its last scan
 repeated 250 times, an arithmetic-coded JPEG declaring 4096x4096, an animated 16-bit PNG.
 
-Issue 14's reproducer (the 51-byte PNG inside a sensor_msgs/CompressedImage): wall time and
+The reproducer of a PNG bomb (a 51-byte PNG inside a sensor_msgs/CompressedImage): wall time and
 resident peak growth (VmHWM, reset first) of the ROS 2 decoder on it, and of cv2.imdecode on
 its PNG bytes alone (what the decoder did before the checks: ~2 GB, seconds).
 """

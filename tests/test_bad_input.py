@@ -1051,8 +1051,8 @@ def _compressed_log(path: Path, encoding: str, damaged: set[int]) -> tuple[Path,
 def test_pngs_whose_idat_claims_gigabytes_are_undecodable_and_never_reach_opencv(
     tmp_path: Path, blob_detector: BlobDetector, imdecode_calls: list[bytes], encoding: str
 ) -> None:
-    """Issue 14: two frames of six are the 51-byte PNG's kind. They are counted and warned
-    about (exit 3), the other frames are processed; OpenCV is never handed them."""
+    """Two frames of six are PNG bombs (51 bytes, an IDAT claiming 2 GiB). They are counted
+    and warned about (exit 3), the other frames are processed; OpenCV is never handed them."""
     src, bad = _compressed_log(tmp_path / "in.mcap", encoding, damaged={1, 4})
     o = run(src, detector="blobs")
     assert o.code == 3, o.stderr
